@@ -1,0 +1,62 @@
+"""Controllers behind one protocol (SB3's ``predict``), and the classical baselines."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from symctl.controllers.base import Controller, StatelessController, as_batch
+from symctl.controllers.classical import (
+    ConstantController,
+    OpenLoopController,
+    ProportionalController,
+    ZeroController,
+)
+from symctl.envs import BurgersTask, NavierStokesTask, PDETask
+from symctl.errors import UnknownNameError
+
+__all__ = [
+    "BASELINES",
+    "ConstantController",
+    "Controller",
+    "OpenLoopController",
+    "ProportionalController",
+    "StatelessController",
+    "ZeroController",
+    "as_batch",
+    "make_baseline",
+]
+
+BASELINES = {"burgers": ("zero", "p"), "ns": ("zero", "constant", "open-loop")}
+"""The classical baselines of each PDE (names accepted by :func:`make_baseline`)."""
+
+
+def make_baseline(name: str, task: PDETask, gain: float = 5.0, value: float = 2.0) -> Any:
+    """Build a classical baseline by name for a task.
+
+    Parameters
+    ----------
+    name : {"zero", "p", "constant", "open-loop"}
+        ``p`` (Burgers): ``u_i = -gain * mean(sensors inside actuator i)``; ``constant`` (NS):
+        lid velocity ``value``; ``open-loop`` (NS): lid velocity ``3 - 5 t``.
+    task : PDETask
+        The task the controller will run on.
+    gain, value : float
+        Gain of ``p`` and action of ``constant``.
+    """
+    pde = (
+        "burgers"
+        if isinstance(task, BurgersTask)
+        else "ns"
+        if isinstance(task, NavierStokesTask)
+        else None
+    )
+    known = BASELINES.get(pde, ("zero",)) if pde else ("zero",)
+    if name not in known:
+        raise UnknownNameError(f"baseline for {type(task).__name__}", name, known)
+    if name == "zero":
+        return ZeroController(task.n_actions)
+    if name == "p":
+        return ProportionalController.for_task(task, gain)
+    if name == "constant":
+        return ConstantController([value])
+    return OpenLoopController(lambda t: 3.0 - 5.0 * t, task.solver.dt)

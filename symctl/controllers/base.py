@@ -1,0 +1,80 @@
+"""The controller protocol: stable-baselines3's ``predict``.
+
+Every controller of symctl (PPO, the latent MPCs, LQR and the classical baselines) answers
+
+``predict(observation, state=None, episode_start=None, deterministic=True) -> (action, state)``
+
+with a batch of observations ``(B, n_obs)`` (or one ``(n_obs,)``) and actions in physical
+units ``(B, n_u)`` (or ``(n_u,)``). ``state`` carries what a controller remembers between
+steps (a step counter, a warm start); ``episode_start[i]`` tells it that member ``i`` starts a
+new episode. A trained SB3 policy already follows this protocol, so one evaluation loop (and
+SB3's ``evaluate_policy``) runs them all.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Controller", "StatelessController", "as_batch"]
+
+Array = NDArray[np.float64]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Anything with SB3's ``predict`` signature."""
+
+    def predict(
+        self,
+        observation: Array,
+        state: Any = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, Any]:
+        """Return the actions for ``observation`` and the controller's next ``state``."""
+        ...
+
+
+def as_batch(observation: Any, n_obs: int | None = None) -> tuple[Array, bool]:
+    """Return observations as ``(B, n_obs)`` and whether a single one was given.
+
+    Raises
+    ------
+    ValueError
+        If the observation is not one- or two-dimensional or has the wrong width.
+    """
+    obs = np.asarray(observation, dtype=np.float64)
+    single = obs.ndim == 1
+    obs = obs[None] if single else obs
+    if obs.ndim != 2 or (n_obs is not None and obs.shape[1] != n_obs):
+        width = "n_obs" if n_obs is None else n_obs
+        raise ValueError(f"observation must have shape ({width},) or (B, {width}), got {obs.shape}")
+    return obs, single
+
+
+class StatelessController:
+    """Base of controllers whose action depends on the current observation only.
+
+    Subclasses implement :meth:`act` on a batch ``(B, n_obs)``.
+    """
+
+    n_obs: int | None = None
+
+    def act(self, observation: Array) -> Array:
+        """Actions ``(B, n_u)`` for observations ``(B, n_obs)``."""
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observation: Array,
+        state: Any = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, Any]:
+        """SB3's ``predict``; ``state`` is passed through unchanged."""
+        obs, single = as_batch(observation, self.n_obs)
+        action = self.act(obs)
+        return (action[0] if single else action), state

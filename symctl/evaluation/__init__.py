@@ -1,0 +1,21 @@
+"""The evaluation protocol shared by every controller."""
+
+from symctl.evaluation.protocol import (
+    CASES,
+    PROTOCOLS,
+    SEEDS,
+    EvaluationCase,
+    EvaluationResult,
+    WindowStats,
+    evaluate,
+)
+
+__all__ = [
+    "CASES",
+    "PROTOCOLS",
+    "SEEDS",
+    "EvaluationCase",
+    "EvaluationResult",
+    "WindowStats",
+    "evaluate",
+]

@@ -1,0 +1,243 @@
+"""The evaluation protocol: seeds, cases, windows and one loop for every controller.
+
+``evaluate(controller, "burgers-fo")`` runs the controller on the real PDE from one initial
+condition per evaluation seed (all seeds in one batched env) and summarises the rewards of
+each window: the per-step mean and the episode sum, mean and std over the seeds.
+
+Cases (corrected protocol, the default):
+
+==================  =====================================  ===============================
+case                episode                                windows (controlled steps)
+==================  =====================================  ===============================
+burgers-fo/-po      100 steps (5 s), uniform IC, nu = 1     train 0-19, extrapolation 20-99
+burgers-fo/po-bell  20 zero-action steps, then 100 steps,   train 0-19, extrapolation 20-99
+                    bell IC, nu = 0.01
+ns                  199 steps, random constant fields       episode 0-198
+==================  =====================================  ===============================
+
+The paper protocol (``protocol="paper"``) reproduces the paper scripts: ControlGym's
+pre-step semantics, one initial condition (drawn from the first seed) shared by all seeds,
+and windows ``train`` = rewards 1-19 and ``extrapolation`` = rewards 20-98 of the pre-step
+reward sequence (reward 0, the action-independent cost of the initial state, is dropped).
+
+Divergence: an episode that diverges stops there; its remaining steps count at the worst
+reward of its episode so far (never better than the last finite step), so every window mean
+runs over all its steps, and the number of diverged episodes is reported.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from numpy.typing import NDArray
+
+from symctl.controllers.base import Controller
+from symctl.envs._base import BatchedPDE
+from symctl.envs.registration import make_task
+from symctl.errors import UnknownNameError
+
+__all__ = [
+    "CASES",
+    "PROTOCOLS",
+    "SEEDS",
+    "EvaluationCase",
+    "EvaluationResult",
+    "WindowStats",
+    "evaluate",
+]
+
+SEEDS: tuple[int, ...] = (42, 123, 789, 2024, 5678)
+PROTOCOLS = ("corrected", "paper")
+_BURGERS_WINDOWS = {"train": (0, 20), "extrapolation": (20, 100)}
+_PAPER_WINDOWS = {"train": (1, 20), "extrapolation": (20, 99)}
+
+
+@dataclass(frozen=True)
+class EvaluationCase:
+    """One evaluation setting.
+
+    Attributes
+    ----------
+    preset : str
+        Env preset (see :data:`symctl.envs.ENV_PRESETS`).
+    steps : int
+        Controlled steps.
+    windows : dict
+        Window name -> ``(start, stop)`` over the controlled rewards (``stop`` exclusive).
+    paper_windows : dict or None
+        The paper scripts' windows over the pre-step rewards; ``None`` where the paper
+        protocol does not apply.
+    warmup_steps : int
+        Zero-action steps before the controller takes over (not scored).
+    """
+
+    preset: str
+    steps: int
+    windows: dict[str, tuple[int, int]]
+    paper_windows: dict[str, tuple[int, int]] | None = None
+    warmup_steps: int = 0
+
+
+CASES: dict[str, EvaluationCase] = {
+    "burgers-fo": EvaluationCase("burgers-fo", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS),
+    "burgers-po": EvaluationCase("burgers-po", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS),
+    "burgers-fo-bell": EvaluationCase("burgers-fo-bell", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS, 20),
+    "burgers-po-bell": EvaluationCase("burgers-po-bell", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS, 20),
+    "ns": EvaluationCase("ns", 199, {"episode": (0, 199)}),
+}
+
+
+@dataclass(frozen=True)
+class WindowStats:
+    """Rewards of one window: per-step mean and episode sum, mean and std over the seeds."""
+
+    per_step_mean: float
+    per_step_std: float
+    sum_mean: float
+    sum_std: float
+    steps: int
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """What :func:`evaluate` measured.
+
+    Attributes
+    ----------
+    rewards : ndarray, shape (n_seeds, steps)
+        The scored rewards of every seed (after a divergence: the penalty).
+    diverged : int
+        Number of episodes that diverged.
+    predict_time_s : float
+        Median wall time of one batched ``predict`` call.
+    """
+
+    env: str
+    controller: str
+    protocol: str
+    seeds: tuple[int, ...]
+    windows: dict[str, WindowStats]
+    diverged: int
+    rewards: NDArray[np.float64] = field(repr=False)
+    predict_time_s: float = float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (without the per-step rewards)."""
+        return {
+            "env": self.env,
+            "controller": self.controller,
+            "protocol": self.protocol,
+            "seeds": list(self.seeds),
+            "diverged": self.diverged,
+            "windows": {name: asdict(w) for name, w in self.windows.items()},
+            "predict_time_s": self.predict_time_s,
+        }
+
+    def save_json(self, path: str | Path) -> None:
+        """Write :meth:`to_dict` as JSON."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def _stats(rewards: NDArray[np.float64], start: int, stop: int) -> WindowStats:
+    window = rewards[:, start:stop]
+    means, sums = window.mean(axis=1), window.sum(axis=1)
+    return WindowStats(
+        float(means.mean()), float(means.std()), float(sums.mean()), float(sums.std()), stop - start
+    )
+
+
+def evaluate(
+    controller: Controller,
+    env: str,
+    seeds: Sequence[int] = SEEDS,
+    protocol: str = "corrected",
+    controller_name: str | None = None,
+    **env_overrides: Any,
+) -> EvaluationResult:
+    """Run ``controller`` on an evaluation case, one episode per seed, all seeds batched.
+
+    Parameters
+    ----------
+    controller : Controller
+        Anything with SB3's ``predict``; it receives the observations of all seeds at once.
+    env : str
+        A key of :data:`CASES`.
+    seeds : sequence of int
+        Evaluation seeds; seed ``s`` seeds the initial condition and sensor noise of its member.
+    protocol : {"corrected", "paper"}
+        See the module docstring.
+    controller_name : str, optional
+        Name recorded in the result (default: the class name).
+    **env_overrides
+        Task keyword arguments overriding the preset (for example ``pressure="jacobi"``).
+
+    Returns
+    -------
+    EvaluationResult
+    """
+    if env not in CASES:
+        raise UnknownNameError("evaluation case", env, CASES)
+    if protocol not in PROTOCOLS:
+        raise UnknownNameError("protocol", protocol, PROTOCOLS)
+    case = CASES[env]
+    windows = case.windows
+    if protocol == "paper":
+        if case.paper_windows is None:
+            raise ValueError(f"the paper protocol is defined for the Burgers cases, not {env!r}")
+        windows = case.paper_windows
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise ValueError("need at least one evaluation seed")
+    task, _ = make_task(case.preset, episode_steps=case.warmup_steps + case.steps, **env_overrides)
+    batch = BatchedPDE(task, len(seeds), controlgym_compat=protocol == "paper")
+    batch.seed(seeds)
+    shared = None
+    if protocol == "paper":
+        shared = task.sample_initial_state(seeding.np_random(seeds[0])[0])
+    obs = batch.reset(initial_state=shared)
+    zero = np.zeros((len(seeds), task.n_actions))
+    for _ in range(case.warmup_steps):
+        obs = batch.step(zero)["obs"]
+
+    n = len(seeds)
+    rewards = np.zeros((n, case.steps))
+    worst = np.full(n, np.inf)  # the worst reward of each episode so far: the penalty
+    active = np.ones(n, dtype=bool)
+    state: Any = None
+    episode_start = np.ones(n, dtype=bool)
+    timings = []
+    for k in range(case.steps):
+        if not active.any():
+            rewards[:, k:] = worst[:, None]
+            break
+        tic = time.perf_counter()
+        action, state = controller.predict(obs, state, episode_start, deterministic=True)
+        timings.append(time.perf_counter() - tic)
+        episode_start = np.zeros(n, dtype=bool)
+        rows = np.flatnonzero(active)
+        out = batch.step(np.asarray(action).reshape(n, -1)[rows], rows)
+        obs = obs.copy()
+        obs[rows] = out["obs"]
+        rewards[rows, k] = out["reward"]
+        rewards[~active, k] = worst[~active]
+        worst = np.minimum(worst, rewards[:, k])
+        active[rows[out["diverged"]]] = False
+
+    name = controller_name or type(controller).__name__
+    return EvaluationResult(
+        env=env,
+        controller=name,
+        protocol=protocol,
+        seeds=seeds,
+        windows={w: _stats(rewards, *bounds) for w, bounds in windows.items()},
+        diverged=int(n - active.sum()),
+        rewards=rewards,
+        predict_time_s=float(np.median(timings)) if timings else float("nan"),
+    )

@@ -1,0 +1,149 @@
+"""The Burgers solver and env against ControlGym's trajectories and the exact solution."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from symctl.envs import BurgersSolver, BurgersTask, make_env
+from symctl.envs.rewards import burgers_reward
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+@pytest.fixture(scope="module")
+def ref():
+    with np.load(DATA / "burgers_reference.npz") as f:
+        return dict(f)
+
+
+@pytest.mark.golden
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+@pytest.mark.parametrize("case", ["A", "B"])
+def test_solver_reproduces_controlgym_states(ref, case, backend):
+    solver = BurgersSolver(nu=float(ref[f"{case}_nu"]), backend=backend)
+    states = ref[f"{case}_states"]
+    x = states[:1]
+    for t, action in enumerate(ref[f"{case}_actions"]):
+        x = solver.step(x, action[None])
+        np.testing.assert_allclose(
+            x[0], states[t + 1], rtol=0, atol=1e-10 * np.abs(states[t + 1]).max()
+        )
+
+
+@pytest.mark.golden
+def test_geometry_matches_reference(ref):
+    task48, task256 = BurgersTask(n_sensors=48), BurgersTask(n_sensors=256)
+    np.testing.assert_array_equal(task48.solver.actuators, ref["control_sup"])
+    np.testing.assert_array_equal(task48.sensor_matrix, ref["C48"])
+    np.testing.assert_array_equal(task256.sensor_matrix, ref["C256"])
+    for case in "AB":
+        for n, task in ((48, task48), (256, task256)):
+            np.testing.assert_array_equal(
+                task.observe(ref[f"{case}_states"]), ref[f"{case}_obs{n}_noisefree"]
+            )
+
+
+@pytest.mark.golden
+@pytest.mark.parametrize("n_sensors", [48, 256])
+@pytest.mark.parametrize("case", ["A", "B"])
+def test_compat_mode_reproduces_controlgym_lag_and_rewards(ref, case, n_sensors):
+    env = make_env(
+        "burgers-fo",
+        n_sensors=n_sensors,
+        nu=float(ref[f"{case}_nu"]),
+        sensor_noise_std=0.0,
+        controlgym_compat=True,
+    )
+    obs, info = env.reset(seed=0, options={"initial_state": ref[f"{case}_x0"]})
+    noisefree = ref[f"{case}_obs{n_sensors}_noisefree"]
+    np.testing.assert_array_equal(obs, noisefree[0])
+    for t, action in enumerate(ref[f"{case}_actions"]):
+        obs, reward, terminated, truncated, info = env.step(action)
+        scale = np.abs(noisefree[t]).max()
+        # ControlGym's step t returns the observation of the state *before* the step
+        np.testing.assert_allclose(obs, noisefree[t], rtol=0, atol=1e-10 * scale)
+        np.testing.assert_allclose(reward, ref[f"{case}_rewards"][t], rtol=1e-10)
+        np.testing.assert_allclose(
+            info["state"],
+            ref[f"{case}_states"][t + 1],
+            rtol=0,
+            atol=1e-10 * np.abs(ref[f"{case}_states"][t + 1]).max(),
+        )
+        assert not terminated and truncated == (t == 19)
+
+
+@pytest.mark.golden
+def test_default_semantics_observe_and_reward_the_state_after_the_action(ref):
+    env = make_env("burgers-po", nu=1.0, sensor_noise_std=0.0)
+    env.reset(seed=0, options={"initial_state": ref["A_x0"]})
+    for t, action in enumerate(ref["A_actions"][:5]):
+        obs, reward, *_ = env.step(action)
+        after = ref["A_states"][t + 1]
+        np.testing.assert_allclose(obs, ref["A_obs48_noisefree"][t + 1], atol=1e-12)
+        expected = -(100 * after @ after + 0.01 * action @ action)
+        np.testing.assert_allclose(reward, expected, rtol=1e-10)
+        assert reward == pytest.approx(float(burgers_reward(after[None], action[None])[0]))
+
+
+def _cole_hopf(x, t, nu, a=1.2, b=1.0):
+    """Exact solution u = -2 nu phi_x / phi with phi = a + b exp(-4 pi^2 nu t) cos(2 pi x)."""
+    decay = b * np.exp(-4 * np.pi**2 * nu * t)
+    return 4 * np.pi * nu * decay * np.sin(2 * np.pi * x) / (a + decay * np.cos(2 * np.pi * x))
+
+
+def test_unforced_burgers_converges_to_cole_hopf_at_fourth_order():
+    nu, steps = 0.05, 4
+    errors = []
+    for n_substeps in (1, 2, 4):
+        solver = BurgersSolver(nu=nu, n_substeps=n_substeps)
+        x = _cole_hopf(solver.grid, 0.0, nu)[None]
+        for _ in range(steps):
+            x = solver.step(x, np.zeros((1, 8)))
+        exact = _cole_hopf(solver.grid, steps * solver.control_dt, nu)
+        errors.append(np.abs(x[0] - exact).max())
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert errors[-1] < 1e-6, errors
+    assert np.all(orders > 3.5), (errors, orders)  # ETDRK4 is fourth order
+
+
+def test_forcing_enters_through_the_actuators_only():
+    # d/dt of the spatial mean equals the mean of the forcing: the mean is conserved otherwise
+    solver = BurgersSolver(nu=1.0)
+    x0 = np.random.default_rng(0).uniform(-1, 1, (1, 256))
+    action = np.arange(8.0)[None]
+    x1 = solver.step(x0, action)
+    mean_gain = x1.mean() - x0.mean()
+    assert mean_gain == pytest.approx(solver.control_dt * action.mean() * 32 * 8 / 256, rel=1e-12)
+
+
+def test_reference_kwargs_are_the_defaults():
+    kwargs = json.loads((DATA / "burgers_reference_kwargs.json").read_text())["kwargs_common"]
+    task = BurgersTask(n_sensors=kwargs["n_observation"])
+    assert task.q_weight == kwargs["Q_weight"] and task.r_weight == kwargs["R_weight"]
+    assert task.observation_noise_std**2 == kwargs["sensor_noise_cov"]
+    assert task.solver.dt == kwargs["integration_time"]
+    assert task.solver.control_dt == kwargs["sample_time"]
+    assert task.n_actions == kwargs["n_action"] and task.state_shape == (kwargs["n_state"],)
+
+
+@pytest.mark.parametrize("condition", ["uniform", "bell", "sech"])
+def test_initial_conditions(condition):
+    env = make_env("burgers-fo", initial_condition=condition)
+    _, first = env.reset(seed=1)
+    _, again = env.reset(seed=1)
+    _, other = env.reset(seed=2)
+    np.testing.assert_array_equal(first["state"], again["state"])
+    x = first["state"]
+    if condition == "uniform":
+        assert np.all(np.abs(x) <= 1) and not np.array_equal(x, other["state"])
+    elif condition == "bell":
+        peak = env.task.solver.grid[np.argmax(x)]
+        assert x.max() == pytest.approx(5, abs=0.05) and 0.24 <= peak <= 0.76
+        assert not np.array_equal(x, other["state"])
+    else:
+        np.testing.assert_array_equal(x, other["state"])
+        assert x.max() == pytest.approx(1.0)

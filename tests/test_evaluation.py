@@ -1,0 +1,173 @@
+"""The evaluation protocol, the classical baselines and the command line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from symctl.cli import main
+from symctl.controllers import (
+    ConstantController,
+    OpenLoopController,
+    ProportionalController,
+    ZeroController,
+    make_baseline,
+)
+from symctl.envs import make_env, make_task
+from symctl.errors import UnknownNameError
+from symctl.evaluation import SEEDS, evaluate
+
+
+def test_proportional_controller_averages_the_sensors_inside_each_actuator():
+    task, _ = make_task("burgers-po")
+    p = ProportionalController.for_task(task, gain=5.0)
+    obs = np.random.default_rng(0).normal(size=48)
+    action, state = p.predict(obs)
+    assert state is None and action.shape == (8,)
+    # 48 sensors at stride 5: actuator 0 covers grid 0..31, i.e. sensors 0, 5, ..., 30
+    assert action[0] == pytest.approx(-5.0 * obs[:7].mean())
+    expected = [
+        -5.0 * obs[(task.sensors >= 32 * i) & (task.sensors < 32 * (i + 1))].mean()
+        for i in range(8)
+    ]
+    np.testing.assert_allclose(action, expected, rtol=1e-12)
+
+
+def test_open_loop_controller_keeps_its_step_counter_in_the_state():
+    ctrl = OpenLoopController(lambda t: 3.0 - 5.0 * t, dt=1e-3)
+    obs = np.zeros((2, 882))
+    a0, state = ctrl.predict(obs)
+    a1, state = ctrl.predict(obs, state)
+    a2, state = ctrl.predict(obs, state, episode_start=np.array([True, False]))
+    np.testing.assert_allclose(a0[:, 0], 3.0)
+    np.testing.assert_allclose(a1[:, 0], 3.0 - 5e-3)
+    np.testing.assert_allclose(a2[:, 0], [3.0, 3.0 - 1e-2])
+
+
+def test_baseline_names_are_checked_per_pde():
+    with pytest.raises(UnknownNameError, match="'p'"):
+        make_baseline("p", make_task("ns")[0])
+    assert isinstance(make_baseline("zero", make_task("ns")[0]), ZeroController)
+    assert isinstance(make_baseline("constant", make_task("ns")[0]), ConstantController)
+
+
+def test_evaluation_matches_a_hand_written_loop():
+    task, _ = make_task("burgers-fo")
+    p = ProportionalController.for_task(task)
+    result = evaluate(p, "burgers-fo", seeds=(42, 123))
+    assert result.rewards.shape == (2, 100) and result.diverged == 0
+    for i, seed in enumerate((42, 123)):
+        env = make_env("burgers-fo", episode_steps=100)
+        obs, _ = env.reset(seed=seed)
+        rewards = []
+        for _ in range(100):
+            obs, r, *_ = env.step(p.predict(obs)[0])
+            rewards.append(r)
+        np.testing.assert_allclose(result.rewards[i], rewards, rtol=1e-10)
+    train = result.rewards[:, :20].mean(axis=1)
+    assert result.windows["train"].per_step_mean == pytest.approx(train.mean())
+    assert result.windows["train"].per_step_std == pytest.approx(train.std())
+    extra = result.rewards[:, 20:].sum(axis=1)
+    assert result.windows["extrapolation"].sum_mean == pytest.approx(extra.mean())
+    assert result.windows["extrapolation"].steps == 80
+
+
+def test_each_seed_draws_its_own_initial_condition_but_the_paper_protocol_shares_one():
+    zero = ZeroController(8)
+    corrected = evaluate(zero, "burgers-fo")
+    paper = evaluate(zero, "burgers-fo", protocol="paper")
+    assert corrected.seeds == SEEDS
+    assert corrected.windows["train"].per_step_std > 0
+    # zero control ignores the (seed-dependent) noise: one shared IC gives identical episodes
+    assert paper.windows["train"].per_step_std == 0.0
+    assert paper.windows["train"].steps == 19 and paper.windows["extrapolation"].steps == 79
+    p = ProportionalController.for_task(make_task("burgers-fo")[0])
+    assert evaluate(p, "burgers-fo", protocol="paper").windows["train"].per_step_std > 0
+
+
+def test_paper_protocol_uses_the_pre_step_reward_sequence():
+    zero = ZeroController(8)
+    paper = evaluate(zero, "burgers-fo", seeds=(42,), protocol="paper")
+    env = make_env("burgers-fo", episode_steps=100, controlgym_compat=True)
+    _, info = env.reset(seed=42, options={"initial_state": paper_ic()})
+    rewards = [env.step(np.zeros(8))[1] for _ in range(100)]
+    np.testing.assert_allclose(paper.rewards[0], rewards, rtol=1e-12)
+    assert paper.windows["train"].per_step_mean == pytest.approx(np.mean(rewards[1:20]))
+
+
+def paper_ic():
+    from gymnasium.utils import seeding
+
+    return make_task("burgers-fo")[0].sample_initial_state(seeding.np_random(42)[0])
+
+
+def test_bell_case_scores_only_the_controlled_steps():
+    zero = ZeroController(8)
+    result = evaluate(zero, "burgers-fo-bell", seeds=(5,))
+    env = make_env("burgers-fo-bell", episode_steps=120)
+    env.reset(seed=5)
+    rewards = [env.step(np.zeros(8))[1] for _ in range(120)]
+    np.testing.assert_allclose(result.rewards[0], rewards[20:], rtol=1e-10)
+
+
+def test_diverged_episodes_are_counted_and_penalised_over_the_whole_window():
+    push = ConstantController(np.full(8, 10.0))
+    result = evaluate(push, "burgers-fo", seeds=(1, 2), divergence_bound=3.0)
+    assert result.diverged == 2
+    rewards = result.rewards
+    assert np.all(np.isfinite(rewards))
+    first = int(np.argmax(rewards[0] == rewards[0].min()))
+    # after the divergence every step counts at the worst reward of the episode
+    np.testing.assert_array_equal(rewards[0, first:], rewards[0].min())
+    assert result.windows["extrapolation"].per_step_mean == pytest.approx(rewards[:, 20:].mean())
+
+
+def test_navier_stokes_open_loop_beats_zero_lid_velocity():
+    task, _ = make_task("ns")
+    zero = evaluate(make_baseline("zero", task), "ns", seeds=(1, 2))
+    open_loop = evaluate(make_baseline("open-loop", task), "ns", seeds=(1, 2))
+    assert open_loop.windows["episode"].steps == 199
+    assert open_loop.windows["episode"].per_step_mean > zero.windows["episode"].per_step_mean
+
+
+def test_cli_evaluate_writes_the_documented_json(tmp_path, capsys):
+    out = tmp_path / "result.json"
+    code = main(
+        [
+            "evaluate",
+            "--env",
+            "burgers-po",
+            "--controller",
+            "p",
+            "--gain",
+            "3",
+            "--seeds",
+            "42,123",
+            "--json",
+            str(out),
+        ]
+    )
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "extrapolation" in printed and "burgers-po" in printed
+    data = json.loads(out.read_text())
+    assert data["env"] == "burgers-po" and data["controller"] == "p"
+    assert data["protocol"] == "corrected" and data["seeds"] == [42, 123]
+    assert data["diverged"] == 0
+    assert set(data["windows"]) == {"train", "extrapolation"}
+    assert set(data["windows"]["train"]) >= {"per_step_mean", "per_step_std", "sum_mean", "sum_std"}
+    p = ProportionalController.for_task(make_task("burgers-po")[0], gain=3.0)
+    expected = evaluate(p, "burgers-po", seeds=(42, 123)).windows["train"].per_step_mean
+    assert data["windows"]["train"]["per_step_mean"] == pytest.approx(expected)
+
+
+def test_cli_rejects_a_controller_that_does_not_fit_the_pde(capsys):
+    assert main(["evaluate", "--env", "ns", "--controller", "p"]) == 2
+    assert "unknown baseline" in capsys.readouterr().err
+
+
+def test_cli_rejects_bad_seeds():
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--env", "ns", "--controller", "zero", "--seeds", "a,b"])
