@@ -7,6 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from symctl.envs import BurgersSolver, BurgersTask, make_env
 from symctl.envs.rewards import burgers_reward
@@ -110,14 +113,20 @@ def test_unforced_burgers_converges_to_cole_hopf_at_fourth_order():
     assert np.all(orders > 3.5), (errors, orders)  # ETDRK4 is fourth order
 
 
-def test_forcing_enters_through_the_actuators_only():
-    # d/dt of the spatial mean equals the mean of the forcing: the mean is conserved otherwise
-    solver = BurgersSolver(nu=1.0)
-    x0 = np.random.default_rng(0).uniform(-1, 1, (1, 256))
-    action = np.arange(8.0)[None]
-    x1 = solver.step(x0, action)
-    mean_gain = x1.mean() - x0.mean()
-    assert mean_gain == pytest.approx(solver.control_dt * action.mean() * 32 * 8 / 256, rel=1e-12)
+_SOLVER = BurgersSolver(nu=1.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    action=arrays(np.float64, (8,), elements=st.floats(-10, 10)),
+)
+def test_spatial_mean_changes_by_the_mean_forcing_only(seed, action):
+    # Burgers conserves the spatial mean; the actuators change it by dt * mean(sum_i b_i u_i)
+    x0 = np.random.default_rng(seed).uniform(-1, 1, (1, 256))
+    x1 = _SOLVER.step(x0, action[None])
+    forcing_mean = (_SOLVER.actuators @ action).mean()
+    assert x1.mean() - x0.mean() == pytest.approx(_SOLVER.control_dt * forcing_mean, abs=1e-12)
 
 
 def test_reference_kwargs_are_the_defaults():

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from symctl.envs import make_env
 from symctl.envs.navier_stokes import NavierStokesSolver, lid_schedule, reference_flow
 
 DATA = Path(__file__).resolve().parent.parent / "data"
@@ -260,3 +261,23 @@ def test_projection_divergence(direct):
         assert rms <= 0.8 * rms_star
         assert np.abs(div).max() <= 0.75 * scale
         assert np.abs(div).max() > 1e-2
+
+
+@pytest.mark.golden
+@pytest.mark.parametrize(("pressure", "rtol"), [("jacobi", 1e-10), ("direct", 1e-5)])
+def test_env_reproduces_anchor_observations_and_rewards(golden, pressure, rtol):
+    env = make_env("ns", pressure=pressure)
+    obs, info = env.reset(seed=0, options={"initial_state": golden["init_uvp_constants"]})
+    np.testing.assert_allclose(obs, golden["obs_flat"][0], rtol=0, atol=1e-6)
+    for k, lid in enumerate(golden["actions"]):
+        obs, reward, terminated, truncated, info = env.step(np.array([lid]))
+        assert info["t"] == k + 1 and not (terminated or truncated)
+        # the anchor returned float32 observations
+        np.testing.assert_allclose(obs, golden["obs_flat"][k + 1], rtol=0, atol=1e-5)
+        np.testing.assert_allclose(reward, golden["rewards"][k], rtol=rtol)
+        np.testing.assert_allclose(
+            info["state"][..., :2],
+            golden["U"][k + 1],
+            rtol=0,
+            atol=10 * rtol * np.abs(golden["U"][k + 1]).max(),
+        )
