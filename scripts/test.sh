@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/ruff check symctl tests benchmarks
-.venv/bin/ruff format --check symctl tests benchmarks
+.venv/bin/ruff check symctl tests benchmarks notebooks
+.venv/bin/ruff format --check symctl tests benchmarks notebooks
 .venv/bin/mypy
 .venv/bin/python -m pytest -n 2 "$@"

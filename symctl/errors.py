@@ -11,7 +11,6 @@ from collections.abc import Iterable
 
 __all__ = [
     "ActionError",
-    "DivergenceError",
     "InitialStateError",
     "NotFittedError",
     "UnknownNameError",
@@ -42,10 +41,6 @@ class UnknownNameError(KeyError):
 
     def __str__(self) -> str:  # KeyError would otherwise print the repr of the message
         return str(self.args[0])
-
-
-class DivergenceError(RuntimeError):
-    """A simulation or a model rollout left its documented bound or became non-finite."""
 
 
 class NotFittedError(RuntimeError):

@@ -43,14 +43,12 @@ def make_baseline(name: str, task: PDETask, gain: float = 5.0, value: float = 2.
     gain, value : float
         Gain of ``p`` and action of ``constant``.
     """
-    pde = (
-        "burgers"
-        if isinstance(task, BurgersTask)
-        else "ns"
-        if isinstance(task, NavierStokesTask)
-        else None
-    )
-    known = BASELINES.get(pde, ("zero",)) if pde else ("zero",)
+    if isinstance(task, BurgersTask):
+        known = BASELINES["burgers"]
+    elif isinstance(task, NavierStokesTask):
+        known = BASELINES["ns"]
+    else:
+        known = ("zero",)
     if name not in known:
         raise UnknownNameError(f"baseline for {type(task).__name__}", name, known)
     if name == "zero":

@@ -15,9 +15,12 @@ All three share :class:`BatchedPDE`, which owns the MDP semantics:
   observation and a reward on the pre-step state instead.
 - The time limit is ``truncated``; a divergence (a non-finite state or ``max |x|`` above the
   task's ``divergence_bound``) is ``terminated`` with ``info["diverged"] = True``. The state
-  then stays at the last finite state, the observation observes it, and the reward is the
-  *divergence penalty*: the smaller of the reward of the diverged state (where finite) and the
-  reward of the last finite state, so a blow-up never scores better than the step before it.
+  then stays at the last finite state (``info["state"]`` reports it) and the observation
+  observes it. The reward of that step is the *divergence penalty*: every remaining step of
+  the episode, this one included, charged at the worst of the episode's rewards so far, the
+  reward of the last finite state and that of the diverged state (where finite). So a blow-up
+  never scores better than carrying on at the worst cost seen, and ending an episode early
+  by diverging never pays.
 - Randomness (initial states, sensor noise) of member ``i`` comes from its own generator; a
   batch seeded with ``s`` seeds member ``i`` with ``s + i``, so member ``i`` replays the
   single env seeded with ``s + i``.
@@ -27,7 +30,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -42,12 +45,17 @@ Array = NDArray[np.float64]
 RESET_OPTIONS = ("initial_state", "reset_mask")
 
 
-class BatchedSolver(abc.ABC):
-    """What a solver provides: one control step of a batch of independent systems."""
+class BatchedSolver(Protocol):
+    """What a solver provides: one control step of a batch of independent systems.
 
-    @abc.abstractmethod
+    ``step`` maps states ``(B, *state_shape)`` and actions ``(B, n_actions)`` to the next
+    states, without modifying its inputs, and never raises on a blow-up (non-finite values
+    are detected by the env layer).
+    """
+
     def step(self, state: Array, action: Array) -> Array:
-        """Map states ``(B, *state_shape)`` and actions ``(B, n_u)`` to the next states."""
+        """The states one control step later."""
+        ...
 
 
 class PDETask(abc.ABC):
@@ -57,7 +65,7 @@ class PDETask(abc.ABC):
 
     Attributes
     ----------
-    solver : object with ``step(state, action) -> state``
+    solver : BatchedSolver
         The batched solver, shapes ``(B, *state_shape)`` and ``(B, n_actions)``.
     state_shape : tuple of int
         Shape of one full state.
@@ -73,7 +81,7 @@ class PDETask(abc.ABC):
         A state with ``max |x|`` above this bound counts as diverged.
     """
 
-    solver: Any
+    solver: BatchedSolver
     state_shape: tuple[int, ...]
     n_obs: int
     action_low: Array
@@ -94,6 +102,15 @@ class PDETask(abc.ABC):
     @abc.abstractmethod
     def reward(self, state: Array, action: Array, t: NDArray[np.int64]) -> Array:
         """Rewards ``(B,)`` of states ``(B, *state_shape)`` reached at step indices ``t``."""
+
+    def observation_reward(self, obs: Array, action: Array, t: NDArray[np.int64]) -> Array:
+        """Estimate of :meth:`reward` from observations ``(B, n_obs)`` alone.
+
+        What a model that predicts observations (a surrogate env, an MPC) uses as its reward:
+        the same pure reward function, applied to the observation. Tasks that support
+        surrogate models implement it.
+        """
+        raise NotImplementedError(f"{type(self).__name__} defines no observation reward")
 
     @abc.abstractmethod
     def sample_initial_state(self, rng: np.random.Generator) -> Array:
@@ -139,6 +156,7 @@ class BatchedPDE:
         self.states = np.zeros((num_envs, *task.state_shape))
         self.t = np.zeros(num_envs, dtype=np.int64)
         self.rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
+        self.worst = np.full(num_envs, np.inf)  # the worst reward of each member's episode
         self._is_reset = np.zeros(num_envs, dtype=bool)
 
     def seed(self, seeds: Sequence[int | None]) -> None:
@@ -160,18 +178,31 @@ class BatchedPDE:
     def reset(self, rows: NDArray[np.int64] | None = None, initial_state: Any = None) -> Array:
         """Reset members ``rows`` (all by default) and return their observations.
 
-        ``initial_state`` is one state for all of them, or a sequence with one per row.
+        ``initial_state`` is one initial state for every reset member, or one per member of
+        the batch (a sequence of length ``num_envs``, of which the rows reset are used).
         """
         rows = np.arange(self.num_envs) if rows is None else np.asarray(rows, dtype=np.int64)
-        for j, i in enumerate(rows):
+        per_member = initial_state is not None and self._per_member(initial_state)
+        for i in rows:
             if initial_state is None:
                 self.states[i] = self.task.sample_initial_state(self.rngs[i])
             else:
-                value = _per_row(initial_state, j, len(rows), self.task.state_shape)
+                value = initial_state[i] if per_member else initial_state
                 self.states[i] = self.task.initial_state(value)
         self.t[rows] = 0
+        self.worst[rows] = np.inf
         self._is_reset[rows] = True
         return self._noisy(self.task.observe(self.states[rows]), rows)
+
+    def _per_member(self, value: Any) -> bool:
+        """Whether ``value`` holds one initial state per member rather than one state."""
+        try:
+            self.task.initial_state(value)
+            return False
+        except InitialStateError:
+            if len(value) == self.num_envs and self.num_envs > 1:
+                return True
+            raise
 
     def check_action(self, action: Any, n_rows: int) -> Array:
         """Validate actions of shape ``(n_rows, n_actions)`` and clip them to the bounds."""
@@ -184,8 +215,9 @@ class BatchedPDE:
         Returns
         -------
         dict
-            ``obs`` (len(rows), n_obs), ``reward``, ``terminated``, ``truncated`` and
-            ``diverged`` (len(rows),).
+            ``obs`` (len(rows), n_obs), ``reward``, ``terminated``, ``truncated``,
+            ``diverged`` and ``step_penalty`` (len(rows),): the per-step divergence penalty of
+            the members that diverged (NaN for the others).
         """
         rows = np.arange(self.num_envs) if rows is None else np.asarray(rows, dtype=np.int64)
         if not np.all(self._is_reset[rows]):
@@ -195,15 +227,18 @@ class BatchedPDE:
         after = task.solver.step(before, a)
         diverged = task.diverged(after)
         with np.errstate(over="ignore", invalid="ignore"):
-            reward_after = task.reward(after, a, t + 1)
-        reward_before = task.reward(before, a, t)
-        reward = reward_before if self.controlgym_compat else reward_after
-        if diverged.any():
-            penalty = np.where(
-                np.isfinite(reward_after), np.minimum(reward_after, reward_before), reward_before
-            )
-            reward = np.where(diverged, penalty, reward)
+            reward = reward_after = task.reward(after, a, t + 1)
+        step_penalty = np.full(len(rows), np.nan)
+        if self.controlgym_compat or diverged.any():
+            reward_before = task.reward(before, a, t)
+            if self.controlgym_compat:
+                reward = reward_before
+            finite_after = np.where(np.isfinite(reward_after), reward_after, np.inf)
+            worst = np.minimum(np.minimum(self.worst[rows], reward_before), finite_after)
+            step_penalty = np.where(diverged, worst, np.nan)
+            reward = np.where(diverged, worst * (task.episode_steps - t), reward)
             after[diverged] = before[diverged]
+        self.worst[rows] = np.minimum(self.worst[rows], np.where(diverged, step_penalty, reward))
         self.states[rows] = after
         self.t[rows] = t + 1
         obs = self._noisy(task.observe(before if self.controlgym_compat else after), rows)
@@ -215,6 +250,7 @@ class BatchedPDE:
             "terminated": diverged.copy(),
             "truncated": truncated,
             "diverged": diverged,
+            "step_penalty": step_penalty,
         }
 
 
@@ -229,14 +265,6 @@ def as_action(action: Any, shape: tuple[int, ...]) -> Array:
     if not np.all(np.isfinite(a)):
         raise ActionError(f"action must be finite, got {a.tolist()}")
     return a
-
-
-def _per_row(value: Any, j: int, n_rows: int, state_shape: tuple[int, ...]) -> Any:
-    """Pick row ``j`` of a per-row sequence of initial states, or pass one state through."""
-    arr = np.asarray(value, dtype=object if isinstance(value, list) else None)
-    if arr.dtype != object and arr.ndim == len(state_shape) + 1 and arr.shape[0] == n_rows:
-        return arr[j]
-    return value
 
 
 def _check_options(options: dict[str, Any] | None, allowed: Sequence[str]) -> dict[str, Any]:
@@ -268,9 +296,13 @@ class PDEEnv(gym.Env[NDArray[Any], NDArray[Any]]):
 
     def __init__(self, task: PDETask, controlgym_compat: bool = False) -> None:
         self.task = task
-        self.controlgym_compat = controlgym_compat
         self._batch = BatchedPDE(task, 1, controlgym_compat)
         self.observation_space, self.action_space = _spaces(task)
+
+    @property
+    def controlgym_compat(self) -> bool:
+        """Whether the env follows ControlGym's pre-step semantics."""
+        return self._batch.controlgym_compat
 
     @property
     def state(self) -> Array:
@@ -328,8 +360,10 @@ class VectorPDEEnv(gym.vector.VectorEnv):
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._obs = np.zeros((num_envs, task.n_obs))
 
-    def _infos(self) -> dict[str, Any]:
-        return {"state": self._batch.states.copy(), "t": self._batch.t.copy()}
+    def _infos(self, **extra: Any) -> dict[str, Any]:
+        """Batched infos with Gymnasium's ``_key`` masks (every member reports every key)."""
+        infos = {"state": self._batch.states.copy(), "t": self._batch.t.copy(), **extra}
+        return infos | {f"_{key}": np.ones(self.num_envs, dtype=bool) for key in list(infos)}
 
     def reset(
         self,
@@ -371,5 +405,5 @@ class VectorPDEEnv(gym.vector.VectorEnv):
             reward[stepped], diverged[stepped] = out["reward"], out["diverged"]
             terminated[stepped], truncated[stepped] = out["terminated"], out["truncated"]
         self._autoreset = terminated | truncated
-        infos = self._infos() | {"diverged": diverged}
+        infos = self._infos(diverged=diverged)
         return self._obs.copy(), reward, terminated, truncated, infos

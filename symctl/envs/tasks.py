@@ -26,6 +26,7 @@ from symctl.envs.rewards import (
     NS_R,
     burgers_reward,
     navier_stokes_reward,
+    observation_weight,
 )
 from symctl.errors import UnknownNameError
 
@@ -127,6 +128,11 @@ class BurgersTask(PDETask):
     def reward(self, state: Array, action: Array, t: NDArray[np.int64]) -> Array:
         """``-(q |x|^2 + r |u|^2)`` on the full states ``(B, n_grid)``."""
         return burgers_reward(state, action, self.q_weight, self.r_weight)
+
+    def observation_reward(self, obs: Array, action: Array, t: NDArray[np.int64]) -> Array:
+        """The reward on sensor values, the state weight scaled by ``n_grid / n_sensors``."""
+        q = observation_weight(self.q_weight, self.state_shape[0], self.n_obs)
+        return burgers_reward(obs, action, q, self.r_weight)
 
     def sample_initial_state(self, rng: np.random.Generator) -> Array:
         """Draw an initial state of the configured family."""
@@ -240,10 +246,15 @@ class NavierStokesTask(PDETask):
 
     def reward(self, state: Array, action: Array, t: NDArray[np.int64]) -> Array:
         """Tracking reward of fields ``(B, n, n, 3)`` reached at step indices ``t``."""
-        ref = self.velocity_ref[np.minimum(t, len(self.velocity_ref) - 1)]
+        ref = self.velocity_ref[t]
         return navier_stokes_reward(
             state[..., :2], action, ref, self.q_weight, self.r_weight, self.action_ref
         )
+
+    def observation_reward(self, obs: Array, action: Array, t: NDArray[np.int64]) -> Array:
+        """The tracking reward on observed (flattened) velocity fields ``(B, 2 n^2)``."""
+        ref = self.velocity_ref[t].reshape(len(obs), -1)
+        return navier_stokes_reward(obs, action, ref, self.q_weight, self.r_weight, self.action_ref)
 
     def sample_initial_state(self, rng: np.random.Generator) -> Array:
         """Spatially constant ``u, v, p`` drawn from ``U(-initial_range, initial_range)``."""

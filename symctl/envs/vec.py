@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from symctl.envs._base import BatchedPDE, PDETask, _spaces
+from symctl.envs._base import BatchedPDE, PDETask, _check_options, _spaces, as_action
 
 __all__ = ["PDEVecEnv"]
 
@@ -45,32 +45,37 @@ class PDEVecEnv(VecEnv):
         self._batch.seed(self._seeds)
         obs = np.empty((self.num_envs, self.task.n_obs))
         for i in range(self.num_envs):  # options may differ between members
-            obs[i] = self._batch.reset(np.array([i]), self._options[i].get("initial_state"))[0]
-        self.reset_infos = [{"state": s.copy()} for s in self._batch.states]
+            options = _check_options(self._options[i], ("initial_state",))
+            obs[i] = self._batch.reset(np.array([i]), options.get("initial_state"))[0]
+        self._reset_infos(range(self.num_envs))
         self._reset_seeds()
         self._reset_options()
         return obs
 
+    def _reset_infos(self, rows: Any) -> None:
+        for i in rows:
+            self.reset_infos[i] = {"state": self._batch.states[i].copy(), "t": 0}
+
     def step_async(self, actions: np.ndarray) -> None:
         """Store the actions of the next ``step_wait``."""
-        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        self._actions = as_action(actions, (self.num_envs, self.task.n_actions))
 
     def step_wait(self) -> VecEnvStepReturn:
         """Step all members in one solver call and reset those that are done."""
         out = self._batch.step(self._actions)
         obs, done = out["obs"], out["terminated"] | out["truncated"]
-        infos: list[dict[str, Any]] = []
-        for i in range(self.num_envs):
-            info = {
-                "state": self._batch.states[i].copy(),
-                "t": int(self._batch.t[i]),
-                "diverged": bool(out["diverged"][i]),
-            }
-            if done[i]:
-                info["terminal_observation"] = obs[i].copy()
-                info["TimeLimit.truncated"] = bool(out["truncated"][i] and not out["terminated"][i])
-                obs[i] = self._batch.reset(np.array([i]))[0]
-            infos.append(info)
+        states, steps = self._batch.states.copy(), self._batch.t.tolist()
+        infos: list[dict[str, Any]] = [
+            {"state": states[i], "t": steps[i], "diverged": bool(out["diverged"][i])}
+            for i in range(self.num_envs)
+        ]
+        finished = np.flatnonzero(done)
+        for i in finished:
+            infos[i]["terminal_observation"] = obs[i].copy()
+            infos[i]["TimeLimit.truncated"] = bool(out["truncated"][i] and not out["terminated"][i])
+        if finished.size:  # one reset call for every member that is done
+            obs[finished] = self._batch.reset(finished)
+            self._reset_infos(finished)
         return obs, out["reward"], done, infos
 
     def close(self) -> None:

@@ -8,6 +8,7 @@ from symctl.evaluation.protocol import (
     EvaluationResult,
     WindowStats,
     evaluate,
+    evaluation_task,
 )
 
 __all__ = [
@@ -18,4 +19,5 @@ __all__ = [
     "EvaluationResult",
     "WindowStats",
     "evaluate",
+    "evaluation_task",
 ]

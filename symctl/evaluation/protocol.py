@@ -20,9 +20,10 @@ pre-step semantics, one initial condition (drawn from the first seed) shared by 
 and windows ``train`` = rewards 1-19 and ``extrapolation`` = rewards 20-98 of the pre-step
 reward sequence (reward 0, the action-independent cost of the initial state, is dropped).
 
-Divergence: an episode that diverges stops there; its remaining steps count at the worst
-reward of its episode so far (never better than the last finite step), so every window mean
-runs over all its steps, and the number of diverged episodes is reported.
+Divergence: an episode that diverges (also during the uncontrolled warm-up of the bell cases)
+stops there; its remaining controlled steps count at the env's per-step divergence penalty,
+the worst reward of the episode so far (never better than the last finite step), so every
+window mean runs over all its steps, and the number of diverged episodes is reported.
 """
 
 from __future__ import annotations
@@ -35,11 +36,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from gymnasium.utils import seeding
 from numpy.typing import NDArray
 
 from symctl.controllers.base import Controller
-from symctl.envs._base import BatchedPDE
+from symctl.envs._base import BatchedPDE, PDETask
 from symctl.envs.registration import make_task
 from symctl.errors import UnknownNameError
 
@@ -51,6 +51,7 @@ __all__ = [
     "EvaluationResult",
     "WindowStats",
     "evaluate",
+    "evaluation_task",
 ]
 
 SEEDS: tuple[int, ...] = (42, 123, 789, 2024, 5678)
@@ -153,12 +154,29 @@ def _stats(rewards: NDArray[np.float64], start: int, stop: int) -> WindowStats:
     )
 
 
+def evaluation_task(env: str, **env_overrides: Any) -> PDETask:
+    """The task an evaluation case runs on (its episode covers warm-up and controlled steps).
+
+    Build a controller for it, then pass it to :func:`evaluate` as ``task`` to build it once.
+    """
+    if env not in CASES:
+        raise UnknownNameError("evaluation case", env, CASES)
+    if "controlgym_compat" in env_overrides:
+        raise ValueError(
+            "the semantics are set by protocol='paper' (ControlGym's), not by controlgym_compat"
+        )
+    case = CASES[env]
+    task, _ = make_task(case.preset, episode_steps=case.warmup_steps + case.steps, **env_overrides)
+    return task
+
+
 def evaluate(
     controller: Controller,
     env: str,
     seeds: Sequence[int] = SEEDS,
     protocol: str = "corrected",
     controller_name: str | None = None,
+    task: PDETask | None = None,
     **env_overrides: Any,
 ) -> EvaluationResult:
     """Run ``controller`` on an evaluation case, one episode per seed, all seeds batched.
@@ -175,6 +193,8 @@ def evaluate(
         See the module docstring.
     controller_name : str, optional
         Name recorded in the result (default: the class name).
+    task : PDETask, optional
+        The task from :func:`evaluation_task` (built here when not given).
     **env_overrides
         Task keyword arguments overriding the preset (for example ``pressure="jacobi"``).
 
@@ -182,11 +202,15 @@ def evaluate(
     -------
     EvaluationResult
     """
-    if env not in CASES:
-        raise UnknownNameError("evaluation case", env, CASES)
     if protocol not in PROTOCOLS:
         raise UnknownNameError("protocol", protocol, PROTOCOLS)
+    task = evaluation_task(env, **env_overrides) if task is None else task
     case = CASES[env]
+    if task.episode_steps != case.warmup_steps + case.steps:
+        raise ValueError(
+            f"task episodes of {task.episode_steps} steps do not fit case {env!r}; "
+            "build the task with evaluation_task()"
+        )
     windows = case.windows
     if protocol == "paper":
         if case.paper_windows is None:
@@ -195,40 +219,44 @@ def evaluate(
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("need at least one evaluation seed")
-    task, _ = make_task(case.preset, episode_steps=case.warmup_steps + case.steps, **env_overrides)
-    batch = BatchedPDE(task, len(seeds), controlgym_compat=protocol == "paper")
-    batch.seed(seeds)
-    shared = None
-    if protocol == "paper":
-        shared = task.sample_initial_state(seeding.np_random(seeds[0])[0])
-    obs = batch.reset(initial_state=shared)
-    zero = np.zeros((len(seeds), task.n_actions))
-    for _ in range(case.warmup_steps):
-        obs = batch.step(zero)["obs"]
-
     n = len(seeds)
+    batch = BatchedPDE(task, n, controlgym_compat=protocol == "paper")
+    batch.seed(seeds)
+    # the paper protocol: one initial condition (drawn with the first seed) for every seed
+    shared = task.sample_initial_state(batch.rngs[0]) if protocol == "paper" else None
+    obs = batch.reset(initial_state=shared)
+
     rewards = np.zeros((n, case.steps))
-    worst = np.full(n, np.inf)  # the worst reward of each episode so far: the penalty
     active = np.ones(n, dtype=bool)
+
+    def advance(action: np.ndarray, k: int | None) -> None:
+        """Step the active members; a divergence charges the rest of the episode."""
+        nonlocal obs
+        rows = np.flatnonzero(active)
+        out = batch.step(action[rows], rows)
+        obs = obs.copy()
+        obs[rows] = out["obs"]
+        gone = out["diverged"]
+        if k is not None:
+            rewards[rows, k] = out["reward"]
+        # the penalty: every remaining controlled step at the worst reward of the episode
+        rewards[rows[gone], (k or 0) :] = out["step_penalty"][gone, None]
+        active[rows[gone]] = False
+
+    for _ in range(case.warmup_steps):
+        if active.any():
+            advance(np.zeros((n, task.n_actions)), None)
     state: Any = None
     episode_start = np.ones(n, dtype=bool)
     timings = []
     for k in range(case.steps):
         if not active.any():
-            rewards[:, k:] = worst[:, None]
             break
         tic = time.perf_counter()
         action, state = controller.predict(obs, state, episode_start, deterministic=True)
         timings.append(time.perf_counter() - tic)
         episode_start = np.zeros(n, dtype=bool)
-        rows = np.flatnonzero(active)
-        out = batch.step(np.asarray(action).reshape(n, -1)[rows], rows)
-        obs = obs.copy()
-        obs[rows] = out["obs"]
-        rewards[rows, k] = out["reward"]
-        rewards[~active, k] = worst[~active]
-        worst = np.minimum(worst, rewards[:, k])
-        active[rows[out["diverged"]]] = False
+        advance(np.asarray(action, dtype=np.float64).reshape(n, -1), k)
 
     name = controller_name or type(controller).__name__
     return EvaluationResult(

@@ -20,7 +20,7 @@ ALLOWED_WARNINGS = [
     # RL agree; the RL side rescales to [-1, 1] with a wrapper.
     ".*symmetric and normalized space",
     # Observations are states plus unbounded Gaussian sensor noise; no finite box holds them.
-    ".*infinity",
+    ".*A Box observation space (minimum|maximum) value is",
 ]
 
 
@@ -92,11 +92,64 @@ def test_make_vec_uses_the_batched_entry_point_and_next_step_autoreset():
 
 def test_reset_mask_resets_only_the_masked_members():
     venv = make_vec_env("burgers-po", 2)
-    obs, infos = venv.reset(seed=0)
-    venv.step(np.zeros((2, 8)))
+    venv.reset(seed=0)
+    obs1, *_ = venv.step(np.zeros((2, 8)))
     obs2, infos2 = venv.reset(seed=5, options={"reset_mask": np.array([False, True])})
     assert infos2["t"].tolist() == [1, 0]
-    assert not np.array_equal(obs2[1], obs[1])
+    np.testing.assert_array_equal(obs2[0], obs1[0])  # the unmasked member is untouched
+    single, _ = make_env("burgers-po").reset(seed=6)  # member 1 of a batch seeded 5
+    np.testing.assert_array_equal(obs2[1], single)
+
+
+def test_autoreset_step_ignores_the_action_and_starts_a_fresh_episode():
+    venv = make_vec_env("burgers-fo", 1, episode_steps=1, sensor_noise_std=0.0)
+    venv.reset(seed=3, options={"initial_state": np.zeros(256)})
+    venv.step(np.zeros((1, 8)))  # truncates
+    obs, reward, term, trunc, infos = venv.step(np.full((1, 8), 10.0))
+    assert reward[0] == 0.0 and not (term[0] or trunc[0]) and infos["t"][0] == 0
+    np.testing.assert_array_equal(obs[0], venv.task.observe(infos["state"])[0])
+    assert np.abs(infos["state"][0]).max() <= 1.0  # a fresh uniform initial state, not forced
+
+
+def test_vector_infos_carry_gymnasium_masks():
+    venv = make_vec_env("burgers-po", 2)
+    _, infos = venv.reset(seed=0)
+    assert infos["_state"].all() and infos["_t"].all()
+    *_, infos = venv.step(np.zeros((2, 8)))
+    assert infos["_diverged"].all()
+
+
+def test_per_member_initial_states():
+    states = [np.full(256, 0.1), np.full(256, -0.2), np.full(256, 0.3)]
+    venv = make_vec_env("burgers-fo", 3, sensor_noise_std=0.0)
+    obs, infos = venv.reset(seed=0, options={"initial_state": states})  # a list of states
+    np.testing.assert_array_equal(infos["state"], np.stack(states))
+    # with a mask, the masked members take their own entries of a per-member array
+    mask = np.array([False, True, True])
+    _, infos = venv.reset(options={"initial_state": -np.stack(states), "reset_mask": mask})
+    np.testing.assert_array_equal(infos["state"][1:], -np.stack(states)[1:])
+    np.testing.assert_array_equal(infos["state"][0], states[0])
+    ns = make_vec_env("ns", 2)
+    _, infos = ns.reset(options={"initial_state": np.array([[1.0, 2, 3], [4, 5, 6]])})
+    assert infos["state"][1, 0, 0].tolist() == [4.0, 5.0, 6.0]
+    _, infos = ns.reset(options={"initial_state": [1.0, 2.0, 3.0]})  # one for all
+    assert infos["state"][:, 5, 5].tolist() == [[1.0, 2.0, 3.0]] * 2
+
+
+def test_batched_torch_backend_agrees_with_the_single_numpy_env():
+    n = 32  # from 32 members on, backend="auto" steps the batch with torch's FFT
+    venv = make_vec_env("burgers-po", n)
+    single = make_env("burgers-po")
+    rng = np.random.default_rng(2)
+    obs, _ = venv.reset(seed=100)
+    o, _ = single.reset(seed=100 + n - 1)
+    np.testing.assert_array_equal(obs[-1], o)
+    for _ in range(3):
+        a = rng.uniform(-5, 5, (n, 8))
+        obs, reward, *_ = venv.step(a)
+        o, r, *_ = single.step(a[-1])
+        np.testing.assert_allclose(obs[-1], o, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(reward[-1], r, rtol=1e-12)
 
 
 def test_sb3_vecenv_resets_on_done_with_terminal_observation():
@@ -115,6 +168,25 @@ def test_sb3_vecenv_resets_on_done_with_terminal_observation():
     assert infos[1]["TimeLimit.truncated"] is True
     assert infos[0]["t"] == 3  # the info describes the finished transition ...
     assert not np.array_equal(obs[1], o)  # ... while obs already starts the next episode
+
+
+def test_sb3_vecenv_reports_divergence_and_refreshes_reset_infos():
+    task, _ = make_task("burgers-fo", sensor_noise_std=0.0, divergence_bound=2.0)
+    venv = PDEVecEnv(task, 2)
+    venv.set_options([{"initial_state": np.full(256, 1.5)}, {"initial_state": np.zeros(256)}])
+    venv.reset()
+    assert venv.reset_infos[0]["t"] == 0
+    np.testing.assert_array_equal(venv.reset_infos[0]["state"], 1.5)
+    obs, rewards, dones, infos = venv.step(np.full((2, 8), 10.0))
+    assert dones.tolist() == [True, False]
+    assert infos[0]["diverged"] and infos[0]["TimeLimit.truncated"] is False
+    assert np.isfinite(rewards).all() and "terminal_observation" in infos[0]
+    assert np.abs(venv.reset_infos[0]["state"]).max() <= 1.0  # member 0 was reset
+    with pytest.raises(ValueError, match="did you mean 'initial_state'"):
+        venv.set_options({"initial_sate": np.zeros(256)})
+        venv.reset()
+    with pytest.raises(ActionError, match=r"\(2, 8\)"):
+        venv.step(np.zeros(16))
 
 
 def test_sb3_check_env_accepts_the_single_env():
@@ -243,6 +315,23 @@ class _BlowUpTask(symctl.envs.PDETask):
         return rng.uniform(-1, 1, 16)
 
 
+def test_the_penalty_is_never_better_than_the_steps_before():
+    class _Shift:
+        def step(self, state, action):
+            return state + action[:, :1]
+
+    task = _BlowUpTask()
+    task.solver = _Shift()
+    env = symctl.envs.PDEEnv(task)
+    env.reset(seed=0, options={"initial_state": np.zeros(16)})
+    _, first, *_ = env.step(np.array([1.0]))  # reward -16 (x = 1 everywhere)
+    task.solver = _ExplicitHeat()
+    _, penalty, terminated, _, info = env.step(np.array([-0.01]))
+    assert terminated and info["diverged"]
+    # nine remaining steps, each at least as bad as the worst step seen (the first one)
+    assert penalty <= 9 * first
+
+
 def test_a_real_blow_up_ends_the_episode_without_nan():
     env = symctl.envs.PDEEnv(_BlowUpTask())
     obs, info = env.reset(seed=0)
@@ -250,4 +339,27 @@ def test_a_real_blow_up_ends_the_episode_without_nan():
     obs, reward, terminated, truncated, info = env.step(np.array([0.5]))
     assert terminated and info["diverged"] and not truncated
     assert np.all(np.isfinite(obs)) and np.isfinite(reward)
-    assert reward == -float(x0 @ x0)  # the cost of the last finite state
+    # all 10 steps of the episode charged at the cost of the last finite state
+    assert reward == pytest.approx(10 * -float(x0 @ x0), rel=1e-12)
+
+
+@pytest.mark.parametrize("preset", ["burgers-fo", "ns"])
+def test_observation_reward_equals_the_reward_when_everything_is_observed(preset):
+    task, _ = make_task(preset, **({"sensor_noise_std": 0.0} if preset != "ns" else {}))
+    rng = np.random.default_rng(0)
+    states = np.stack([task.sample_initial_state(rng) for _ in range(3)])
+    actions = rng.uniform(0, 1, (3, task.n_actions))
+    t = np.array([0, 5, 17])
+    np.testing.assert_allclose(
+        task.observation_reward(task.observe(states), actions, t),
+        task.reward(states, actions, t),
+        rtol=1e-12,
+    )
+
+
+def test_partial_observation_reward_estimates_the_full_state_cost():
+    task, _ = make_task("burgers-po")
+    x = np.full((1, 256), 0.3)  # a flat state: 48 sensors see the same value everywhere
+    a = np.ones((1, 8))
+    t = np.zeros(1, np.int64)
+    np.testing.assert_allclose(task.observation_reward(task.observe(x), a, t), task.reward(x, a, t))
