@@ -55,6 +55,6 @@ def make_baseline(name: str, task: PDETask, gain: float = 5.0, value: float = 2.
         return ZeroController(task.n_actions)
     if name == "p":
         return ProportionalController.for_task(task, gain)
-    if name == "constant":
-        return ConstantController([value])
-    return OpenLoopController(lambda t: 3.0 - 5.0 * t, task.solver.dt)
+    if name == "open-loop" and isinstance(task, NavierStokesTask):
+        return OpenLoopController(lambda t: 3.0 - 5.0 * t, task.solver.dt)
+    return ConstantController([value])

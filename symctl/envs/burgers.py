@@ -122,7 +122,7 @@ class BurgersSolver:
         self.backend = backend
         self.control_dt, self.n_substeps = float(control_dt), int(n_substeps)
         self.dt = self.control_dt / self.n_substeps
-        self.grid = np.arange(n_grid) * (length / n_grid)
+        self.grid: Array = np.arange(n_grid, dtype=np.float64) * (length / n_grid)
         self.actuators = actuator_shapes(n_grid, n_actuators, actuator_width)
 
         wavenumbers = 2 * np.pi * np.fft.rfftfreq(n_grid, length / n_grid)

@@ -96,7 +96,7 @@ class BurgersTask(PDETask):
                 "need episode_steps >= 1, action_limit > 0 and sensor_noise_std >= 0; got "
                 f"{episode_steps}, {action_limit}, {sensor_noise_std}"
             )
-        self.solver = _burgers.BurgersSolver(
+        self.solver: _burgers.BurgersSolver = _burgers.BurgersSolver(
             nu=nu,
             n_grid=n_grid,
             n_actuators=n_actuators,
@@ -207,7 +207,7 @@ class NavierStokesTask(PDETask):
         density: float = 1.0,
         pressure_iterations: int = 2000,
     ) -> None:
-        self.solver = NavierStokesSolver(
+        self.solver: NavierStokesSolver = NavierStokesSolver(
             n=n,
             dt=dt,
             viscosity=viscosity,
