@@ -1,0 +1,30 @@
+"""The AE+SINDy-C surrogate: library, autoencoders, model, loss, fit, thresholding, env."""
+
+from symctl.surrogate.autoencoder import ACTIVATIONS, Autoencoder
+from symctl.surrogate.fit import FitResult, Surrogate, normalised_error
+from symctl.surrogate.io import SurrogateFileError, load_model, save_model
+from symctl.surrogate.library import PolynomialLibrary
+from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
+from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
+from symctl.surrogate.threshold import ThresholdResult, sparsity_mask, threshold
+
+__all__ = [
+    "ACTIVATIONS",
+    "ARCHITECTURES",
+    "AESINDyC",
+    "Architecture",
+    "Autoencoder",
+    "FitResult",
+    "LossTerms",
+    "LossWeights",
+    "PolynomialLibrary",
+    "Surrogate",
+    "SurrogateFileError",
+    "ThresholdResult",
+    "load_model",
+    "loss_terms",
+    "normalised_error",
+    "save_model",
+    "sparsity_mask",
+    "threshold",
+]

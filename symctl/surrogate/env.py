@@ -1,0 +1,148 @@
+"""The surrogate env: the real task's MDP with the latent model in place of the PDE solver.
+
+:class:`SurrogateTask` is a :class:`~symctl.envs.PDETask` whose state is the latent state
+:math:`z_x` and whose solver is the latent map, so the env layer's envs run it unchanged:
+:func:`surrogate_vec_env` gives the SB3 ``VecEnv`` that PPO trains on (many members, one
+batched torch call per step) and :func:`surrogate_env` a Gymnasium env. Against the real task
+it keeps
+
+- the observation and action spaces (SB3's ``set_env`` checks them), the action bounds, the
+  episode length and the step counter;
+- the reward: the real task's pure reward function on the decoded observation
+  (:meth:`~symctl.envs.PDETask.observation_reward`, weighted for partial observation and
+  indexed by the step counter for Navier--Stokes);
+- the semantics: a latent state that is non-finite or leaves the bound ends the episode with
+  ``info["diverged"]``. The bound is ``bound_factor`` times the largest ``|z|`` of the encoded
+  initial observations (the latent region the data covers).
+
+Episodes start from the encoded observations of a pool of real initial observations.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from symctl.envs._base import BatchedPDE, PDEEnv, PDETask
+from symctl.envs.vec import PDEVecEnv
+from symctl.surrogate.model import AESINDyC
+
+__all__ = [
+    "SurrogateSolver",
+    "SurrogateTask",
+    "initial_observations",
+    "surrogate_env",
+    "surrogate_vec_env",
+]
+
+Array = NDArray[np.float64]
+
+
+class SurrogateSolver:
+    """The latent map ``z' = Theta(z, phi_u(u)) Xi`` as a batched solver (numpy in and out)."""
+
+    def __init__(self, model: AESINDyC) -> None:
+        self.model = model
+
+    def step(self, state: Array, action: Array) -> Array:
+        """Next latent states ``(B, n_latent)`` of latent states and physical actions."""
+        with torch.no_grad():
+            z = torch.from_numpy(state.astype(np.float32))
+            u = torch.from_numpy(action.astype(np.float32))
+            return (
+                self.model.latent_step(z, self.model.encode_control(u)).numpy().astype(np.float64)
+            )
+
+
+class SurrogateTask(PDETask):
+    """A real task with its solver replaced by a fitted AE+SINDy-C model.
+
+    Parameters
+    ----------
+    model : AESINDyC
+        The fitted model; its observation and action widths must match ``task``.
+    task : PDETask
+        The real task (its spaces, bounds, episode length and observation reward are used).
+    initial_observations : array_like, shape (N, n_obs)
+        Pool of real initial observations; episodes start from their encodings.
+    bound_factor : float
+        Latent states beyond ``bound_factor * max |z_pool|`` count as diverged.
+    """
+
+    def __init__(
+        self,
+        model: AESINDyC,
+        task: PDETask,
+        initial_observations: Any,
+        bound_factor: float = 10.0,
+    ) -> None:
+        arch = model.architecture
+        if (arch.n_obs, arch.n_actions) != (task.n_obs, task.n_actions):
+            raise ValueError(
+                f"the model maps {arch.n_obs} observations and {arch.n_actions} actions; the "
+                f"task has {task.n_obs} and {task.n_actions}"
+            )
+        pool = np.asarray(initial_observations, dtype=np.float64)
+        if pool.ndim != 2 or pool.shape[1] != task.n_obs or len(pool) == 0:
+            raise ValueError(
+                f"initial_observations must have shape (N >= 1, {task.n_obs}), got {pool.shape}"
+            )
+        if not np.all(np.isfinite(pool)):
+            raise ValueError("initial_observations must be finite")
+        self.model, self.real_task = model, task
+        self.solver = SurrogateSolver(model)
+        with torch.no_grad():
+            self.initial_latents = (
+                model.encode(torch.from_numpy(pool.astype(np.float32))).double().numpy()
+            )
+        self.state_shape = (arch.n_latent_state,)
+        self.n_obs = task.n_obs
+        self.action_low, self.action_high = task.action_low, task.action_high
+        self.episode_steps = task.episode_steps
+        self.observation_noise_std = 0.0
+        self.divergence_bound = float(bound_factor * max(np.abs(self.initial_latents).max(), 1e-6))
+
+    def observe(self, state: Array) -> Array:
+        """Decoded observations ``(B, n_obs)`` of latent states ``(B, n_latent)``."""
+        with torch.no_grad():
+            return self.model.decode(torch.from_numpy(state.astype(np.float32))).double().numpy()
+
+    def reward(self, state: Array, action: Array, t: NDArray[np.int64]) -> Array:
+        """The real task's observation reward on the decoded prediction."""
+        return self.real_task.observation_reward(self.observe(state), action, t)
+
+    def observation_reward(self, obs: Array, action: Array, t: NDArray[np.int64]) -> Array:
+        """The real task's observation reward."""
+        return self.real_task.observation_reward(obs, action, t)
+
+    def sample_initial_state(self, rng: np.random.Generator) -> Array:
+        """The encoding of a random observation of the pool."""
+        return self.initial_latents[rng.integers(len(self.initial_latents))].copy()
+
+
+def initial_observations(task: PDETask, n: int, seed: int | None = None) -> Array:
+    """``n`` observations of initial states drawn from the real task's distribution.
+
+    Each is the (noisy, as the real env returns it) first observation of an episode; the
+    pool a :class:`SurrogateTask` starts its episodes from.
+    """
+    batch = BatchedPDE(task, n)
+    batch.seed([None if seed is None else seed + i for i in range(n)])
+    return batch.reset()
+
+
+def surrogate_vec_env(
+    model: AESINDyC, task: PDETask, initial_observations: Any, num_envs: int, **kwargs: Any
+) -> PDEVecEnv:
+    """An SB3 ``VecEnv`` of ``num_envs`` members on the surrogate (see :class:`SurrogateTask`)."""
+    return PDEVecEnv(SurrogateTask(model, task, initial_observations, **kwargs), num_envs)
+
+
+def surrogate_env(
+    model: AESINDyC, task: PDETask, initial_observations: Any, **kwargs: Any
+) -> PDEEnv:
+    """A Gymnasium env of one member on the surrogate."""
+    return PDEEnv(SurrogateTask(model, task, initial_observations, **kwargs))

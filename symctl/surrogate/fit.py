@@ -1,0 +1,353 @@
+"""Fitting an AE+SINDy-C surrogate to a transition buffer (sklearn-style estimator).
+
+``Surrogate(architecture).fit(buffer)`` trains with Adam (lr 1e-3), minibatches of 64,
+100 epochs, gradient-norm clipping at 1.0 and an episode-wise 80/20 split, keeps the weights
+of the best validation loss, and reports the loss terms, the held-out one-step and 20-step
+rollout errors (normalised by the targets' variance: predicting their mean scores 1) and the
+wall time. Calling ``fit`` again warm-starts from the current weights, as the Dyna loop does
+after each collection. Everything is seeded and deterministic on the CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from symctl.data.buffer import TransitionBuffer
+from symctl.errors import NotFittedError, UnknownNameError
+from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
+from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
+
+__all__ = ["FitResult", "Surrogate", "normalised_error"]
+
+logger = logging.getLogger(__name__)
+Callback = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What one call of :meth:`Surrogate.fit` measured.
+
+    Attributes
+    ----------
+    epochs : int
+        Epochs run.
+    best_epoch : int
+        Epoch (0-based, within this fit) whose weights were kept.
+    train, validation : dict of str to float
+        Loss terms (:class:`~symctl.surrogate.losses.LossTerms`) at the best epoch.
+    one_step_error : float
+        Held-out one-step error ``sum |x' - x'_hat|^2 / sum |x' - mean x'|^2``.
+    rollout_error : float or None
+        The same over ``rollout_horizon``-step latent rollouts of held-out episodes (``inf``
+        if a rollout blew up; None when no held-out episode is that long).
+    rollout_horizon : int
+    wall_time_s : float
+    n_train, n_validation : int
+        Transitions in the two parts of the split.
+    diverged : bool
+        Whether the loss became non-finite (the best finite weights were restored).
+    """
+
+    epochs: int
+    best_epoch: int
+    train: dict[str, float]
+    validation: dict[str, float]
+    one_step_error: float
+    rollout_error: float | None
+    rollout_horizon: int
+    wall_time_s: float
+    n_train: int
+    n_validation: int
+    diverged: bool = False
+
+
+def normalised_error(target: torch.Tensor, prediction: torch.Tensor) -> float:
+    """``sum |target - prediction|^2 / sum |target - mean(target)|^2`` over all but the last axis.
+
+    A non-finite prediction (a rollout that blew up) gives ``inf``.
+    """
+    if not torch.isfinite(prediction).all():
+        return float("inf")
+    flat_t, flat_p = target.reshape(-1, target.shape[-1]), prediction.reshape(-1, target.shape[-1])
+    spread = ((flat_t - flat_t.mean(dim=0)) ** 2).sum()
+    return float(((flat_t - flat_p) ** 2).sum() / spread.clamp_min(1e-30))
+
+
+class _Data:
+    """A buffer as float32 tensors, with its split and the index runs of its sequences."""
+
+    def __init__(self, buffer: TransitionBuffer, surrogate: Surrogate) -> None:
+        self.obs = torch.tensor(buffer.observations, dtype=torch.float32)
+        self.actions = torch.tensor(buffer.actions, dtype=torch.float32)
+        self.next_obs = torch.tensor(buffer.next_observations, dtype=torch.float32)
+        train, val = buffer.split_episodes(surrogate.val_fraction, seed=surrogate.seed)
+        if len(train) == 0 or len(val) == 0:  # a single episode: split its transitions
+            train, val = buffer.split(surrogate.val_fraction, seed=surrogate.seed)
+        self.train, self.val = torch.as_tensor(train), torch.as_tensor(val)
+        horizon = surrogate.weights.horizon
+        multistep = surrogate.weights.multistep > 0
+        self.train_runs: np.ndarray | None = None
+        self.val_runs: np.ndarray | None = None
+        if multistep:
+            self.train_runs = buffer.sequences(horizon, train)
+            self.val_runs = buffer.sequences(horizon, val)
+        if (
+            self.train_runs is not None
+            and self.val_runs is not None
+            and (len(self.train_runs) == 0 or len(self.val_runs) == 0)
+        ):
+            raise ValueError(
+                f"the multi-step loss needs runs of {horizon} transitions in both parts of the "
+                "split; collect longer episodes or lower LossWeights.horizon"
+            )
+        self.rollout_runs = buffer.sequences(surrogate.rollout_horizon, val)
+
+    def sequences(self, runs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Observations (S, H + 1, n_obs) and actions (S, H, n_u) of transition runs ``runs``."""
+        idx = torch.as_tensor(runs)
+        return torch.cat([self.obs[idx[:, :1]], self.next_obs[idx]], dim=1), self.actions[idx]
+
+
+class Surrogate:
+    """AE+SINDy-C surrogate fitted to real transitions.
+
+    Parameters
+    ----------
+    architecture : Architecture or str
+        Model sizes (or a key of :data:`~symctl.surrogate.model.ARCHITECTURES`).
+    weights : LossWeights
+        Loss weights (default: the paper's loss).
+    lr, batch_size, epochs, grad_clip : float, int, int, float
+        Adam learning rate, minibatch size, epochs per ``fit``, gradient-norm clip.
+    val_fraction : float
+        Fraction of episodes held out for validation and the reported errors.
+    rollout_horizon : int
+        Steps of the reported rollout error.
+    seed : int
+        Seeds the initial weights, the split and the minibatch order.
+    num_threads : int or None
+        PyTorch intra-op threads during ``fit`` (restored afterwards). The networks are tiny,
+        so one thread is fastest, and it keeps a fit from slowing to a crawl when another
+        process holds a core (measured: 1.9 ms per step on one thread, 69 ms on two threads
+        beside a busy process). ``None`` leaves PyTorch's setting alone.
+
+    Attributes
+    ----------
+    model_ : AESINDyC
+        The fitted model (after :meth:`fit`).
+    history_ : list of dict
+        Per epoch of every fit: ``{"epoch", "train": {...}, "validation": {...}}``.
+    result_ : FitResult
+        What the last ``fit`` measured.
+    """
+
+    model_: AESINDyC
+    history_: list[dict[str, Any]]
+    result_: FitResult
+
+    def __init__(
+        self,
+        architecture: Architecture | str,
+        weights: LossWeights | None = None,
+        lr: float = 1e-3,
+        batch_size: int = 64,
+        epochs: int = 100,
+        grad_clip: float = 1.0,
+        val_fraction: float = 0.2,
+        rollout_horizon: int = 20,
+        seed: int = 0,
+        num_threads: int | None = 1,
+    ) -> None:
+        if batch_size < 1 or epochs < 1 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
+            raise ValueError(
+                "need batch_size >= 1, epochs >= 1, lr > 0, grad_clip > 0 and "
+                f"rollout_horizon >= 1; got {batch_size}, {epochs}, {lr}, {grad_clip}, "
+                f"{rollout_horizon}"
+            )
+        if isinstance(architecture, str):
+            if architecture not in ARCHITECTURES:
+                raise UnknownNameError("architecture", architecture, ARCHITECTURES)
+            architecture = ARCHITECTURES[architecture]
+        self.architecture = architecture
+        self.weights = weights or LossWeights()
+        self.lr, self.batch_size, self.epochs, self.grad_clip = lr, batch_size, epochs, grad_clip
+        self.val_fraction, self.rollout_horizon, self.seed = val_fraction, rollout_horizon, seed
+        self.num_threads = num_threads
+        self._n_fits = 0
+
+    @property
+    def is_fitted(self) -> bool:
+        """Whether :meth:`fit` has run."""
+        return hasattr(self, "model_")
+
+    def _check_fitted(self) -> AESINDyC:
+        if not self.is_fitted:
+            raise NotFittedError("this Surrogate is not fitted yet; call fit(buffer) first")
+        return self.model_
+
+    def fit(self, buffer: TransitionBuffer, callback: Callback | None = None) -> Surrogate:
+        """Fit (or, when fitted, warm-start and refit) the surrogate on ``buffer``.
+
+        Parameters
+        ----------
+        buffer : TransitionBuffer
+            Real transitions; its widths must match the architecture.
+        callback : callable, optional
+            Called after every epoch with that epoch's entry of :attr:`history_`.
+
+        Returns
+        -------
+        Surrogate
+            ``self``.
+        """
+        threads = torch.get_num_threads()
+        if self.num_threads is not None:
+            torch.set_num_threads(self.num_threads)
+        try:
+            return self._fit(buffer, callback)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _new_model(self) -> AESINDyC:
+        with torch.random.fork_rng():
+            torch.manual_seed(self.seed)
+            return AESINDyC(self.architecture)
+
+    def _fit(self, buffer: TransitionBuffer, callback: Callback | None) -> Surrogate:
+        tic = time.perf_counter()
+        model = self.model_ if self.is_fitted else self._new_model()
+        arch = model.architecture
+        if (buffer.n_obs, buffer.n_actions) != (arch.n_obs, arch.n_actions):
+            raise ValueError(
+                f"the buffer holds observations of width {buffer.n_obs} and actions of width "
+                f"{buffer.n_actions}; the architecture expects {arch.n_obs} and {arch.n_actions}"
+            )
+        if len(buffer) < 2:
+            raise ValueError(f"need at least 2 transitions to fit, the buffer holds {len(buffer)}")
+        data = _Data(buffer, self)
+        if not self.is_fitted:
+            model.set_normalisation(data.obs[data.train], data.actions[data.train])
+            self.model_, self.history_ = model, []
+        generator = torch.Generator().manual_seed(self.seed + self._n_fits)
+        runs_rng = np.random.default_rng(self.seed + self._n_fits)
+        optimiser = torch.optim.Adam(model.parameters(), lr=self.lr)
+        best: tuple[float, int, dict[str, Any], dict[str, float], dict[str, float]] | None = None
+        diverged = False
+        epoch = -1
+        for epoch in range(self.epochs):
+            model.train()
+            order = data.train[torch.randperm(len(data.train), generator=generator)]
+            sums: dict[str, float] = {}
+            for start in range(0, len(order), self.batch_size):
+                rows = order[start : start + self.batch_size]
+                terms = self._loss(data, rows, data.train_runs, runs_rng)
+                if not torch.isfinite(terms.total):
+                    diverged = True
+                    break
+                optimiser.zero_grad(set_to_none=True)
+                terms.total.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)
+                optimiser.step()
+                for key, value in terms.item().items():
+                    sums[key] = sums.get(key, 0.0) + value * len(rows) / len(order)
+            if diverged:
+                logger.warning("the surrogate loss became non-finite in epoch %d", epoch)
+                break
+            model.eval()
+            with torch.no_grad():
+                val_terms = self._loss(data, data.val, data.val_runs, runs_rng).item()
+            entry = {"epoch": len(self.history_), "train": sums, "validation": val_terms}
+            self.history_.append(entry)
+            if callback is not None:
+                callback(entry)
+            if np.isfinite(val_terms["total"]) and (best is None or val_terms["total"] < best[0]):
+                best = (
+                    val_terms["total"],
+                    epoch,
+                    copy.deepcopy(model.state_dict()),
+                    sums,
+                    val_terms,
+                )
+        if best is not None:
+            model.load_state_dict(best[2])
+        model.eval()
+        self._n_fits += 1
+        one_step, rollout = self._errors(data)
+        self.result_ = FitResult(
+            epochs=epoch + 1,
+            best_epoch=best[1] if best else -1,
+            train=best[3] if best else {},
+            validation=best[4] if best else {},
+            one_step_error=one_step,
+            rollout_error=rollout,
+            rollout_horizon=self.rollout_horizon,
+            wall_time_s=time.perf_counter() - tic,
+            n_train=len(data.train),
+            n_validation=len(data.val),
+            diverged=diverged,
+        )
+        return self
+
+    def _loss(
+        self, data: _Data, rows: torch.Tensor, runs: np.ndarray | None, rng: np.random.Generator
+    ) -> LossTerms:
+        """Loss terms of transitions ``rows`` (and, for the multi-step term, as many runs)."""
+        sequences = None
+        if runs is not None:
+            sequences = data.sequences(runs[rng.integers(0, len(runs), min(len(rows), len(runs)))])
+        return loss_terms(
+            self.model_,
+            data.obs[rows],
+            data.actions[rows],
+            data.next_obs[rows],
+            self.weights,
+            sequences,
+        )
+
+    def _errors(
+        self, data: _Data, rows: torch.Tensor | None = None, runs: np.ndarray | None = None
+    ) -> tuple[float, float | None]:
+        """One-step error on ``rows`` and rollout error on ``runs`` (default: held out)."""
+        model = self.model_
+        rows = data.val if rows is None else rows
+        runs = data.rollout_runs if runs is None else runs
+        with torch.no_grad():
+            prediction = model.predict(data.obs[rows], data.actions[rows])
+            one_step = normalised_error(data.next_obs[rows], prediction)
+            if len(runs) == 0:
+                return one_step, None
+            obs, actions = data.sequences(runs)
+            z = model.rollout(model.encode(obs[:, 0]), actions)
+            return one_step, normalised_error(obs[:, 1:], model.decode(z))
+
+    def score(self, buffer: TransitionBuffer, horizon: int | None = None) -> dict[str, Any]:
+        """Errors of the fitted model on every transition and run of another buffer.
+
+        Returns
+        -------
+        dict
+            ``one_step_error``, ``rollout_error`` (None when no episode has ``horizon``
+            transitions) and ``rollout_horizon``, normalised as in :class:`FitResult`.
+        """
+        self._check_fitted()
+        horizon = self.rollout_horizon if horizon is None else horizon
+        data = _Data(buffer, self)
+        everything = torch.arange(len(buffer))
+        one_step, rollout = self._errors(data, everything, buffer.sequences(horizon))
+        return {"one_step_error": one_step, "rollout_error": rollout, "rollout_horizon": horizon}
+
+    def predict(self, observations: Any, actions: Any) -> np.ndarray:
+        """One-step predictions ``(B, n_obs)`` for observations ``(B, n_obs)`` and actions."""
+        model = self._check_fitted()
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+            u = torch.as_tensor(np.asarray(actions), dtype=torch.float32)
+            return model.predict(x, u).numpy().astype(np.float64)

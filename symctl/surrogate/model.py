@@ -1,0 +1,172 @@
+r"""The AE+SINDy-C model: two autoencoders and a sparse polynomial latent map.
+
+.. math::
+
+    z_x = \varphi_x(x), \quad z_u = \varphi_u(u), \quad
+    z_x' = \Theta(z_x, z_u)\, (\Xi \odot M), \quad x' \approx \psi_x(z_x'),
+
+with the polynomial library :math:`\Theta` (:class:`~symctl.surrogate.library.PolynomialLibrary`),
+coefficients :math:`\Xi` of shape ``(d, n_latent_state)`` and a fixed 0/1 mask :math:`M` that
+sequential thresholding sets (all ones before it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from symctl.errors import UnknownNameError
+from symctl.surrogate.autoencoder import Autoencoder
+from symctl.surrogate.library import PolynomialLibrary
+
+__all__ = ["ARCHITECTURES", "AESINDyC", "Architecture"]
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """Sizes and options of an :class:`AESINDyC` model.
+
+    Attributes
+    ----------
+    n_obs, n_actions : int
+        Observation and action dimensions of the real env.
+    n_latent_state, n_latent_control : int
+        Latent dimensions of the state and control autoencoders.
+    hidden_state, hidden_control : int
+        Hidden widths of the two autoencoders.
+    activation : str
+        Activation of both autoencoders (``"sigmoid"`` as the paper's code).
+    state_degree, control_degree : int
+        Degrees of the polynomial library.
+    cross_terms : bool
+        Whether the library has state x control terms.
+    """
+
+    n_obs: int
+    n_actions: int
+    n_latent_state: int = 2
+    n_latent_control: int = 2
+    hidden_state: int = 22
+    hidden_control: int = 4
+    activation: str = "sigmoid"
+    state_degree: int = 3
+    control_degree: int = 1
+    cross_terms: bool = False
+
+    def __post_init__(self) -> None:
+        sizes = (
+            self.n_obs,
+            self.n_actions,
+            self.n_latent_state,
+            self.n_latent_control,
+            self.hidden_state,
+            self.hidden_control,
+        )
+        if min(sizes) < 1:
+            raise ValueError(f"all sizes of an Architecture must be positive, got {self}")
+
+
+ARCHITECTURES: dict[str, Architecture] = {
+    "burgers-fo": Architecture(256, 8, 2, 2, 22, 4),
+    "burgers-po": Architecture(48, 8, 2, 2, 10, 4),
+    "ns-lat8": Architecture(882, 1, 6, 2, 84, 4),
+    "ns-lat4": Architecture(882, 1, 3, 1, 52, 4),
+}
+"""The paper's widths per setting."""
+
+
+class AESINDyC(nn.Module):
+    """State and control autoencoders with a SINDy-C latent map between them.
+
+    Parameters
+    ----------
+    architecture : Architecture or str
+        Sizes and options, or a key of :data:`ARCHITECTURES`.
+    """
+
+    mask: torch.Tensor
+
+    def __init__(self, architecture: Architecture | str) -> None:
+        super().__init__()
+        if isinstance(architecture, str):
+            if architecture not in ARCHITECTURES:
+                raise UnknownNameError("architecture", architecture, ARCHITECTURES)
+            architecture = ARCHITECTURES[architecture]
+        a = self.architecture = architecture
+        self.state_ae = Autoencoder(a.n_obs, a.hidden_state, a.n_latent_state, a.activation)
+        self.control_ae = Autoencoder(
+            a.n_actions, a.hidden_control, a.n_latent_control, a.activation
+        )
+        self.library = PolynomialLibrary(
+            a.n_latent_state, a.n_latent_control, a.state_degree, a.control_degree, a.cross_terms
+        )
+        d = self.library.n_terms
+        self.xi = nn.Parameter(torch.zeros(d, a.n_latent_state))
+        self.register_buffer("mask", torch.ones(d, a.n_latent_state))
+        with torch.no_grad():  # start from the identity map on the linear state terms
+            self.xi[: a.n_latent_state].copy_(torch.eye(a.n_latent_state))
+
+    @property
+    def coefficients(self) -> torch.Tensor:
+        r"""The masked coefficients :math:`\Xi \odot M`, shape ``(d, n_latent_state)``."""
+        return self.xi * self.mask
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """Latent states ``(..., n_latent_state)`` of observations ``(..., n_obs)``."""
+        return self.state_ae.encode(x)
+
+    def encode_control(self, u: torch.Tensor) -> torch.Tensor:
+        """Latent controls ``(..., n_latent_control)`` of actions ``(..., n_actions)``."""
+        return self.control_ae.encode(u)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Observations ``(..., n_obs)`` of latent states."""
+        return self.state_ae.decode(z)
+
+    def latent_step(self, z_x: torch.Tensor, z_u: torch.Tensor) -> torch.Tensor:
+        r""":math:`\Theta(z_x, z_u)(\Xi \odot M)`: the next latent state."""
+        return self.library(z_x, z_u) @ self.coefficients
+
+    def predict(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        r"""The paper's one-step prediction, :math:`\psi_x(\Theta(\varphi_x(x), \varphi_u(u)) \Xi)`.
+
+        Parameters
+        ----------
+        x : Tensor, shape (..., n_obs)
+        u : Tensor, shape (..., n_actions)
+        """
+        return self.decode(self.latent_step(self.encode(x), self.encode_control(u)))
+
+    def rollout(self, z_x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Roll the latent map over a control sequence without decoding.
+
+        Parameters
+        ----------
+        z_x : Tensor, shape (B, n_latent_state)
+            Initial latent states.
+        u : Tensor, shape (B, H, n_actions)
+            Actions (physical units) of the ``H`` steps.
+
+        Returns
+        -------
+        Tensor, shape (B, H, n_latent_state)
+            Latent states after each step.
+        """
+        z_u = self.encode_control(u)
+        states = []
+        for k in range(u.shape[1]):
+            z_x = self.latent_step(z_x, z_u[:, k])
+            states.append(z_x)
+        return torch.stack(states, dim=1)
+
+    def set_normalisation(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
+        """Store the input normalisation of both autoencoders from training data."""
+        self.state_ae.set_normalisation(observations)
+        self.control_ae.set_normalisation(actions)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready architecture and library (the weights are stored separately)."""
+        return {"architecture": asdict(self.architecture), "library": self.library.to_dict()}

@@ -1,0 +1,140 @@
+r"""Sequential thresholding of the latent model (the sparse model is the model that is used).
+
+The paper only hid :math:`|\Xi_{ij}| < 0.15` when printing its equations. Here thresholding
+sets the model's mask: every coefficient below the threshold is zeroed and frozen at zero, the
+model is refit with the mask fixed, and the two steps repeat for a few rounds (or until the
+mask no longer changes), as in sequentially thresholded least squares. The result is the
+model that drives the surrogate env, the MPC and the analysis from then on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from symctl.data.buffer import TransitionBuffer
+
+__all__ = ["ThresholdResult", "sparsity_mask", "threshold"]
+
+
+def sparsity_mask(coefficients: Any, threshold: float, mask: Any = None) -> np.ndarray:
+    """The mask that keeps coefficients with ``|xi| >= threshold`` (within an existing mask).
+
+    Parameters
+    ----------
+    coefficients : array_like, shape (d, n)
+    threshold : float
+        Non-negative threshold.
+    mask : array_like of bool, shape (d, n), optional
+        Terms already removed stay removed.
+
+    Returns
+    -------
+    ndarray of bool, shape (d, n)
+    """
+    if threshold < 0:
+        raise ValueError(f"threshold must be >= 0, got {threshold}")
+    xi = np.asarray(coefficients, dtype=np.float64)
+    keep = np.abs(xi) >= threshold
+    return keep if mask is None else keep & np.asarray(mask, dtype=bool)
+
+
+@dataclass(frozen=True)
+class ThresholdResult:
+    """What :func:`threshold` did.
+
+    Attributes
+    ----------
+    threshold : float
+    rounds : int
+        Threshold-and-refit rounds run.
+    mask : ndarray of bool, shape (d, n_latent_state)
+        The final mask.
+    active_terms : list of int
+        Number of active coefficients before thresholding and after each round.
+    one_step_error_before, one_step_error_after : float
+        Held-out one-step errors of the dense and of the sparse model.
+    rollout_error_before, rollout_error_after : float or None
+        Held-out rollout errors of the dense and of the sparse model.
+    """
+
+    threshold: float
+    rounds: int
+    mask: np.ndarray
+    active_terms: list[int]
+    one_step_error_before: float
+    one_step_error_after: float
+    rollout_error_before: float | None
+    rollout_error_after: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (the mask as nested lists of 0/1)."""
+        return {
+            "threshold": self.threshold,
+            "rounds": self.rounds,
+            "mask": self.mask.astype(int).tolist(),
+            "active_terms": self.active_terms,
+            "one_step_error_before": self.one_step_error_before,
+            "one_step_error_after": self.one_step_error_after,
+            "rollout_error_before": self.rollout_error_before,
+            "rollout_error_after": self.rollout_error_after,
+        }
+
+
+def threshold(
+    surrogate: Any,
+    buffer: TransitionBuffer,
+    value: float = 0.15,
+    rounds: int = 3,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> ThresholdResult:
+    """Sequentially threshold a fitted :class:`~symctl.surrogate.fit.Surrogate` in place.
+
+    Parameters
+    ----------
+    surrogate : Surrogate
+        A fitted surrogate; its model's mask and coefficients are changed.
+    buffer : TransitionBuffer
+        The data of the refits.
+    value : float
+        The threshold on ``|xi|`` (the paper's display threshold is 0.15).
+    rounds : int
+        Maximum threshold-and-refit rounds.
+    callback : callable, optional
+        Passed to every refit.
+
+    Returns
+    -------
+    ThresholdResult
+    """
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
+    model = surrogate._check_fitted()
+    before = surrogate.result_
+    active = [int(model.mask.sum())]
+    done = 0
+    for _ in range(rounds):
+        mask = sparsity_mask(model.coefficients.detach().numpy(), value, model.mask.numpy() > 0)
+        if done and int(mask.sum()) == active[-1]:
+            break
+        with torch.no_grad():
+            model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
+            model.xi.mul_(model.mask)
+        surrogate.fit(buffer, callback=callback)
+        active.append(int(mask.sum()))
+        done += 1
+    after = surrogate.result_
+    return ThresholdResult(
+        threshold=float(value),
+        rounds=done,
+        mask=model.mask.numpy() > 0,
+        active_terms=active,
+        one_step_error_before=before.one_step_error,
+        one_step_error_after=after.one_step_error,
+        rollout_error_before=before.rollout_error,
+        rollout_error_after=after.rollout_error,
+    )

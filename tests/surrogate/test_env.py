@@ -1,0 +1,142 @@
+"""The surrogate env: the real task's MDP on the latent model."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+from symctl.envs import PDEEnv, PDETask, make_task
+from symctl.envs.rewards import quadratic_reward
+from symctl.envs.vec import PDEVecEnv
+from symctl.surrogate import AESINDyC, Architecture
+from symctl.surrogate.env import (
+    SurrogateTask,
+    initial_observations,
+    surrogate_env,
+    surrogate_vec_env,
+)
+
+A = np.array([[0.9, 0.1, 0.0], [-0.1, 0.8, 0.1], [0.0, 0.2, 0.7]])
+B = np.array([[1.0], [0.0], [0.5]])
+
+
+class _LinearSolver:
+    def step(self, state, action):
+        return state @ A.T + action @ B.T
+
+
+class LinearTask(PDETask):
+    """x' = A x + B u, fully observed, quadratic cost."""
+
+    def __init__(self, episode_steps=10):
+        self.solver = _LinearSolver()
+        self.state_shape, self.n_obs, self.episode_steps = (3,), 3, episode_steps
+        self.action_low, self.action_high = np.array([-2.0]), np.array([2.0])
+
+    def observe(self, state):
+        return state.copy()
+
+    def reward(self, state, action, t):
+        return quadratic_reward(state, action, 1.0, 0.1)
+
+    def observation_reward(self, obs, action, t):
+        return quadratic_reward(obs, action, 1.0, 0.1)
+
+    def sample_initial_state(self, rng):
+        return rng.uniform(-1, 1, 3)
+
+
+def perfect_model() -> AESINDyC:
+    """Identity autoencoders and the latent map z' = A z + B u: the linear system exactly."""
+    model = AESINDyC(Architecture(3, 1, 3, 1, 3, 1, activation="identity"))
+    with torch.no_grad():
+        for ae in (model.state_ae, model.control_ae):
+            for layer in (*ae.encoder[::2], *ae.decoder[::2]):
+                layer.weight.copy_(torch.eye(layer.weight.shape[0]))
+                layer.bias.zero_()
+        model.xi.zero_()
+        model.xi[:3] = torch.tensor(A.T, dtype=torch.float32)
+        model.xi[-1] = torch.tensor(B[:, 0], dtype=torch.float32)
+    return model
+
+
+def test_a_perfect_model_earns_the_real_rewards():
+    task = LinearTask()
+    real = PDEEnv(task)
+    pool = np.random.default_rng(0).uniform(-1, 1, (8, 3))
+    surrogate = surrogate_env(perfect_model(), task, pool)
+    x0 = np.array([0.5, -0.3, 0.8])
+    real.reset(seed=0, options={"initial_state": x0})
+    surrogate.reset(seed=0, options={"initial_state": x0})  # the latent state is x itself
+    actions = np.random.default_rng(1).uniform(-2, 2, (10, 1))
+    for a in actions:
+        o1, r1, term1, trunc1, _ = real.step(a)
+        o2, r2, term2, trunc2, _ = surrogate.step(a)
+        np.testing.assert_allclose(o2, o1, rtol=1e-5, atol=1e-6)
+        assert r2 == pytest.approx(r1, rel=1e-5)
+        assert (term1, trunc1) == (term2, trunc2)
+    assert trunc2  # the same episode length
+
+
+def test_spaces_and_episode_length_are_the_real_envs(burgers_po_model):
+    model, task = burgers_po_model
+    pool = initial_observations(task, 16, seed=0)
+    np.testing.assert_array_equal(pool, initial_observations(task, 16, seed=0))
+    first, _ = PDEEnv(task).reset(seed=3)
+    np.testing.assert_array_equal(pool[3], first)  # member i is the env seeded seed + i
+    venv = surrogate_vec_env(model, task, pool, num_envs=8)
+    real = PDEVecEnv(task, 8)
+    assert venv.observation_space == real.observation_space
+    assert venv.action_space == real.action_space
+    obs = venv.reset()
+    assert obs.shape == (8, 48)
+    for k in range(task.episode_steps):
+        obs, rewards, dones, infos = venv.step(np.zeros((8, 8)))
+        assert np.all(np.isfinite(rewards)) and dones.all() == (k == task.episode_steps - 1)
+
+
+def test_check_env_passes(burgers_po_model):
+    model, task = burgers_po_model
+    pool = np.random.default_rng(0).uniform(-1, 1, (4, task.n_obs))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized space")
+        warnings.filterwarnings("ignore", message=".*A Box observation space (minimum|maximum)")
+        check_env(surrogate_env(model, task, pool), skip_render_check=True)
+
+
+def test_a_prediction_that_leaves_the_bound_ends_the_episode():
+    model = perfect_model()
+    with torch.no_grad():
+        model.xi[:3] *= 50.0  # a violently unstable latent map
+    task = LinearTask()
+    env = surrogate_env(model, task, np.ones((1, 3)), bound_factor=10.0)
+    env.reset(seed=0)
+    for _ in range(5):
+        obs, reward, terminated, truncated, info = env.step(np.zeros(1))
+        if terminated:
+            break
+    assert terminated and info["diverged"] and not truncated
+    assert np.isfinite(reward) and np.all(np.isfinite(obs))
+
+
+def test_mismatched_models_and_pools_are_rejected():
+    task = LinearTask()
+    with pytest.raises(ValueError, match="maps 3 observations"):
+        SurrogateTask(perfect_model(), make_task("burgers-po")[0], np.zeros((1, 48)))
+    with pytest.raises(ValueError, match="shape"):
+        SurrogateTask(perfect_model(), task, np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="finite"):
+        SurrogateTask(perfect_model(), task, np.full((2, 3), np.nan))
+
+
+@pytest.fixture(scope="module")
+def burgers_po_model():
+    """An untrained model of the paper's Burgers PO sizes and its real task."""
+    torch.manual_seed(0)
+    task, _ = make_task("burgers-po")
+    return AESINDyC("burgers-po"), task
