@@ -6,8 +6,9 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
@@ -64,7 +65,22 @@ def _evaluate_one(env: str, controller: str, args: argparse.Namespace) -> Evalua
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    result = _evaluate_one(args.env, args.controller, args)
+    if (args.policy is None) == (args.controller is None):
+        raise ValueError("give one of --controller (a classical baseline) and --policy DIR")
+    if args.policy is not None:
+        from symctl.runs import load_run
+
+        run = load_run(args.policy)
+        env = args.env or run.config.eval_case
+        overrides = {k: v for k, v in run.config.env_overrides.items() if k != "episode_steps"}
+        task = evaluation_task(env, **overrides)
+        result = evaluate(
+            run.controller, env, args.seeds, args.protocol, f"ppo:{run.config.name}", task=task
+        )
+    else:
+        if args.env is None:
+            raise ValueError("--controller needs --env")
+        result = _evaluate_one(args.env, args.controller, args)
     print(format_table([result]))
     if args.json:
         result.save_json(args.json)
@@ -97,6 +113,48 @@ def _cmd_baselines(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_line(budget: int) -> Callable[[dict[str, Any]], None]:
+    """A one-line progress display on stderr: real interactions and the latest evaluation."""
+
+    def show(event: dict[str, Any]) -> None:
+        done = event["fom_interactions"]
+        bar = "#" * int(30 * min(done / max(budget, 1), 1.0))
+        windows = event["windows"]
+        scores = "  ".join(f"{w} {v['per_step_mean']:.4g}" for w, v in windows.items())
+        loss = event.get("surrogate_loss")
+        extra = f"  surrogate loss {loss:.4g}" if loss is not None else ""
+        print(
+            f"\r[{bar:<30}] {done}/{budget} real steps  {scores}{extra}",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from symctl.config import load_config
+    from symctl.rl import train
+    from symctl.runs import save_run
+
+    config = load_config(args.config)
+    budget = (config.fast() if args.fast else config).real_step_budget
+    result = train(
+        config, seed=args.seed, fast=args.fast, log_dir=args.out, progress=_progress_line(budget)
+    )
+    print(file=sys.stderr)
+    save_run(result, args.out)
+    print(
+        f"{config.name}: {result.fom_interactions} real steps in {result.wall_time_s:.1f} s; "
+        f"run written to {args.out}"
+    )
+    for window, stats in result.final["windows"].items():
+        mean, std = stats["per_step_mean"], stats["per_step_std"]
+        print(f"  {window}: per-step reward {mean:.4g} ± {std:.2g}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``symctl``."""
     parser = argparse.ArgumentParser(prog="symctl", description=__doc__)
@@ -113,11 +171,19 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--gain", type=float, default=5.0, help="gain of the p controller")
         p.add_argument("--json", type=Path, help="write the results as JSON")
 
-    ev = sub.add_parser("evaluate", help="evaluate one controller on one case")
-    ev.add_argument("--env", required=True, choices=list(CASES))
-    ev.add_argument("--controller", required=True, choices=CONTROLLERS)
+    ev = sub.add_parser("evaluate", help="evaluate a baseline or a trained policy on one case")
+    ev.add_argument("--env", choices=list(CASES), help="case (default for --policy: the run's)")
+    ev.add_argument("--controller", choices=CONTROLLERS)
+    ev.add_argument("--policy", type=Path, help="a run directory written by `symctl train`")
     common(ev)
     ev.set_defaults(func=_cmd_evaluate)
+
+    tr = sub.add_parser("train", help="train a preset or a TOML config into a run directory")
+    tr.add_argument("config", help="a preset name or a TOML file")
+    tr.add_argument("--out", type=Path, required=True, help="run directory to write")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--fast", action="store_true", help="every budget cut (tests, quick looks)")
+    tr.set_defaults(func=_cmd_train)
 
     bl = sub.add_parser("baselines", help="evaluate every classical baseline on every case")
     common(bl)

@@ -67,10 +67,17 @@ class Autoencoder(nn.Module):
         self.register_buffer("mean", torch.zeros(n_in))
         self.register_buffer("scale", torch.ones(n_in))
 
-    def set_normalisation(self, data: torch.Tensor, min_scale: float = 1e-6) -> None:
-        """Store the mean and standard deviation of ``data`` (N, n_in) as the normalisation."""
+    def set_normalisation(self, data: torch.Tensor, relative_floor: float = 1e-3) -> None:
+        """Store the mean and standard deviation of ``data`` (N, n_in) as the normalisation.
+
+        Spreads below ``relative_floor`` times the mean spread (a feature that is constant in
+        the data) are raised to that floor, so later variation of such a feature is not
+        amplified without bound.
+        """
+        std = data.std(dim=0, unbiased=False)
+        floor = relative_floor * float(std.mean()) if float(std.mean()) > 0 else 1.0
         self.mean.copy_(data.mean(dim=0))
-        self.scale.copy_(data.std(dim=0).clamp_min(min_scale))
+        self.scale.copy_(std.clamp_min(floor))
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Latent codes ``(..., n_latent)`` of inputs ``(..., n_in)``."""

@@ -15,7 +15,9 @@ it keeps
   ``info["diverged"]``. The bound is ``bound_factor`` times the largest ``|z|`` of the encoded
   initial observations (the latent region the data covers).
 
-Episodes start from the encoded observations of a pool of real initial observations.
+Episodes start from the encoded observations of a pool of real initial observations. The
+task encodes the pool and sets the bound with the model as it is when the task is built:
+after a refit moves the encoder, build a new one (the Dyna loop does, after every refit).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from numpy.typing import NDArray
 
 from symctl.envs._base import BatchedPDE, PDEEnv, PDETask
 from symctl.envs.vec import PDEVecEnv
+from symctl.errors import InitialStateError
 from symctl.surrogate.model import AESINDyC
 
 __all__ = [
@@ -117,6 +120,25 @@ class SurrogateTask(PDETask):
     def observation_reward(self, obs: Array, action: Array, t: NDArray[np.int64]) -> Array:
         """The real task's observation reward."""
         return self.real_task.observation_reward(obs, action, t)
+
+    def initial_state(self, value: Any) -> Array:
+        """The latent state of a given real observation ``(n_obs,)``: episodes start from data.
+
+        (So ``reset(options={"initial_state": obs})`` takes an observation, as the real env's
+        first observation, not a latent vector; the env then shows its reconstruction.)
+        """
+        obs = np.asarray(value, dtype=np.float64)
+        if obs.shape != (self.n_obs,) or not np.all(np.isfinite(obs)):
+            raise InitialStateError(
+                f"initial_state must be a finite observation of shape ({self.n_obs},), "
+                f"got {obs.shape}"
+            )
+        with torch.no_grad():
+            return (
+                self.model.encode(torch.from_numpy(obs[None].astype(np.float32)))[0]
+                .double()
+                .numpy()
+            )
 
     def sample_initial_state(self, rng: np.random.Generator) -> Array:
         """The encoding of a random observation of the pool."""

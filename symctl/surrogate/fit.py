@@ -81,33 +81,50 @@ def normalised_error(target: torch.Tensor, prediction: torch.Tensor) -> float:
     return float(((flat_t - flat_p) ** 2).sum() / spread.clamp_min(1e-30))
 
 
-class _Data:
-    """A buffer as float32 tensors, with its split and the index runs of its sequences."""
+def stable_split(
+    buffer: TransitionBuffer, val_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Train/validation transition indices, whole episodes on one side, stable across refits.
 
-    def __init__(self, buffer: TransitionBuffer, surrogate: Surrogate) -> None:
+    Episode ``e`` is held out when ``default_rng([seed, e]).random() < val_fraction``, so an
+    episode keeps its side as the buffer grows or drops old data (a warm-started model is
+    never validated on what it trained on). When that leaves one side empty (few episodes),
+    the buffer's seeded permutation split decides, by episode where there are at least two.
+    """
+    ids = buffer.episode_ids
+    episodes = np.unique(ids)
+    held = np.array(
+        [np.random.default_rng([seed, int(e)]).random() < val_fraction for e in episodes]
+    )
+    if 0 < held.sum() < len(episodes):
+        val = np.isin(ids, episodes[held])
+        return np.flatnonzero(~val), np.flatnonzero(val)
+    if len(episodes) >= 2:
+        return buffer.split_episodes(val_fraction, seed=seed)
+    return buffer.split(val_fraction, seed=seed)
+
+
+class _Data:
+    """A buffer as float32 tensors; with ``surrogate``, also its split and sequence runs."""
+
+    def __init__(self, buffer: TransitionBuffer, surrogate: Surrogate | None = None) -> None:
         self.obs = torch.tensor(buffer.observations, dtype=torch.float32)
         self.actions = torch.tensor(buffer.actions, dtype=torch.float32)
         self.next_obs = torch.tensor(buffer.next_observations, dtype=torch.float32)
-        train, val = buffer.split_episodes(surrogate.val_fraction, seed=surrogate.seed)
-        if len(train) == 0 or len(val) == 0:  # a single episode: split its transitions
-            train, val = buffer.split(surrogate.val_fraction, seed=surrogate.seed)
+        if surrogate is None:
+            return
+        train, val = stable_split(buffer, surrogate.val_fraction, surrogate.seed)
         self.train, self.val = torch.as_tensor(train), torch.as_tensor(val)
+        self.train_runs = self.val_runs = None
         horizon = surrogate.weights.horizon
-        multistep = surrogate.weights.multistep > 0
-        self.train_runs: np.ndarray | None = None
-        self.val_runs: np.ndarray | None = None
-        if multistep:
+        if surrogate.weights.multistep > 0:
             self.train_runs = buffer.sequences(horizon, train)
             self.val_runs = buffer.sequences(horizon, val)
-        if (
-            self.train_runs is not None
-            and self.val_runs is not None
-            and (len(self.train_runs) == 0 or len(self.val_runs) == 0)
-        ):
-            raise ValueError(
-                f"the multi-step loss needs runs of {horizon} transitions in both parts of the "
-                "split; collect longer episodes or lower LossWeights.horizon"
-            )
+            if len(self.train_runs) == 0 or len(self.val_runs) == 0:
+                raise ValueError(
+                    f"the multi-step loss needs runs of {horizon} transitions in both parts of "
+                    "the split; collect longer episodes or lower LossWeights.horizon"
+                )
         self.rollout_runs = buffer.sequences(surrogate.rollout_horizon, val)
 
     def sequences(self, runs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -138,6 +155,13 @@ class Surrogate:
         so one thread is fastest, and it keeps a fit from slowing to a crawl when another
         process holds a core (measured: 1.9 ms per step on one thread, 69 ms on two threads
         beside a busy process). ``None`` leaves PyTorch's setting alone.
+
+    Notes
+    -----
+    The input normalisation of both autoencoders is set from the training part of the data
+    of the first ``fit`` and kept by later refits (a warm start must not change what the
+    inputs mean); a feature whose spread is below 1e-3 of the mean spread is scaled by that
+    floor instead of its own spread.
 
     Attributes
     ----------
@@ -216,6 +240,15 @@ class Surrogate:
         finally:
             torch.set_num_threads(threads)
 
+    @staticmethod
+    def _check_widths(n_obs: int, n_actions: int, model: AESINDyC) -> None:
+        arch = model.architecture
+        if (n_obs, n_actions) != (arch.n_obs, arch.n_actions):
+            raise ValueError(
+                f"got observations of width {n_obs} and actions of width {n_actions}; the "
+                f"architecture expects {arch.n_obs} and {arch.n_actions}"
+            )
+
     def _new_model(self) -> AESINDyC:
         with torch.random.fork_rng():
             torch.manual_seed(self.seed)
@@ -224,22 +257,25 @@ class Surrogate:
     def _fit(self, buffer: TransitionBuffer, callback: Callback | None) -> Surrogate:
         tic = time.perf_counter()
         model = self.model_ if self.is_fitted else self._new_model()
-        arch = model.architecture
-        if (buffer.n_obs, buffer.n_actions) != (arch.n_obs, arch.n_actions):
-            raise ValueError(
-                f"the buffer holds observations of width {buffer.n_obs} and actions of width "
-                f"{buffer.n_actions}; the architecture expects {arch.n_obs} and {arch.n_actions}"
-            )
+        self._check_widths(buffer.n_obs, buffer.n_actions, model)
         if len(buffer) < 2:
             raise ValueError(f"need at least 2 transitions to fit, the buffer holds {len(buffer)}")
         data = _Data(buffer, self)
         if not self.is_fitted:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
             self.model_, self.history_ = model, []
-        generator = torch.Generator().manual_seed(self.seed + self._n_fits)
-        runs_rng = np.random.default_rng(self.seed + self._n_fits)
+        streams = np.random.SeedSequence([self.seed, self._n_fits])  # one per seed and refit
+        generator = torch.Generator().manual_seed(int(streams.generate_state(1)[0]))
+        runs_rng = np.random.default_rng(streams)
         optimiser = torch.optim.Adam(model.parameters(), lr=self.lr)
-        best: tuple[float, int, dict[str, Any], dict[str, float], dict[str, float]] | None = None
+        # the weights the fit starts from are the fallback if no epoch ends finite
+        best: tuple[float, int, dict[str, Any], dict[str, float], dict[str, float]] = (
+            np.inf,
+            -1,
+            copy.deepcopy(model.state_dict()),
+            {},
+            {},
+        )
         diverged = False
         epoch = -1
         for epoch in range(self.epochs):
@@ -263,12 +299,12 @@ class Surrogate:
                 break
             model.eval()
             with torch.no_grad():
-                val_terms = self._loss(data, data.val, data.val_runs, runs_rng).item()
+                val_terms = self._loss(data, data.val, data.val_runs, None).item()
             entry = {"epoch": len(self.history_), "train": sums, "validation": val_terms}
             self.history_.append(entry)
             if callback is not None:
                 callback(entry)
-            if np.isfinite(val_terms["total"]) and (best is None or val_terms["total"] < best[0]):
+            if np.isfinite(val_terms["total"]) and (best[1] < 0 or val_terms["total"] < best[0]):
                 best = (
                     val_terms["total"],
                     epoch,
@@ -276,16 +312,15 @@ class Surrogate:
                     sums,
                     val_terms,
                 )
-        if best is not None:
-            model.load_state_dict(best[2])
+        model.load_state_dict(best[2])
         model.eval()
         self._n_fits += 1
         one_step, rollout = self._errors(data)
         self.result_ = FitResult(
             epochs=epoch + 1,
-            best_epoch=best[1] if best else -1,
-            train=best[3] if best else {},
-            validation=best[4] if best else {},
+            best_epoch=best[1],
+            train=best[3],
+            validation=best[4],
             one_step_error=one_step,
             rollout_error=rollout,
             rollout_horizon=self.rollout_horizon,
@@ -297,12 +332,22 @@ class Surrogate:
         return self
 
     def _loss(
-        self, data: _Data, rows: torch.Tensor, runs: np.ndarray | None, rng: np.random.Generator
+        self,
+        data: _Data,
+        rows: torch.Tensor,
+        runs: np.ndarray | None,
+        rng: np.random.Generator | None,
     ) -> LossTerms:
-        """Loss terms of transitions ``rows`` (and, for the multi-step term, as many runs)."""
+        """Loss terms of transitions ``rows`` and, for the multi-step term, of sequence runs.
+
+        As many runs as ``rows`` are drawn with ``rng``, or all of ``runs`` when it is None.
+        """
         sequences = None
         if runs is not None:
-            sequences = data.sequences(runs[rng.integers(0, len(runs), min(len(rows), len(runs)))])
+            picked = (
+                runs if rng is None else runs[rng.integers(0, len(runs), min(len(rows), len(runs)))]
+            )
+            sequences = data.sequences(picked)
         return loss_terms(
             self.model_,
             data.obs[rows],
@@ -328,6 +373,11 @@ class Surrogate:
             z = model.rollout(model.encode(obs[:, 0]), actions)
             return one_step, normalised_error(obs[:, 1:], model.decode(z))
 
+    def held_out_errors(self, buffer: TransitionBuffer) -> tuple[float, float | None]:
+        """One-step and rollout errors on the held-out episodes of ``buffer`` (its split)."""
+        self._check_fitted()
+        return self._errors(_Data(buffer, self))
+
     def score(self, buffer: TransitionBuffer, horizon: int | None = None) -> dict[str, Any]:
         """Errors of the fitted model on every transition and run of another buffer.
 
@@ -337,9 +387,10 @@ class Surrogate:
             ``one_step_error``, ``rollout_error`` (None when no episode has ``horizon``
             transitions) and ``rollout_horizon``, normalised as in :class:`FitResult`.
         """
-        self._check_fitted()
+        model = self._check_fitted()
+        self._check_widths(buffer.n_obs, buffer.n_actions, model)
         horizon = self.rollout_horizon if horizon is None else horizon
-        data = _Data(buffer, self)
+        data = _Data(buffer)
         everything = torch.arange(len(buffer))
         one_step, rollout = self._errors(data, everything, buffer.sequences(horizon))
         return {"one_step_error": one_step, "rollout_error": rollout, "rollout_horizon": horizon}
@@ -347,7 +398,12 @@ class Surrogate:
     def predict(self, observations: Any, actions: Any) -> np.ndarray:
         """One-step predictions ``(B, n_obs)`` for observations ``(B, n_obs)`` and actions."""
         model = self._check_fitted()
+        x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
+        u = torch.as_tensor(np.asarray(actions), dtype=torch.float32)
+        if x.ndim != 2 or u.ndim != 2 or len(x) != len(u):
+            raise ValueError(
+                f"need (B, n_obs) and (B, n_actions), got {tuple(x.shape)}, {tuple(u.shape)}"
+            )
+        self._check_widths(x.shape[1], u.shape[1], model)
         with torch.no_grad():
-            x = torch.as_tensor(np.asarray(observations), dtype=torch.float32)
-            u = torch.as_tensor(np.asarray(actions), dtype=torch.float32)
             return model.predict(x, u).numpy().astype(np.float64)

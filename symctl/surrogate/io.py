@@ -83,29 +83,39 @@ def load_model(directory: str | os.PathLike[str]) -> AESINDyC:
         description: dict[str, Any] = json.loads((path / _JSON).read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise _fail(path, f"cannot read {_JSON}: {err}") from None
+    if not isinstance(description, dict):
+        raise _fail(path, f"{_JSON} must hold an object")
     if description.get("format") != FORMAT or description.get("format_version") != FORMAT_VERSION:
         raise _fail(path, f"not a {FORMAT} file of version {FORMAT_VERSION}")
-    try:
-        architecture = Architecture(**description["architecture"])
-        stored_library = PolynomialLibrary.from_dict(description["library"])
-        shapes = {name: tuple(shape) for name, shape in description["shapes"].items()}
-        mask = torch.tensor(description["mask"], dtype=torch.float32)
-    except (KeyError, TypeError, ValueError) as err:
-        raise _fail(path, f"malformed description: {err}") from None
-    model = AESINDyC(architecture)
-    if stored_library.to_dict() != model.library.to_dict():
-        raise _fail(path, "the stored library differs from the one of the architecture")
     try:
         state = torch.load(path / _WEIGHTS, weights_only=True, map_location="cpu")
     except Exception as err:  # torch raises several types for a corrupt or unsafe file
         raise _fail(path, f"cannot read {_WEIGHTS} as plain tensors: {err}") from None
-    expected = {name: tuple(t.shape) for name, t in model.state_dict().items()}
+    if not isinstance(state, dict) or not all(isinstance(t, torch.Tensor) for t in state.values()):
+        raise _fail(path, f"{_WEIGHTS} must hold a dict of tensors")
     found = {name: tuple(t.shape) for name, t in state.items()}
-    if found != expected or shapes != expected:
-        raise _fail(path, f"weights do not match the architecture: expected {expected}, "
-                          f"found {found} (described: {shapes})")  # fmt: skip
-    if not torch.equal(state["mask"], mask):
-        raise _fail(path, "the mask in the weights differs from the described mask")
+    try:
+        # compare the description with the tensors before building anything from its sizes
+        described = {name: tuple(shape) for name, shape in description["shapes"].items()}
+        if described != found:
+            raise ValueError(f"described shapes {described} differ from the weights' {found}")
+        architecture = Architecture(**description["architecture"])
+        stored_library = PolynomialLibrary.from_dict(description["library"])
+        mask = torch.tensor(description["mask"], dtype=torch.float32)
+        model = AESINDyC(architecture)
+    except Exception as err:  # any malformed or mismatched description is a file error
+        raise _fail(path, f"malformed description: {err}") from None
+    if stored_library.to_dict() != model.library.to_dict():
+        raise _fail(path, "the stored library differs from the one of the architecture")
+    expected = {name: tuple(t.shape) for name, t in model.state_dict().items()}
+    if found != expected:
+        raise _fail(
+            path, f"weights do not match the architecture: expected {expected}, found {found}"
+        )
+    if not all(torch.isfinite(t).all() for t in state.values()):
+        raise _fail(path, "the weights hold non-finite values")
+    if not torch.equal(state["mask"], mask) or not torch.all((mask == 0) | (mask == 1)):
+        raise _fail(path, "the mask must be 0/1 and equal in the weights and the description")
     model.load_state_dict(state)
     if description.get("normalisation") != _normalisation(model):
         raise _fail(path, "the normalisation in the weights differs from the described one")

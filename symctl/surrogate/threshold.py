@@ -4,7 +4,9 @@ The paper only hid :math:`|\Xi_{ij}| < 0.15` when printing its equations. Here t
 sets the model's mask: every coefficient below the threshold is zeroed and frozen at zero, the
 model is refit with the mask fixed, and the two steps repeat for a few rounds (or until the
 mask no longer changes), as in sequentially thresholded least squares. The result is the
-model that drives the surrogate env, the MPC and the analysis from then on.
+model that drives the surrogate env, the MPC and the analysis from then on. Terms removed
+stay removed: thresholding again at a lower value keeps the current mask (re-thresholding a
+finished run from its dense model is the job of the run directory).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 import torch
 
 from symctl.data.buffer import TransitionBuffer
+from symctl.errors import NotFittedError
 
 __all__ = ["ThresholdResult", "sparsity_mask", "threshold"]
 
@@ -60,6 +63,9 @@ class ThresholdResult:
         Held-out one-step errors of the dense and of the sparse model.
     rollout_error_before, rollout_error_after : float or None
         Held-out rollout errors of the dense and of the sparse model.
+    converged : bool
+        Whether every remaining coefficient is at least the threshold after the last refit
+        (otherwise the rounds ran out first).
     """
 
     threshold: float
@@ -70,6 +76,7 @@ class ThresholdResult:
     one_step_error_after: float
     rollout_error_before: float | None
     rollout_error_after: float | None
+    converged: bool
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (the mask as nested lists of 0/1)."""
@@ -82,6 +89,7 @@ class ThresholdResult:
             "one_step_error_after": self.one_step_error_after,
             "rollout_error_before": self.rollout_error_before,
             "rollout_error_after": self.rollout_error_after,
+            "converged": self.converged,
         }
 
 
@@ -113,8 +121,10 @@ def threshold(
     """
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds}")
-    model = surrogate._check_fitted()
-    before = surrogate.result_
+    if not surrogate.is_fitted:
+        raise NotFittedError("threshold a fitted Surrogate; call fit(buffer) first")
+    model = surrogate.model_
+    before = surrogate.held_out_errors(buffer)
     active = [int(model.mask.sum())]
     done = 0
     for _ in range(rounds):
@@ -127,14 +137,16 @@ def threshold(
         surrogate.fit(buffer, callback=callback)
         active.append(int(mask.sum()))
         done += 1
-    after = surrogate.result_
+    after = surrogate.held_out_errors(buffer)
+    remaining = model.coefficients.detach().numpy()[model.mask.numpy() > 0]
     return ThresholdResult(
         threshold=float(value),
         rounds=done,
         mask=model.mask.numpy() > 0,
         active_terms=active,
-        one_step_error_before=before.one_step_error,
-        one_step_error_after=after.one_step_error,
-        rollout_error_before=before.rollout_error,
-        rollout_error_after=after.rollout_error,
+        one_step_error_before=before[0],
+        one_step_error_after=after[0],
+        rollout_error_before=before[1],
+        rollout_error_after=after[1],
+        converged=bool(np.all(np.abs(remaining) >= value)),
     )

@@ -46,6 +46,25 @@ def test_two_seeded_fits_give_bitwise_equal_coefficients(known_buffer):
     assert not torch.equal(a.model_.xi, c.model_.xi)
 
 
+def test_the_split_keeps_every_episode_on_its_side_as_the_buffer_grows(known_buffer):
+    from symctl.surrogate.fit import stable_split
+
+    small = known_system_buffer(30, seed=0)
+    train_small, val_small = stable_split(small, 0.2, seed=0)
+    train_big, val_big = stable_split(known_buffer, 0.2, seed=0)
+    held_small = set(small.episode_ids[val_small])
+    held_big = set(known_buffer.episode_ids[val_big])
+    assert held_small and held_small == held_big & set(range(30))
+    assert not set(known_buffer.episode_ids[train_big]) & held_big
+
+
+def test_a_single_episode_is_split_by_transitions():
+    one = known_system_buffer(1, seed=0)
+    s = make_surrogate(epochs=2, weights=None).fit(one)
+    assert s.result_.n_train + s.result_.n_validation == 20 and s.result_.n_validation > 0
+    assert s.score(one)["rollout_error"] is not None
+
+
 def test_refit_warm_starts_from_the_current_weights(known_buffer):
     s = make_surrogate(epochs=3).fit(known_buffer)
     first = s.model_.xi.detach().clone()
@@ -92,11 +111,12 @@ def test_sequential_thresholding_fixes_the_mask_and_refits(known_buffer):
     model = s.model_
     mask = model.mask.numpy() > 0
     np.testing.assert_array_equal(mask, result.mask)
-    assert np.all(model.coefficients.detach().numpy()[~mask] == 0.0)  # removed terms stay 0
+    assert np.all(model.xi.detach().numpy()[~mask] == 0.0)  # removed terms stay 0 through refits
     assert list(result.active_terms) == sorted(result.active_terms, reverse=True)
     assert result.active_terms[0] == 22 and result.active_terms[-1] == mask.sum() < 22
     assert 1 <= result.rounds <= 3
     assert result.one_step_error_after < 0.1  # the sparse model still predicts
+    assert result.converged == bool(np.all(np.abs(model.xi.detach().numpy()[mask]) >= 0.05))
     json.dumps(result.to_dict())
 
 
@@ -116,13 +136,33 @@ def test_save_and_load_round_trip_and_refuse_mismatches(fitted, tmp_path):
         load_model(tmp_path / "missing")
 
 
+def test_load_refuses_weights_that_are_not_plain_finite_tensors(fitted, tmp_path):
+    directory = save_model(fitted.model_, tmp_path / "model")
+    state = torch.load(directory / "surrogate.pt", weights_only=True)
+    state["xi"] = torch.full_like(state["xi"], float("nan"))
+    torch.save(state, directory / "surrogate.pt")
+    with pytest.raises(SurrogateFileError, match="non-finite"):
+        load_model(directory)
+    torch.save({"xi": Exploit()}, directory / "surrogate.pt")  # unpickling would run code
+    with pytest.raises(SurrogateFileError, match="plain tensors"):
+        load_model(directory)
+    assert not (tmp_path / "pwned").exists()
+
+
+class Exploit:
+    def __reduce__(self):
+        import os
+
+        return os.mkdir, (str(__import__("pathlib").Path.cwd() / "pwned"),)
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [
         (lambda d: d.update(format_version=99), "not a symctl-aesindyc file"),
         (lambda d: d["architecture"].update(hidden_state=17), "weights do not match"),
         (lambda d: d["library"]["exponents"][0].__setitem__(0, 2), "malformed description"),
-        (lambda d: d["mask"][0].__setitem__(0, 0), "mask in the weights differs"),
+        (lambda d: d["mask"][0].__setitem__(0, 0), "the mask must be 0/1 and equal"),
         (lambda d: d["normalisation"]["state_mean"].__setitem__(0, 9.0), "normalisation"),
     ],
     ids=["version", "architecture", "library", "mask", "normalisation"],

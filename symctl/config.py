@@ -1,0 +1,289 @@
+"""Frozen, typed training configs, the paper's experiments as named presets, and TOML files.
+
+A config's fields are the keyword arguments of the objects it builds (PPO, the surrogate,
+the Dyna loop); each fact lives in one place and the rest is derived (the real-step budget,
+for one, follows from the loop's fields). ``load_config("burgers-fo-k5")`` returns a preset;
+``load_config("my.toml")`` reads a file with the same keys, where ``preset = "..."`` starts
+from a preset and unknown keys are errors that suggest the close match::
+
+    preset = "burgers-fo-k5"
+    n_collections = 20
+
+    [ppo]
+    learning_rate = 1e-4
+
+    [surrogate]
+    epochs = 50
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from symctl.errors import UnknownNameError, suggest
+
+__all__ = [
+    "PRESETS",
+    "PPOConfig",
+    "SurrogateConfig",
+    "TrainConfig",
+    "config_from_dict",
+    "config_to_dict",
+    "load_config",
+]
+
+METHODS = ("dyna", "model-free")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Stable-baselines3 PPO settings (the paper's by default).
+
+    ``n_samples`` is the number of transitions per update (RLlib's train batch: 256 for
+    Burgers, 128 for NS); it is split over ``n_envs`` parallel envs. One hidden layer of
+    ``hidden`` tanh units for the actor and one for the critic matches the paper's parameter
+    counts exactly.
+    """
+
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    max_grad_norm: float = 0.5
+    clip_range: float = 0.3
+    n_epochs: int = 30
+    batch_size: int = 128
+    n_samples: int = 256
+    n_envs: int = 16
+    hidden: int = 128
+
+    def __post_init__(self) -> None:
+        if self.n_samples % self.n_envs:
+            raise ValueError(
+                f"n_samples ({self.n_samples}) must be a multiple of n_envs ({self.n_envs})"
+            )
+        if min(self.n_epochs, self.batch_size, self.n_samples, self.n_envs, self.hidden) < 1:
+            raise ValueError(f"PPO sizes must be positive: {self}")
+
+    @property
+    def n_steps(self) -> int:
+        """Steps per env per update (SB3's ``n_steps``)."""
+        return self.n_samples // self.n_envs
+
+
+@dataclass(frozen=True)
+class SurrogateConfig:
+    """AE+SINDy-C settings: architecture preset, loss weights, fit and thresholding."""
+
+    architecture: str = "burgers-fo"
+    activation: str = "sigmoid"
+    reconstruction: float = 1.0
+    sparsity: float = 1.0
+    consistency: float = 1.0
+    multistep: float = 0.0
+    horizon: int = 5
+    lr: float = 1e-3
+    batch_size: int = 64
+    epochs: int = 100
+    threshold: float = 0.15
+    threshold_rounds: int = 3
+    threshold_every_refit: bool = False
+    buffer_capacity: int = 2400
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: the env, the method, the budget, PPO and the surrogate.
+
+    Attributes
+    ----------
+    env : str
+        Env preset (``burgers-fo``, ``burgers-po``, ``ns``); ``env_overrides`` adjust it
+        (``nu = 0.01`` for the hard cases). Training episodes are the preset's (Burgers:
+        20 steps, NS: 199).
+    method : {"dyna", "model-free"}
+    warmup_steps : int
+        Random-action real steps before the first fit (Dyna), actions drawn uniformly from
+        ``[warmup_low, warmup_high]`` per actuator in physical units (Burgers: U[-1, 1], the
+        paper's; NS: U[0, 4]).
+    steps_per_collection : int
+        Real steps collected with the current policy after each round of surrogate training.
+    ppo_updates_per_collection : int
+        PPO updates on the surrogate per collection (``k_dyn - 1``).
+    n_collections : int
+        Collections (Dyna), each followed by a refit.
+    baseline_updates : int
+        PPO updates on the real env (model-free).
+    eval_every : int
+        Evaluate the policy on the real env every this many collections (Dyna) or updates
+        (model-free), and at the end.
+    eval_case : str
+        Evaluation case of :mod:`symctl.evaluation` for the curve and the final table, run
+        with the same ``env_overrides`` (so the nu = 0.01 presets are evaluated at nu = 0.01);
+        Burgers runs are also scored on the out-of-distribution bell case at the end.
+    """
+
+    name: str = "custom"
+    env: str = "burgers-fo"
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    method: str = "dyna"
+    warmup_steps: int = 200
+    warmup_low: float = -1.0
+    warmup_high: float = 1.0
+    steps_per_collection: int = 200
+    ppo_updates_per_collection: int = 4
+    n_collections: int = 11
+    baseline_updates: int = 60
+    eval_every: int = 1
+    eval_case: str = "burgers-fo"
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise UnknownNameError("training method", self.method, METHODS)
+        counts = (
+            self.steps_per_collection,
+            self.n_collections,
+            self.baseline_updates,
+            self.eval_every,
+            self.ppo_updates_per_collection + 1,
+        )
+        if min(counts) < 1 or self.warmup_steps < 0:
+            raise ValueError(f"budgets must be positive: {self}")
+
+    @property
+    def real_step_budget(self) -> int:
+        """Real env steps used for training (DESIGN.md's table)."""
+        if self.method == "model-free":
+            return self.baseline_updates * self.ppo.n_samples
+        return self.warmup_steps + self.n_collections * self.steps_per_collection
+
+    def fast(self) -> TrainConfig:
+        """The same code path with every budget cut (tests, quick looks; never a report)."""
+        episode = 20 if self.env.startswith("burgers") else 199
+        return replace(
+            self,
+            env_overrides={**self.env_overrides, "episode_steps": min(episode, 10)},
+            warmup_steps=min(self.warmup_steps, 20),
+            steps_per_collection=min(self.steps_per_collection, 10),
+            ppo_updates_per_collection=min(self.ppo_updates_per_collection, 1),
+            n_collections=min(self.n_collections, 2),
+            baseline_updates=min(self.baseline_updates, 2),
+            eval_every=1,
+            ppo=replace(self.ppo, n_samples=32, n_envs=4, batch_size=16, n_epochs=2),
+            surrogate=replace(self.surrogate, epochs=2, threshold_rounds=1),
+        )
+
+
+def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) -> TrainConfig:
+    nu = overrides.pop("nu", None)
+    budget: dict[str, Any] = {}
+    if k == 5:
+        budget = {"ppo_updates_per_collection": 4, "n_collections": 11}
+    elif k == 10:
+        budget = {"ppo_updates_per_collection": 9, "n_collections": 5}
+    return TrainConfig(
+        name=name,
+        env=env,
+        env_overrides={} if nu is None else {"nu": nu},
+        method=method,
+        eval_case=env,
+        surrogate=SurrogateConfig(architecture=env),
+        **budget,
+        **overrides,
+    )
+
+
+def _ns(name: str, method: str, architecture: str) -> TrainConfig:
+    return TrainConfig(
+        name=name,
+        env="ns",
+        method=method,
+        warmup_steps=1990,
+        warmup_low=0.0,
+        warmup_high=4.0,
+        steps_per_collection=199,
+        ppo_updates_per_collection=4,
+        n_collections=21,
+        baseline_updates=760,
+        eval_every=4 if method == "dyna" else 76,
+        eval_case="ns",
+        ppo=PPOConfig(n_samples=128, n_envs=8),
+        surrogate=SurrogateConfig(architecture=architecture),
+    )
+
+
+PRESETS: dict[str, TrainConfig] = {
+    cfg.name: cfg
+    for cfg in [
+        *(
+            _burgers(
+                f"{env}-{kind}",
+                env,
+                "model-free" if kind == "baseline" else "dyna",
+                None if kind == "baseline" else int(kind[1:]),
+            )
+            for env in ("burgers-fo", "burgers-po")
+            for kind in ("baseline", "k5", "k10")
+        ),
+        *(
+            _burgers(
+                f"{env}-nu001-{kind}",
+                env,
+                "model-free" if kind == "baseline" else "dyna",
+                None if kind == "baseline" else 5,
+                nu=0.01,
+            )
+            for env in ("burgers-fo", "burgers-po")
+            for kind in ("baseline", "k5")
+        ),
+        _ns("ns-baseline", "model-free", "ns-lat8"),
+        _ns("ns-k5-lat8", "dyna", "ns-lat8"),
+        _ns("ns-k5-lat4", "dyna", "ns-lat4"),
+    ]
+}
+"""The paper's experiments (DESIGN.md's budget table) and the harder nu = 0.01 cases."""
+
+
+def config_to_dict(config: TrainConfig) -> dict[str, Any]:
+    """A JSON/TOML-ready dict of a config (nested tables for ``ppo`` and ``surrogate``)."""
+    return dataclasses.asdict(config)
+
+
+def _build(cls: type, data: dict[str, Any], where: str, base: Any = None) -> Any:
+    """Instantiate dataclass ``cls`` from ``data`` (over ``base``), rejecting unknown keys."""
+    names = {f.name: f for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in names:
+            raise ValueError(f"unknown key {key!r} in [{where}]{suggest(key, names)}")
+        kwargs[key] = value
+    return replace(base, **kwargs) if base is not None else cls(**kwargs)
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainConfig:
+    """Build a config from a dict of the TOML layout (``preset`` optional)."""
+    data = dict(data)
+    base = PRESETS[_preset_name(data.pop("preset"))] if "preset" in data else TrainConfig()
+    ppo = _build(PPOConfig, data.pop("ppo", {}), "ppo", base.ppo)
+    surrogate = _build(SurrogateConfig, data.pop("surrogate", {}), "surrogate", base.surrogate)
+    return _build(TrainConfig, {**data, "ppo": ppo, "surrogate": surrogate}, "top level", base)
+
+
+def _preset_name(name: str) -> str:
+    if name not in PRESETS:
+        raise UnknownNameError("training preset", name, PRESETS)
+    return name
+
+
+def load_config(preset_or_file: str | Path) -> TrainConfig:
+    """A preset by name, or a TOML file with the keys of :class:`TrainConfig`."""
+    text = str(preset_or_file)
+    if text.endswith(".toml") or Path(text).is_file():
+        with open(text, "rb") as f:
+            return config_from_dict(tomllib.load(f))
+    return PRESETS[_preset_name(text)]

@@ -1,0 +1,294 @@
+"""Dyna-style PPO on the AE+SINDy-C surrogate (paper Algorithm 1) and the model-free baseline.
+
+:func:`train_dyna` reads as the paper's algorithm: random-action real steps warm up the
+buffer and the surrogate is fitted; then, per collection, PPO updates ``k_dyn - 1`` times on
+the batched surrogate env, the current deterministic policy collects real data, and the
+surrogate is refit (warm start). PPO only ever trains on the surrogate ``VecEnv``; real data
+comes through ``policy.predict``. :func:`train_model_free` trains the same PPO on the real
+env alone. Every real env-step taken for training is counted (a batched step of B members
+counts B) and is the x-axis of the learning curve; evaluation runs on separate envs.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.logger import configure
+
+from symctl.config import TrainConfig
+from symctl.data import TransitionBuffer
+from symctl.envs import PDETask, make_task
+from symctl.envs.vec import PDEVecEnv
+from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.rl.policy import PolicyController, make_ppo, parameter_counts
+from symctl.rl.wrappers import InteractionCounter, RescaleActions
+from symctl.surrogate import ARCHITECTURES, Architecture, LossWeights, Surrogate, threshold
+from symctl.surrogate.env import initial_observations, surrogate_vec_env
+
+__all__ = ["TrainResult", "train", "train_dyna", "train_model_free"]
+
+Progress = Callable[[dict[str, Any]], None]
+
+
+@dataclass
+class TrainResult:
+    """A finished training run: the models, the data and what was measured."""
+
+    config: TrainConfig
+    seed: int
+    fast: bool
+    model: PPO
+    controller: PolicyController
+    fom_interactions: int
+    wall_time_s: float
+    curve: list[dict[str, Any]]
+    final: dict[str, Any]
+    parameters: dict[str, int]
+    surrogate: Surrogate | None = None
+    buffer: TransitionBuffer | None = None
+    fits: list[dict[str, Any]] = field(default_factory=list)
+    threshold: dict[str, Any] | None = None
+
+    def metrics(self) -> dict[str, Any]:
+        """The ``metrics.json`` of the run (the window schema of ``symctl evaluate``)."""
+        return {
+            "preset": self.config.name,
+            "seed": self.seed,
+            "fast": self.fast,
+            "method": self.config.method,
+            "fom_interactions": self.fom_interactions,
+            "wall_time_s": self.wall_time_s,
+            "final": self.final,
+            "curve": self.curve,
+            "parameters": self.parameters,
+            "surrogate_fits": self.fits,
+            "threshold": self.threshold,
+        }
+
+
+class _Run:
+    """What both loops share: the counted real env, the evaluation and the records."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        seed: int,
+        fast: bool,
+        log_dir: Path | None,
+        progress: Progress | None,
+    ) -> None:
+        self.config, self.seed, self.fast, self.progress = config, seed, fast, progress
+        self.tic = time.perf_counter()
+        self.task: PDETask = make_task(config.env, **config.env_overrides)[0]
+        overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
+        self.eval_task = evaluation_task(config.eval_case, **overrides)
+        self.bell = f"{config.eval_case}-bell" if config.env.startswith("burgers") else None
+        self.bell_task = evaluation_task(self.bell, **overrides) if self.bell else None
+        self.eval_seeds = SEEDS[:1] if fast else SEEDS
+        self.real_envs: list[InteractionCounter] = []
+        self.curve: list[dict[str, Any]] = []
+        self.logger = None
+        if log_dir is not None:
+            formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
+            self.logger = configure(str(log_dir), formats)
+
+    @property
+    def interactions(self) -> int:
+        """Real env-steps taken for training so far."""
+        return sum(env.count for env in self.real_envs)
+
+    def real_env(self, n_envs: int) -> InteractionCounter:
+        """A counted real ``VecEnv`` (physical actions), seeded apart from the evaluation."""
+        env = InteractionCounter(PDEVecEnv(self.task, n_envs))
+        env.seed(10_000 + 1_000 * self.seed + 100 * len(self.real_envs))
+        self.real_envs.append(env)
+        return env
+
+    def controller(self, model: PPO) -> PolicyController:
+        return PolicyController(model, self.task.action_low, self.task.action_high)
+
+    def evaluate(self, model: PPO, case: str | None = None, task: PDETask | None = None) -> dict:
+        case, task = (case, task) if case else (self.config.eval_case, self.eval_task)
+        result = evaluate(self.controller(model), case, self.eval_seeds, task=task)
+        return result.to_dict()
+
+    def record(self, model: PPO, **extra: Any) -> None:
+        """Evaluate the policy on the real env and add a point to the curve."""
+        result = self.evaluate(model)
+        point = {
+            "fom_interactions": self.interactions,
+            "windows": result["windows"],
+            "diverged": result["diverged"],
+            **extra,
+        }
+        self.curve.append(point)
+        if self.logger is not None:
+            self.logger.record("symctl/fom_interactions", self.interactions)
+            for window, stats in result["windows"].items():
+                self.logger.record(f"symctl/eval_{window}_per_step", stats["per_step_mean"])
+            self.logger.dump(model.num_timesteps)
+        if self.progress is not None:
+            self.progress({"stage": "evaluation", **point})
+
+    def finish(self, model: PPO, **extra: Any) -> TrainResult:
+        if not self.curve or self.curve[-1]["fom_interactions"] != self.interactions:
+            self.record(model)
+        final = {"windows": self.curve[-1]["windows"], "diverged": self.curve[-1]["diverged"]}
+        if self.bell:
+            final["bell"] = self.evaluate(model, self.bell, self.bell_task)
+        return TrainResult(
+            config=self.config,
+            seed=self.seed,
+            fast=self.fast,
+            model=model,
+            controller=self.controller(model),
+            fom_interactions=self.interactions,
+            wall_time_s=time.perf_counter() - self.tic,
+            curve=self.curve,
+            final=final,
+            parameters=parameter_counts(model),
+            **extra,
+        )
+
+
+def _collect(
+    env: InteractionCounter,
+    steps_per_env: int,
+    act: Callable,
+    buffer: TransitionBuffer,
+    warmup: bool,
+) -> None:
+    """Run every member of ``env`` for ``steps_per_env`` steps and store whole episodes."""
+    obs = np.asarray(env.reset())
+    episodes: list[tuple[list, list]] = [([o], []) for o in obs]
+    for _ in range(steps_per_env):
+        action = act(obs)
+        next_obs, _, dones, infos = env.step(action)
+        obs = np.asarray(next_obs)
+        for i, (observations, actions) in enumerate(episodes):
+            actions.append(action[i])
+            observations.append(infos[i]["terminal_observation"] if dones[i] else obs[i])
+            if dones[i]:
+                buffer.add_episode(np.array(observations), np.array(actions), warmup=warmup)
+                episodes[i] = ([obs[i]], [])
+    for observations, actions in episodes:
+        if actions:
+            buffer.add_episode(np.array(observations), np.array(actions), warmup=warmup)
+
+
+def _members(steps: int, episode_steps: int) -> tuple[int, int]:
+    """Members and steps per member of a collection of ``steps`` real steps."""
+    n = max(1, steps // episode_steps)
+    return n, steps // n
+
+
+def _surrogate(config: TrainConfig, seed: int) -> Surrogate:
+    s = config.surrogate
+    arch = ARCHITECTURES[s.architecture]
+    arch = Architecture(**{**asdict(arch), "activation": s.activation})
+    weights = LossWeights(s.reconstruction, s.sparsity, s.consistency, s.multistep, s.horizon)
+    return Surrogate(arch, weights, lr=s.lr, batch_size=s.batch_size, epochs=s.epochs, seed=seed)
+
+
+def train_dyna(
+    config: TrainConfig,
+    seed: int = 0,
+    fast: bool = False,
+    log_dir: Path | None = None,
+    progress: Progress | None = None,
+) -> TrainResult:
+    """Dyna-style PPO on the AE+SINDy-C surrogate (see the module docstring)."""
+    run = _Run(config, seed, fast, log_dir, progress)
+    task, ppo = run.task, config.ppo
+    rng = np.random.default_rng(seed)
+    buffer = TransitionBuffer(task.n_obs, task.n_actions, config.surrogate.buffer_capacity)
+    pool = initial_observations(task, 256, seed=20_000 + seed)
+
+    def random_actions(obs: np.ndarray) -> np.ndarray:
+        return rng.uniform(config.warmup_low, config.warmup_high, (len(obs), task.n_actions))
+
+    built: list[PDEVecEnv] = []
+
+    def surrogate_env(surrogate: Surrogate) -> RescaleActions:
+        """A fresh surrogate env of the refitted model (its encoder moved), seeded."""
+        venv = surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs)
+        venv.seed(30_000 + 1_000 * seed + len(built))
+        built.append(venv)
+        return RescaleActions(venv)
+
+    n, steps = _members(config.warmup_steps, task.episode_steps)
+    _collect(run.real_env(n), steps, random_actions, buffer, warmup=True)
+    surrogate = _surrogate(config, seed).fit(buffer)
+    fits = [asdict(surrogate.result_)]
+    model = make_ppo(ppo, surrogate_env(surrogate), seed)
+    if run.logger is not None:
+        model.set_logger(run.logger)
+    n, steps = _members(config.steps_per_collection, task.episode_steps)
+    collector = run.real_env(n)
+    for collection in range(config.n_collections):
+        model.set_env(surrogate_env(surrogate))
+        model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
+        _collect(
+            collector,
+            steps,
+            lambda obs: run.controller(model).predict(obs)[0],
+            buffer,
+            warmup=False,
+        )
+        surrogate.fit(buffer)
+        fits.append(asdict(surrogate.result_))
+        if config.surrogate.threshold_every_refit:
+            threshold(
+                surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
+            )
+        if (collection + 1) % config.eval_every == 0:
+            run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
+    sparse = threshold(
+        surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
+    )
+    return run.finish(
+        model, surrogate=surrogate, buffer=buffer, fits=fits, threshold=sparse.to_dict()
+    )
+
+
+def train_model_free(
+    config: TrainConfig,
+    seed: int = 0,
+    fast: bool = False,
+    log_dir: Path | None = None,
+    progress: Progress | None = None,
+) -> TrainResult:
+    """The same PPO on the real env only (the paper's baseline)."""
+    run = _Run(config, seed, fast, log_dir, progress)
+    ppo = config.ppo
+    model = make_ppo(ppo, RescaleActions(run.real_env(ppo.n_envs)), seed)
+    if run.logger is not None:
+        model.set_logger(run.logger)
+    done = 0
+    while done < config.baseline_updates:
+        chunk = min(config.eval_every, config.baseline_updates - done)
+        model.learn(chunk * ppo.n_samples, reset_num_timesteps=False)
+        done += chunk
+        run.record(model)
+    return run.finish(model)
+
+
+def train(
+    config: TrainConfig,
+    seed: int = 0,
+    fast: bool = False,
+    log_dir: Path | None = None,
+    progress: Progress | None = None,
+) -> TrainResult:
+    """Train a config by its method (``--fast``: :meth:`TrainConfig.fast`, a cut budget)."""
+    if fast:
+        config = config.fast()
+    loop = train_dyna if config.method == "dyna" else train_model_free
+    return loop(config, seed, fast, log_dir, progress)

@@ -1,0 +1,127 @@
+"""Training: presets, the Dyna loop and the baseline at cut budgets, counting, run directories."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from symctl.cli import main
+from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
+from symctl.evaluation import evaluate, evaluation_task
+from symctl.rl import PAPER_PARAMETER_COUNTS, train
+from symctl.runs import RunFileError, load_run, save_run
+
+FAST_SECONDS = 20  # the issue's bound for one `symctl train --fast`
+
+
+def test_presets_have_the_paper_budgets():
+    budgets = {name: cfg.real_step_budget for name, cfg in PRESETS.items()}
+    assert budgets["burgers-fo-baseline"] == budgets["burgers-po-baseline"] == 15_360
+    assert budgets["burgers-fo-k5"] == budgets["burgers-po-nu001-k5"] == 2_400
+    assert budgets["burgers-fo-k10"] == 1_200
+    assert budgets["ns-baseline"] == 97_280
+    assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
+    assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
+    assert len(PRESETS) == 13
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_preset_trains_fast_and_writes_valid_metrics(preset, tmp_path):
+    out = tmp_path / "run"
+    assert main(["train", preset, "--out", str(out), "--seed", "1", "--fast"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["preset"] == preset and metrics["seed"] == 1 and metrics["fast"] is True
+    config = PRESETS[preset].fast()
+    assert metrics["fom_interactions"] == config.real_step_budget
+    assert metrics["wall_time_s"] < FAST_SECONDS
+    windows = {"episode"} if preset.startswith("ns") else {"train", "extrapolation"}
+    assert set(metrics["final"]["windows"]) == windows
+    assert metrics["curve"][-1]["fom_interactions"] == metrics["fom_interactions"]
+    for point in metrics["curve"]:
+        for stats in point["windows"].values():
+            assert set(stats) >= {"per_step_mean", "per_step_std", "sum_mean", "sum_std"}
+    assert (out / "policy.pt").exists() and (out / "progress.csv").exists()
+    assert (out / "surrogate").is_dir() == (config.method == "dyna")
+
+
+def test_interaction_count_equals_the_real_steps_taken():
+    config = PRESETS["burgers-po-k5"].fast()
+    result = train(PRESETS["burgers-po-k5"], seed=0, fast=True)
+    assert (
+        result.fom_interactions
+        == config.warmup_steps + config.n_collections * config.steps_per_collection
+    )
+    # every counted step is a stored transition (no reset is counted, nothing is lost)
+    assert len(result.buffer) == result.fom_interactions
+    baseline = train(PRESETS["burgers-po-baseline"], seed=0, fast=True)
+    assert baseline.fom_interactions == 2 * 32 == baseline.model.num_timesteps
+
+
+def test_two_seeded_fast_runs_give_identical_metrics():
+    def timeless(data):  # wall times (of the run, of fits, of predict calls) aside
+        if isinstance(data, dict):
+            return {k: timeless(v) for k, v in data.items() if not k.endswith("time_s")}
+        return [timeless(v) for v in data] if isinstance(data, list) else data
+
+    a = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
+    b = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
+    assert a == b
+    c = timeless(train(PRESETS["burgers-fo-k5"], seed=4, fast=True).metrics())
+    assert c["final"] != a["final"]
+
+
+def test_a_run_directory_reloads_and_evaluates_without_retraining(tmp_path):
+    result = train(PRESETS["burgers-po-k5"], seed=0, fast=True)
+    save_run(result, tmp_path / "run")
+    run = load_run(tmp_path / "run")
+    assert run.config == result.config and run.fast and run.surrogate is not None
+    task = evaluation_task("burgers-po")
+    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
+    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
+    np.testing.assert_array_equal(again.rewards, original.rewards)
+    (tmp_path / "run" / "policy.pt").write_bytes(b"not a tensor file")
+    with pytest.raises(RunFileError, match="policy.pt"):
+        load_run(tmp_path / "run")
+
+
+def test_parameter_counts_match_the_paper():
+    for preset, paper in (("burgers-po-k5", "burgers-po"), ("burgers-fo-k5", "burgers-fo")):
+        result = train(PRESETS[preset], seed=0, fast=True)
+        assert result.parameters["without_log_std"] == PAPER_PARAMETER_COUNTS[paper]
+        assert result.parameters["sb3"] == PAPER_PARAMETER_COUNTS[paper] + 8
+
+
+def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
+    for config in PRESETS.values():
+        assert config_from_dict(json.loads(json.dumps(config_to_dict(config)))) == config
+    path = tmp_path / "my.toml"
+    path.write_text('preset = "burgers-fo-k5"\nn_collections = 3\n[ppo]\nlearning_rate = 1e-4\n')
+    config = load_config(path)
+    assert config.n_collections == 3 and config.ppo.learning_rate == 1e-4
+    assert config.surrogate == PRESETS["burgers-fo-k5"].surrogate
+    path.write_text('preset = "burgers-fo-k5"\n[ppo]\nlearnig_rate = 1e-4\n')
+    with pytest.raises(
+        ValueError, match=r"unknown key 'learnig_rate' in \[ppo\]; did you mean 'learning_rate'"
+    ):
+        load_config(path)
+    path.write_text("n_colections = 3\n")
+    with pytest.raises(ValueError, match="did you mean 'n_collections'"):
+        load_config(path)
+    with pytest.raises(KeyError, match="did you mean 'burgers-fo-k5'"):
+        load_config("burgers-fo-k6")
+
+
+def test_a_trained_run_evaluates_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "run"
+    main(["train", "burgers-po-baseline", "--out", str(out), "--fast"])
+    capsys.readouterr()
+    assert (
+        main(
+            ["evaluate", "--policy", str(out), "--seeds", "42", "--json", str(tmp_path / "e.json")]
+        )
+        == 0
+    )
+    data = json.loads((tmp_path / "e.json").read_text())
+    assert data["controller"] == "ppo:burgers-po-baseline" and data["env"] == "burgers-po"
