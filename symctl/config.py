@@ -37,6 +37,7 @@ __all__ = [
 ]
 
 METHODS = ("dyna", "model-free")
+BURGERS_LOG_STD = -2.302585092994046  # log(0.1): std 1 of the physical actions in [-10, 10]
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,10 @@ class PPOConfig:
     ``n_samples`` is the number of transitions per update (RLlib's train batch: 256 for
     Burgers, 128 for NS); it is split over ``n_envs`` parallel envs. One hidden layer of
     ``hidden`` tanh units for the actor and one for the critic matches the paper's parameter
-    counts exactly.
+    counts exactly. ``log_std_init`` is the initial log standard deviation of the Gaussian
+    policy on the rescaled actions ``[-1, 1]``; the Burgers presets take ``log(0.1)``, so the
+    first policy explores with a standard deviation of 1 in physical units, as the paper's
+    (its actions were unbounded, unit-variance), instead of 10 (the ±10 bound).
     """
 
     learning_rate: float = 3e-4
@@ -59,6 +63,7 @@ class PPOConfig:
     n_samples: int = 256
     n_envs: int = 16
     hidden: int = 128
+    log_std_init: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_samples % self.n_envs:
@@ -192,6 +197,7 @@ def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) 
         env_overrides={} if nu is None else {"nu": nu},
         method=method,
         eval_case=env,
+        ppo=PPOConfig(log_std_init=BURGERS_LOG_STD),
         surrogate=SurrogateConfig(architecture=env),
         **budget,
         **overrides,

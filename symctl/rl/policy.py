@@ -41,6 +41,7 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int, verbose: int = 0) -> PPO
         policy_kwargs={
             "net_arch": {"pi": [config.hidden], "vf": [config.hidden]},
             "activation_fn": torch.nn.Tanh,
+            "log_std_init": config.log_std_init,
         },
         seed=seed,
         device="cpu",
