@@ -5,10 +5,12 @@ Run every point (finished run directories are skipped, so it can be restarted)::
     .venv/bin/python benchmarks/paper_experiments.py run --out runs/paper --seeds 0,1,2 \
         --presets burgers-fo-baseline,burgers-fo-k5,...
 
-and write the report's tables from whatever has finished::
+and write the report's table and figures from whatever has finished::
 
     .venv/bin/python benchmarks/paper_experiments.py table --out runs/paper \
-        --markdown reports/paper-experiments-tables.md
+        --markdown reports/paper-experiments-table.md
+    .venv/bin/python benchmarks/paper_experiments.py figures --out runs/paper \
+        --figures reports/figures
 
 Each point is ``symctl train PRESET --out runs/paper/PRESET/seed-S --seed S`` (the same code
 path); the table gives mean ± std over training seeds of the final per-step rewards.
@@ -70,7 +72,8 @@ def _stat(values: list[float]) -> str:
 
 def table(out: Path) -> list[str]:
     lines = [
-        "| preset | seeds | real steps | train | extrapolation | bell train | bell extrapolation "
+        "| preset | seeds | real steps | train (NS: episode) | extrapolation | bell train "
+        "| bell extrapolation "
         "| diverged | wall time | paper (its protocol) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -82,11 +85,9 @@ def table(out: Path) -> list[str]:
         if not runs:
             continue
         windows = [r["final"]["windows"] for r in runs]
-        first = next(iter(windows[0]))
-        cells = {
-            name: _stat([w[name]["per_step_mean"] for w in windows if name in w])
-            for name in ("train", "extrapolation", first)
-        }
+        names = list(windows[0])  # train, extrapolation (Burgers) or episode (NS)
+        cells = [_stat([w[name]["per_step_mean"] for w in windows]) for name in names]
+        cells += ["—"] * (2 - len(cells))
         bell = [r["final"].get("bell") for r in runs]
         bell_cells = [
             _stat([b["windows"][w]["per_step_mean"] for b in bell if b])
@@ -95,7 +96,7 @@ def table(out: Path) -> list[str]:
         paper, paper_steps = PAPER.get(preset, ("—", None))
         lines.append(
             f"| {preset} | {len(runs)} | {runs[0]['fom_interactions']} | "
-            f"{cells.get('train', cells[first])} | {cells.get('extrapolation', '—')} | "
+            f"{cells[0]} | {cells[1]} | "
             f"{bell_cells[0]} | {bell_cells[1]} | {sum(r['final']['diverged'] for r in runs)} | "
             f"{_stat([r['wall_time_s'] for r in runs])} s | "
             f"{paper}{f' ({paper_steps})' if paper_steps else ''} |"
@@ -103,9 +104,73 @@ def table(out: Path) -> list[str]:
     return lines
 
 
+GROUPS = {
+    "burgers-fo": ("burgers-fo-baseline", "burgers-fo-k5", "burgers-fo-k10"),
+    "burgers-po": ("burgers-po-baseline", "burgers-po-k5", "burgers-po-k10"),
+    "burgers-fo-nu001": ("burgers-fo-nu001-baseline", "burgers-fo-nu001-k5"),
+    "burgers-po-nu001": ("burgers-po-nu001-baseline", "burgers-po-nu001-k5"),
+    "ns": ("ns-baseline", "ns-k5-lat8", "ns-k5-lat4"),
+}
+
+
+def figures(out: Path, directory: Path) -> list[Path]:
+    """Reward against real interactions per group of presets (mean ± std over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for group, presets in GROUPS.items():
+        fig, ax = plt.subplots(figsize=(6, 3.8))
+        plotted = False
+        for preset in presets:
+            runs = [
+                json.loads(p.read_text())
+                for p in sorted((out / preset).glob("seed-*/metrics.json"))
+            ]
+            runs = [r for r in runs if not r["fast"]]
+            if not runs:
+                continue
+            window = "episode" if group == "ns" else "train"
+            length = min(len(r["curve"]) for r in runs)
+            x = np.array([runs[0]["curve"][k]["fom_interactions"] for k in range(length)])
+            y = np.array(
+                [
+                    [r["curve"][k]["windows"][window]["per_step_mean"] for k in range(length)]
+                    for r in runs
+                ]
+            )
+            ax.plot(x, y.mean(axis=0), marker=".", label=f"{preset} ({len(runs)} seeds)")
+            ax.fill_between(
+                x, y.mean(axis=0) - y.std(axis=0), y.mean(axis=0) + y.std(axis=0), alpha=0.2
+            )
+            plotted = True
+        if not plotted:
+            plt.close(fig)
+            continue
+        ax.set(
+            xscale="log",
+            xlabel="real env interactions",
+            title=group,
+            ylabel=f"{'episode' if group == 'ns' else 'train'}-window reward per step",
+        )
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = directory / f"curve-{group}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=("run", "table"))
+    parser.add_argument("action", choices=("run", "table", "figures"))
+    parser.add_argument("--figures", type=Path, default=Path("reports/figures"))
     parser.add_argument("--out", type=Path, default=Path("runs/paper"))
     parser.add_argument("--presets", default=",".join(PRESETS))
     parser.add_argument("--seeds", default="0,1,2")
@@ -113,6 +178,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.action == "run":
         run(args.out, args.presets.split(","), [int(s) for s in args.seeds.split(",")])
+        return
+    if args.action == "figures":
+        print("\n".join(map(str, figures(args.out, args.figures))))
         return
     lines = table(args.out)
     print("\n".join(lines))

@@ -139,6 +139,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from symctl.runs import save_run
 
     config = load_config(args.config)
+    if args.out.exists() and any(args.out.iterdir()):
+        raise ValueError(f"{args.out} is not empty; a run directory is never overwritten")
     budget = (config.fast() if args.fast else config).real_step_budget
     result = train(
         config, seed=args.seed, fast=args.fast, log_dir=args.out, progress=_progress_line(budget)

@@ -19,6 +19,7 @@ from a preset and unknown keys are errors that suggest the close match::
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -37,7 +38,7 @@ __all__ = [
 ]
 
 METHODS = ("dyna", "model-free")
-BURGERS_LOG_STD = -2.302585092994046  # log(0.1): std 1 of the physical actions in [-10, 10]
+BURGERS_LOG_STD = math.log(0.1)  # std 1 of the physical actions in [-10, 10]
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,14 @@ class SurrogateConfig:
     threshold_rounds: int = 3
     threshold_every_refit: bool = False
     buffer_capacity: int = 2400
+
+    def __post_init__(self) -> None:
+        from symctl.surrogate.model import ARCHITECTURES
+
+        if self.architecture not in ARCHITECTURES:
+            raise UnknownNameError("surrogate architecture", self.architecture, ARCHITECTURES)
+        if min(self.epochs, self.batch_size, self.horizon, self.threshold_rounds) < 1:
+            raise ValueError(f"surrogate sizes must be positive: {self}")
 
 
 @dataclass(frozen=True)
@@ -169,10 +178,9 @@ class TrainConfig:
 
     def fast(self) -> TrainConfig:
         """The same code path with every budget cut (tests, quick looks; never a report)."""
-        episode = 20 if self.env.startswith("burgers") else 199
         return replace(
             self,
-            env_overrides={**self.env_overrides, "episode_steps": min(episode, 10)},
+            env_overrides={**self.env_overrides, "episode_steps": 10},
             warmup_steps=min(self.warmup_steps, 20),
             steps_per_collection=min(self.steps_per_collection, 10),
             ppo_updates_per_collection=min(self.ppo_updates_per_collection, 1),
@@ -291,5 +299,6 @@ def load_config(preset_or_file: str | Path) -> TrainConfig:
     text = str(preset_or_file)
     if text.endswith(".toml") or Path(text).is_file():
         with open(text, "rb") as f:
-            return config_from_dict(tomllib.load(f))
+            data = tomllib.load(f)
+        return config_from_dict({"name": Path(text).stem, **data})
     return PRESETS[_preset_name(text)]

@@ -50,11 +50,13 @@ def _write_json(path: Path, data: Any) -> None:
 def save_run(result: TrainResult, directory: str | os.PathLike[str]) -> Path:
     """Write a finished run to ``directory`` (created if needed); returns the directory."""
     path = Path(directory)
+    logs = ("progress.csv", "events.")  # what the training logger already wrote there
+    if path.exists() and any(not p.name.startswith(logs) for p in path.iterdir()):
+        raise RunFileError(f"{path} already holds files; choose an empty or new directory")
     path.mkdir(parents=True, exist_ok=True)
     config = config_to_dict(result.config)
     _write_json(path / "config.json", {**config, "fast": result.fast, "seed": result.seed})
     _write_json(path / "versions.json", {name: version(name) for name in PACKAGES})
-    _write_json(path / "metrics.json", _finite(result.metrics()))
     if result.buffer is not None:
         result.buffer.save(path / "buffer.npz")
     if result.surrogate is not None:
@@ -70,6 +72,7 @@ def save_run(result: TrainResult, directory: str | os.PathLike[str]) -> Path:
             "parameters": result.parameters,
         },
     )
+    _write_json(path / "metrics.json", _finite(result.metrics()))  # last: marks a finished run
     return path
 
 
@@ -110,11 +113,14 @@ def load_run(directory: str | os.PathLike[str]) -> LoadedRun:
         metrics = json.loads((path / "metrics.json").read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise RunFileError(f"{path} is not a readable run directory: {err}") from None
-    fast, seed = bool(stored.pop("fast")), int(stored.pop("seed"))
-    config = config_from_dict(stored)
+    try:
+        fast, seed = bool(stored.pop("fast")), int(stored.pop("seed"))
+        config = config_from_dict(stored)
+    except (KeyError, TypeError, ValueError) as err:
+        raise RunFileError(f"{path}/config.json is not a run config: {err}") from None
     task, _ = make_task(config.env, **config.env_overrides)
     env = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
-    model = make_ppo(config.ppo, env, seed)
+    model = make_ppo(config.ppo, env, seed=None)
     try:
         state = torch.load(path / "policy.pt", weights_only=True, map_location="cpu")
         model.policy.load_state_dict(state)

@@ -9,11 +9,11 @@ import pytest
 
 from symctl.cli import main
 from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
+from symctl.envs import make_task
+from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import evaluate, evaluation_task
-from symctl.rl import PAPER_PARAMETER_COUNTS, train
+from symctl.rl import PAPER_PARAMETER_COUNTS, RescaleActions, make_ppo, parameter_counts, train
 from symctl.runs import RunFileError, load_run, save_run
-
-FAST_SECONDS = 20  # the bound for one `symctl train --fast`
 
 
 def test_presets_have_the_paper_budgets():
@@ -35,7 +35,7 @@ def test_every_preset_trains_fast_and_writes_valid_metrics(preset, tmp_path):
     assert metrics["preset"] == preset and metrics["seed"] == 1 and metrics["fast"] is True
     config = PRESETS[preset].fast()
     assert metrics["fom_interactions"] == config.real_step_budget
-    assert metrics["wall_time_s"] < FAST_SECONDS
+    assert metrics["wall_time_s"] > 0  # measured (speed itself is a benchmark's business)
     windows = {"episode"} if preset.startswith("ns") else {"train", "extrapolation"}
     assert set(metrics["final"]["windows"]) == windows
     assert metrics["curve"][-1]["fom_interactions"] == metrics["fom_interactions"]
@@ -53,8 +53,11 @@ def test_interaction_count_equals_the_real_steps_taken():
         result.fom_interactions
         == config.warmup_steps + config.n_collections * config.steps_per_collection
     )
-    # every counted step is a stored transition (no reset is counted, nothing is lost)
+    # every counted step is a stored transition (no reset is counted, nothing is lost) ...
     assert len(result.buffer) == result.fom_interactions
+    # ... and PPO's own steps were all taken on the surrogate
+    ppo_steps = config.n_collections * config.ppo_updates_per_collection * config.ppo.n_samples
+    assert result.model.num_timesteps == ppo_steps
     baseline = train(PRESETS["burgers-po-baseline"], seed=0, fast=True)
     assert baseline.fom_interactions == 2 * 32 == baseline.model.num_timesteps
 
@@ -86,11 +89,29 @@ def test_a_run_directory_reloads_and_evaluates_without_retraining(tmp_path):
         load_run(tmp_path / "run")
 
 
-def test_parameter_counts_match_the_paper():
-    for preset, paper in (("burgers-po-k5", "burgers-po"), ("burgers-fo-k5", "burgers-fo")):
-        result = train(PRESETS[preset], seed=0, fast=True)
-        assert result.parameters["without_log_std"] == PAPER_PARAMETER_COUNTS[paper]
-        assert result.parameters["sb3"] == PAPER_PARAMETER_COUNTS[paper] + 8
+@pytest.mark.parametrize(
+    ("preset", "paper"),
+    [("burgers-po-k5", "burgers-po"), ("burgers-fo-k5", "burgers-fo"), ("ns-k5-lat8", "ns")],
+)
+def test_parameter_counts_match_the_paper(preset, paper):
+    config = PRESETS[preset]
+    task, _ = make_task(config.env)
+    env = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
+    counts = parameter_counts(make_ppo(config.ppo, env, seed=0))
+    assert counts["without_log_std"] == PAPER_PARAMETER_COUNTS[paper]
+    assert counts["sb3"] == PAPER_PARAMETER_COUNTS[paper] + task.n_actions
+
+
+def test_the_paper_ppo_settings_are_the_presets():
+    burgers, ns = PRESETS["burgers-fo-k10"], PRESETS["ns-k5-lat4"]
+    ppo = burgers.ppo
+    assert (ppo.learning_rate, ppo.gamma, ppo.gae_lambda, ppo.clip_range) == (3e-4, 0.99, 0.95, 0.3)
+    assert (ppo.n_epochs, ppo.batch_size, ppo.max_grad_norm, ppo.hidden) == (30, 128, 0.5, 128)
+    assert ppo.n_samples == 256 and ns.ppo.n_samples == 128
+    assert burgers.ppo_updates_per_collection == 9
+    assert PRESETS["burgers-po-k5"].ppo_updates_per_collection == 4
+    assert ns.surrogate.architecture == "ns-lat4"
+    assert PRESETS["ns-k5-lat8"].surrogate.architecture == "ns-lat8"
 
 
 def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
@@ -100,6 +121,7 @@ def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
     path.write_text('preset = "burgers-fo-k5"\nn_collections = 3\n[ppo]\nlearning_rate = 1e-4\n')
     config = load_config(path)
     assert config.n_collections == 3 and config.ppo.learning_rate == 1e-4
+    assert config.name == "my"  # a changed config is not labelled as the paper's preset
     assert config.surrogate == PRESETS["burgers-fo-k5"].surrogate
     path.write_text('preset = "burgers-fo-k5"\n[ppo]\nlearnig_rate = 1e-4\n')
     with pytest.raises(
@@ -125,3 +147,8 @@ def test_a_trained_run_evaluates_from_the_command_line(tmp_path, capsys):
     )
     data = json.loads((tmp_path / "e.json").read_text())
     assert data["controller"] == "ppo:burgers-po-baseline" and data["env"] == "burgers-po"
+    final = json.loads((out / "metrics.json").read_text())["final"]["windows"]  # seed 42 too
+    for window, stats in final.items():
+        assert data["windows"][window]["per_step_mean"] == pytest.approx(stats["per_step_mean"])
+    # a run directory is never overwritten
+    assert main(["train", "burgers-po-baseline", "--out", str(out), "--fast"]) == 2

@@ -19,11 +19,12 @@ PAPER_PARAMETER_COUNTS = {"burgers-po": 13_705, "burgers-fo": 66_953, "ns": 226_
 """Trainable parameters of the paper's PPO (RLlib), actor and critic, without the log-std."""
 
 
-def make_ppo(config: PPOConfig, env: VecEnv, seed: int, verbose: int = 0) -> PPO:
+def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0) -> PPO:
     """SB3 PPO with one tanh hidden layer of ``config.hidden`` units for actor and critic.
 
     ``env`` must present actions in ``[-1, 1]`` (:class:`~symctl.rl.wrappers.RescaleActions`)
-    and have ``config.n_envs`` members.
+    and have ``config.n_envs`` members. A ``seed`` seeds the policy and, as SB3 does, the
+    global RNGs and ``env``; None leaves them alone (for rebuilding a saved policy).
     """
     if env.num_envs != config.n_envs:
         raise ValueError(f"PPO is configured for {config.n_envs} envs, the env has {env.num_envs}")

@@ -85,6 +85,7 @@ class _Run:
         progress: Progress | None,
     ) -> None:
         self.config, self.seed, self.fast, self.progress = config, seed, fast, progress
+        self.streams = np.random.SeedSequence(seed)  # independent streams per env and pool
         self.tic = time.perf_counter()
         self.task: PDETask = make_task(config.env, **config.env_overrides)[0]
         overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
@@ -104,10 +105,14 @@ class _Run:
         """Real env-steps taken for training so far."""
         return sum(env.count for env in self.real_envs)
 
+    def next_seed(self) -> int:
+        """A base seed from a fresh child stream of the run's seed (members take base + i)."""
+        return int(self.streams.spawn(1)[0].generate_state(1)[0])
+
     def real_env(self, n_envs: int) -> InteractionCounter:
-        """A counted real ``VecEnv`` (physical actions), seeded apart from the evaluation."""
+        """A counted real ``VecEnv`` (physical actions), seeded apart from everything else."""
         env = InteractionCounter(PDEVecEnv(self.task, n_envs))
-        env.seed(10_000 + 1_000 * self.seed + 100 * len(self.real_envs))
+        env.seed(self.next_seed())
         self.real_envs.append(env)
         return env
 
@@ -133,7 +138,7 @@ class _Run:
             self.logger.record("symctl/fom_interactions", self.interactions)
             for window, stats in result["windows"].items():
                 self.logger.record(f"symctl/eval_{window}_per_step", stats["per_step_mean"])
-            self.logger.dump(model.num_timesteps)
+            self.logger.dump(self.interactions)  # the x-axis: real interactions
         if self.progress is not None:
             self.progress({"stage": "evaluation", **point})
 
@@ -173,10 +178,12 @@ def _collect(
         next_obs, _, dones, infos = env.step(action)
         obs = np.asarray(next_obs)
         for i, (observations, actions) in enumerate(episodes):
-            actions.append(action[i])
-            observations.append(infos[i]["terminal_observation"] if dones[i] else obs[i])
+            if not infos[i]["diverged"]:  # a diverged step has no finite next state to keep
+                actions.append(action[i])
+                observations.append(infos[i]["terminal_observation"] if dones[i] else obs[i])
             if dones[i]:
-                buffer.add_episode(np.array(observations), np.array(actions), warmup=warmup)
+                if actions:
+                    buffer.add_episode(np.array(observations), np.array(actions), warmup=warmup)
                 episodes[i] = ([obs[i]], [])
     for observations, actions in episodes:
         if actions:
@@ -184,9 +191,13 @@ def _collect(
 
 
 def _members(steps: int, episode_steps: int) -> tuple[int, int]:
-    """Members and steps per member of a collection of ``steps`` real steps."""
-    n = max(1, steps // episode_steps)
-    return n, steps // n
+    """Members and steps per member of a collection of ``steps`` real steps (whole episodes)."""
+    if steps % episode_steps:
+        raise ValueError(
+            f"collections must be whole episodes: {steps} real steps with {episode_steps}-step "
+            "episodes"
+        )
+    return steps // episode_steps, episode_steps
 
 
 def _surrogate(config: TrainConfig, seed: int) -> Surrogate:
@@ -209,39 +220,33 @@ def train_dyna(
     task, ppo = run.task, config.ppo
     rng = np.random.default_rng(seed)
     buffer = TransitionBuffer(task.n_obs, task.n_actions, config.surrogate.buffer_capacity)
-    pool = initial_observations(task, 256, seed=20_000 + seed)
+    pool = initial_observations(task, 256, seed=run.next_seed())  # fresh real initial states
 
     def random_actions(obs: np.ndarray) -> np.ndarray:
         return rng.uniform(config.warmup_low, config.warmup_high, (len(obs), task.n_actions))
 
-    built: list[PDEVecEnv] = []
-
     def surrogate_env(surrogate: Surrogate) -> RescaleActions:
-        """A fresh surrogate env of the refitted model (its encoder moved), seeded."""
-        venv = surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs)
-        venv.seed(30_000 + 1_000 * seed + len(built))
-        built.append(venv)
-        return RescaleActions(venv)
+        """A fresh surrogate env of the (re)fitted model, its encoder as it is now."""
+        return RescaleActions(surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs))
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
     _collect(run.real_env(n), steps, random_actions, buffer, warmup=True)
     surrogate = _surrogate(config, seed).fit(buffer)
     fits = [asdict(surrogate.result_)]
-    model = make_ppo(ppo, surrogate_env(surrogate), seed)
+    env = surrogate_env(surrogate)
+    model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
     if run.logger is not None:
         model.set_logger(run.logger)
+    policy = run.controller(model)
     n, steps = _members(config.steps_per_collection, task.episode_steps)
     collector = run.real_env(n)
     for collection in range(config.n_collections):
-        model.set_env(surrogate_env(surrogate))
+        if collection:  # the refit moved the encoder: a fresh surrogate env
+            env = surrogate_env(surrogate)
+            model.set_env(env)
+        env.seed(run.next_seed())  # its own stream (PPO's constructor seeded it with `seed`)
         model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
-        _collect(
-            collector,
-            steps,
-            lambda obs: run.controller(model).predict(obs)[0],
-            buffer,
-            warmup=False,
-        )
+        _collect(collector, steps, lambda obs: policy.predict(obs)[0], buffer, warmup=False)
         surrogate.fit(buffer)
         fits.append(asdict(surrogate.result_))
         if config.surrogate.threshold_every_refit:
@@ -268,7 +273,9 @@ def train_model_free(
     """The same PPO on the real env only (the paper's baseline)."""
     run = _Run(config, seed, fast, log_dir, progress)
     ppo = config.ppo
-    model = make_ppo(ppo, RescaleActions(run.real_env(ppo.n_envs)), seed)
+    env = run.real_env(ppo.n_envs)
+    model = make_ppo(ppo, RescaleActions(env), seed)
+    env.seed(run.next_seed())  # PPO's constructor seeded it with `seed`; keep it apart
     if run.logger is not None:
         model.set_logger(run.logger)
     done = 0
