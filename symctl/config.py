@@ -98,6 +98,7 @@ class SurrogateConfig:
     threshold_rounds: int = 3
     threshold_every_refit: bool = False
     buffer_capacity: int = 2400
+    renormalise: bool = False
 
     def __post_init__(self) -> None:
         from symctl.surrogate.model import ARCHITECTURES

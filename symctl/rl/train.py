@@ -205,7 +205,15 @@ def _surrogate(config: TrainConfig, seed: int) -> Surrogate:
     arch = ARCHITECTURES[s.architecture]
     arch = Architecture(**{**asdict(arch), "activation": s.activation})
     weights = LossWeights(s.reconstruction, s.sparsity, s.consistency, s.multistep, s.horizon)
-    return Surrogate(arch, weights, lr=s.lr, batch_size=s.batch_size, epochs=s.epochs, seed=seed)
+    return Surrogate(
+        arch,
+        weights,
+        lr=s.lr,
+        batch_size=s.batch_size,
+        epochs=s.epochs,
+        seed=seed,
+        renormalise=s.renormalise,
+    )
 
 
 def train_dyna(

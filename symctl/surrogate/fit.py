@@ -156,12 +156,18 @@ class Surrogate:
         process holds a core (measured: 1.9 ms per step on one thread, 69 ms on two threads
         beside a busy process). ``None`` leaves PyTorch's setting alone.
 
+    renormalise : bool
+        Whether a refit first moves the input normalisation to the statistics of its data,
+        preserving the fitted function (:meth:`Autoencoder.renormalise`). Without it the
+        normalisation of the first fit is kept, and data that leave its range (a policy
+        that drives the state far from the warm-up data) arrive in units the networks
+        cannot reach.
+
     Notes
     -----
     The input normalisation of both autoencoders is set from the training part of the data
-    of the first ``fit`` and kept by later refits (a warm start must not change what the
-    inputs mean); a feature whose spread is below 1e-3 of the mean spread is scaled by that
-    floor instead of its own spread.
+    of the first ``fit``; a feature whose spread is below 1e-3 of the mean spread is scaled
+    by that floor instead of its own spread.
 
     Attributes
     ----------
@@ -189,6 +195,7 @@ class Surrogate:
         rollout_horizon: int = 20,
         seed: int = 0,
         num_threads: int | None = 1,
+        renormalise: bool = False,
     ) -> None:
         if batch_size < 1 or epochs < 1 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
             raise ValueError(
@@ -205,6 +212,7 @@ class Surrogate:
         self.lr, self.batch_size, self.epochs, self.grad_clip = lr, batch_size, epochs, grad_clip
         self.val_fraction, self.rollout_horizon, self.seed = val_fraction, rollout_horizon, seed
         self.num_threads = num_threads
+        self.renormalise = renormalise
         self._n_fits = 0
 
     @property
@@ -264,6 +272,9 @@ class Surrogate:
         if not self.is_fitted:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
             self.model_, self.history_ = model, []
+        elif self.renormalise:
+            model.state_ae.renormalise(data.obs[data.train])
+            model.control_ae.renormalise(data.actions[data.train])
         streams = np.random.SeedSequence([self.seed, self._n_fits])  # one per seed and refit
         generator = torch.Generator().manual_seed(int(streams.generate_state(1)[0]))
         runs_rng = np.random.default_rng(streams)
