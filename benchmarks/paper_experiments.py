@@ -104,6 +104,38 @@ def table(out: Path) -> list[str]:
     return lines
 
 
+def baselines_table() -> list[str]:
+    """The classical baselines on the evaluation cases of the presets (same seeds and ICs)."""
+    from symctl.controllers import BASELINES, make_baseline
+    from symctl.evaluation import evaluate, evaluation_task
+
+    lines = [
+        "| case | controller | train (NS: episode) | extrapolation |",
+        "|---|---|---|---|",
+    ]
+    seen = set()
+    for config in PRESETS.values():
+        overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
+        cases = [config.eval_case]
+        if config.env.startswith("burgers"):
+            cases.append(f"{config.eval_case}-bell")
+        for case in cases:
+            key = (case, tuple(sorted(overrides.items())))
+            if key in seen:
+                continue
+            seen.add(key)
+            task = evaluation_task(case, **overrides)
+            label = case + "".join(f", {k} = {v}" for k, v in overrides.items())
+            for name in BASELINES["ns" if case == "ns" else "burgers"]:
+                result = evaluate(make_baseline(name, task), case, task=task)
+                cells = [
+                    f"{w.per_step_mean:.4g} ± {w.per_step_std:.2g}" for w in result.windows.values()
+                ]
+                cells += ["—"] * (2 - len(cells))
+                lines.append(f"| {label} | {name} | {cells[0]} | {cells[1]} |")
+    return lines
+
+
 GROUPS = {
     "burgers-fo": ("burgers-fo-baseline", "burgers-fo-k5", "burgers-fo-k10"),
     "burgers-po": ("burgers-po-baseline", "burgers-po-k5", "burgers-po-k10"),
@@ -114,18 +146,26 @@ GROUPS = {
 
 
 def figures(out: Path, directory: Path) -> list[Path]:
-    """Reward against real interactions per group of presets (mean ± std over seeds)."""
+    """Reward against real interactions per group of presets.
+
+    The median over training seeds (thick), every seed (thin), and the classical baselines
+    on the same case (dashed).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from symctl.controllers import BASELINES, make_baseline
+    from symctl.evaluation import evaluate, evaluation_task
+
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     for group, presets in GROUPS.items():
-        fig, ax = plt.subplots(figsize=(6, 3.8))
+        fig, ax = plt.subplots(figsize=(6.4, 4))
+        window = "episode" if group == "ns" else "train"
         plotted = False
-        for preset in presets:
+        for color, preset in zip(("C0", "C1", "C2"), presets, strict=False):
             runs = [
                 json.loads(p.read_text())
                 for p in sorted((out / preset).glob("seed-*/metrics.json"))
@@ -133,7 +173,6 @@ def figures(out: Path, directory: Path) -> list[Path]:
             runs = [r for r in runs if not r["fast"]]
             if not runs:
                 continue
-            window = "episode" if group == "ns" else "train"
             length = min(len(r["curve"]) for r in runs)
             x = np.array([runs[0]["curve"][k]["fom_interactions"] for k in range(length)])
             y = np.array(
@@ -142,21 +181,41 @@ def figures(out: Path, directory: Path) -> list[Path]:
                     for r in runs
                 ]
             )
-            ax.plot(x, y.mean(axis=0), marker=".", label=f"{preset} ({len(runs)} seeds)")
-            ax.fill_between(
-                x, y.mean(axis=0) - y.std(axis=0), y.mean(axis=0) + y.std(axis=0), alpha=0.2
+            for row in y:
+                ax.plot(x, row, color=color, lw=0.6, alpha=0.5)
+            ax.plot(
+                x,
+                np.median(y, axis=0),
+                color=color,
+                lw=2,
+                marker=".",
+                label=f"{preset} (median of {len(runs)})",
             )
             plotted = True
         if not plotted:
             plt.close(fig)
             continue
+        config = PRESETS[presets[0]]
+        overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
+        task = evaluation_task(config.eval_case, **overrides)
+        for style, name in zip(
+            (":", "--", "-."), BASELINES["ns" if group == "ns" else "burgers"], strict=False
+        ):
+            result = evaluate(make_baseline(name, task), config.eval_case, task=task)
+            ax.axhline(
+                result.windows[window].per_step_mean,
+                color="k",
+                ls=style,
+                lw=1,
+                label=f"{name} control",
+            )
         ax.set(
             xscale="log",
-            xlabel="real env interactions",
+            xlabel="real env interactions (training)",
             title=group,
-            ylabel=f"{'episode' if group == 'ns' else 'train'}-window reward per step",
+            ylabel=f"{window}-window reward per step",
         )
-        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_yscale("symlog", linthresh=0.01 if group == "ns" else 1.0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
@@ -182,7 +241,7 @@ def main() -> None:
     if args.action == "figures":
         print("\n".join(map(str, figures(args.out, args.figures))))
         return
-    lines = table(args.out)
+    lines = [*table(args.out), "", *baselines_table()]
     print("\n".join(lines))
     if args.markdown:
         args.markdown.write_text("\n".join(lines) + "\n")
