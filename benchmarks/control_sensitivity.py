@@ -2,11 +2,11 @@
 
 Run: ``.venv/bin/python benchmarks/control_sensitivity.py``.
 
-Fits the ``burgers-fo`` surrogate (the presets' loss: λ1 = λ2 = 1 plus latent consistency,
-and the same with λ2 = 1e-3) on the paper's warm-up data — 10 random-action episodes,
-actions U[-1, 1], sensor noise 0.5 — and predicts the next observations of 50 recorded
-states under the constant actions 0, 1 and 5 on every actuator. The real env moves the
-spatial mean by 0.05 per unit of action per step (the actuators cover the domain).
+Fits the ``burgers-fo`` surrogate on the paper's warm-up data — 10 random-action episodes,
+actions U[-1, 1], with the paper's sensor noise 0.5 and without — under several loss
+weightings, and measures how much the predicted spatial mean of the next observation of
+50 recorded states moves when the action goes from 0 to 1 on every actuator. The real env
+moves it by exactly 0.05 (the actuators cover the domain; the mean is otherwise conserved).
 """
 
 from __future__ import annotations
@@ -16,22 +16,34 @@ from surrogate import burgers_buffer
 
 from symctl.surrogate import LossWeights, Surrogate
 
+VARIANTS = [  # (label, loss weights, epochs)
+    ("presets: λ1 = λ2 = 1, consistency 1", LossWeights(consistency=1.0), 100),
+    ("λ2 = 1e-3", LossWeights(sparsity=1e-3, consistency=1.0), 100),
+    ("λ2 = 0, 1000 epochs", LossWeights(sparsity=0.0, consistency=1.0), 1000),
+    (
+        "λ1 = 0.01, λ2 = 0, no consistency, 1000 epochs",
+        LossWeights(reconstruction=0.01, sparsity=0.0),
+        1000,
+    ),
+]
+
 
 def main() -> None:
-    buffer = burgers_buffer(n_episodes=10)
-    states = buffer.observations[:50]
-    print("| λ2 | action | predicted mean | real mean (expected) | control coefficients |")
+    print(
+        "| data | loss | predicted response of the mean to u = 1 | real response | "
+        "val. prediction loss |"
+    )
     print("|---|---|---|---|---|")
-    for sparsity in (1.0, 1e-3):
-        weights = LossWeights(sparsity=sparsity, consistency=1.0)
-        surrogate = Surrogate("burgers-fo", weights=weights, seed=0).fit(buffer)
-        control = surrogate.model_.coefficients.detach().numpy()[-2:]
-        for amplitude in (0.0, 1.0, 5.0):
-            predicted = surrogate.predict(states, np.full((len(states), 8), amplitude)).mean()
-            expected = states.mean() + 0.05 * amplitude
+    for label_data, noise in (("sensor noise 0.5", 0.5), ("noise-free", 0.0)):
+        buffer = burgers_buffer(n_episodes=10, noise=noise)
+        states = buffer.observations[buffer.steps > 0][:50]  # smooth states (t > 0)
+        for label, weights, epochs in VARIANTS:
+            surrogate = Surrogate("burgers-fo", weights=weights, epochs=epochs, seed=0).fit(buffer)
+            mean = [surrogate.predict(states, np.full((len(states), 8), a)).mean() for a in (0, 1)]
             print(
-                f"| {sparsity:g} | {amplitude:g} | {predicted:.4f} | {expected:.4f} | "
-                f"{np.abs(control).max():.3g} |"
+                f"| {label_data} | {label} | {mean[1] - mean[0]:.4f} | 0.0500 | "
+                f"{surrogate.result_.validation['prediction']:.4g} |",
+                flush=True,
             )
 
 
