@@ -153,8 +153,8 @@ class Surrogate:
     num_threads : int or None
         PyTorch intra-op threads during ``fit`` (restored afterwards). The networks are tiny,
         so one thread is fastest, and it keeps a fit from slowing to a crawl when another
-        process holds a core (measured: 1.9 ms per step on one thread, 69 ms on two threads
-        beside a busy process). ``None`` leaves PyTorch's setting alone.
+        process holds a core (two threads beside a busy process were many times slower).
+        ``None`` leaves PyTorch's setting alone.
 
     renormalise : bool
         Whether a refit first moves the input normalisation to the statistics of its data,
