@@ -25,6 +25,16 @@ VARIANTS = [  # (label, loss weights, epochs)
         LossWeights(reconstruction=0.01, sparsity=0.0),
         1000,
     ),
+    (
+        "λ2 = 0, consistency 1, 10-step term",
+        LossWeights(sparsity=0.0, consistency=1.0, multistep=1.0, horizon=10),
+        100,
+    ),
+    (
+        "λ1 = 0.01, λ2 = 0, 19-step term, 300 epochs",
+        LossWeights(reconstruction=0.01, sparsity=0.0, multistep=1.0, horizon=19),
+        300,
+    ),
 ]
 
 
