@@ -1,0 +1,6 @@
+"""The sparse latent model as a symbolic system: data, sympy, LaTeX and CasADi."""
+
+from symctl.symbolic.expressions import symbols, to_latex, to_markdown, to_sympy, to_text
+from symctl.symbolic.latent_model import LatentModel
+
+__all__ = ["LatentModel", "symbols", "to_latex", "to_markdown", "to_sympy", "to_text"]

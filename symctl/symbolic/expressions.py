@@ -1,0 +1,122 @@
+r"""The latent model as sympy expressions, LaTeX, Markdown and plain text.
+
+Built from the exponent table and the coefficients of a
+:class:`~symctl.symbolic.latent_model.LatentModel`, never from strings. The LaTeX reads as
+the paper's equations, one ``align`` row per latent state:
+
+.. code-block:: latex
+
+    \begin{align}
+    z_{x,1}(t+1) &= 0.903\, z_{x,1}(t) - 0.121\, z_{x,1}(t) z_{x,2}(t) + 0.5\, z_{u,1}(t) \\
+    z_{x,2}(t+1) &= 0
+    \end{align}
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy
+
+from symctl.symbolic.latent_model import LatentModel
+
+__all__ = ["symbols", "to_latex", "to_markdown", "to_sympy", "to_text"]
+
+
+def symbols(model: LatentModel) -> tuple[list[sympy.Symbol], list[sympy.Symbol]]:
+    """The symbols ``z_{x,1}, ...`` and ``z_{u,1}, ...`` (1-based, as in the paper)."""
+    state = [sympy.Symbol(f"z_{{x,{i + 1}}}", real=True) for i in range(model.n_state)]
+    control = [sympy.Symbol(f"z_{{u,{j + 1}}}", real=True) for j in range(model.n_control)]
+    return state, control
+
+
+def to_sympy(model: LatentModel, rational: bool = False) -> sympy.Matrix:
+    """The right-hand sides as a ``(n_state, 1)`` sympy Matrix.
+
+    Parameters
+    ----------
+    model : LatentModel
+    rational : bool
+        Exact rationals of the float64 coefficients instead of sympy Floats (15 digits).
+    """
+    state, control = symbols(model)
+    variables = state + control
+    monomials = [
+        sympy.Mul(*(v ** int(e) for v, e in zip(variables, row, strict=True) if e))
+        for row in model.exponents
+    ]
+    convert = sympy.Rational if rational else (lambda c: sympy.Float(c, 17))
+    rows = []
+    for j in range(model.n_state):
+        terms = [
+            convert(float(c)) * m
+            for c, m in zip(model.coefficients[:, j], monomials, strict=True)
+            if c != 0
+        ]
+        rows.append(sympy.Add(*terms))
+    return sympy.Matrix(rows)
+
+
+def _monomial(row: np.ndarray, n_state: int, time: str, sep: str) -> str:
+    factors = []
+    for k, e in enumerate(row):
+        if e == 0:
+            continue
+        name = f"z_{{x,{k + 1}}}" if k < n_state else f"z_{{u,{k - n_state + 1}}}"
+        power = f"^{{{e}}}" if e > 1 else ""
+        factors.append(f"{name}{time}{power}")
+    return sep.join(factors)
+
+
+def _rhs(
+    model: LatentModel,
+    j: int,
+    precision: int,
+    display_threshold: float,
+    time: str,
+    sep: str,
+    times: str,
+) -> str:
+    parts = []
+    for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
+        if c == 0 or abs(c) < display_threshold:
+            continue
+        sign = "-" if c < 0 else "+"
+        value = f"{abs(c):.{precision}f}"
+        parts.append((sign, f"{value}{times}{_monomial(row, model.n_state, time, sep)}"))
+    if not parts:
+        return "0"
+    first_sign, first = parts[0]
+    text = ("-" if first_sign == "-" else "") + first
+    return text + "".join(f" {s} {t}" for s, t in parts[1:])
+
+
+def to_latex(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> str:
+    """One ``align`` block, ``z_{x,j}(t+1) &= ...`` per latent state.
+
+    ``display_threshold`` only hides small terms in the printout (the model is unchanged).
+    """
+    rows = [
+        f"z_{{x,{j + 1}}}(t+1) &= "
+        + _rhs(model, j, precision, display_threshold, "(t)", " ", "\\, ")
+        for j in range(model.n_state)
+    ]
+    return "\\begin{align}\n" + " \\\\\n".join(rows) + "\n\\end{align}"
+
+
+def to_markdown(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> str:
+    """The equations in ``$$`` blocks (GitHub renders them), one per latent state."""
+    blocks = [
+        f"$$\nz_{{x,{j + 1}}}(t+1) = "
+        + _rhs(model, j, precision, display_threshold, "(t)", " ", "\\, ")
+        + "\n$$"
+        for j in range(model.n_state)
+    ]
+    return "\n\n".join(blocks)
+
+
+def to_text(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> str:
+    """Plain text, one equation per line (``z_{x,1}(t+1) = 0.903 z_{x,1}(t) + ...``)."""
+    return "\n".join(
+        f"z_{{x,{j + 1}}}(t+1) = " + _rhs(model, j, precision, display_threshold, "(t)", "*", " ")
+        for j in range(model.n_state)
+    )

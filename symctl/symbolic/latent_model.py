@@ -1,0 +1,157 @@
+r"""The sparse latent model as data: the single source of its equations and functions.
+
+A :class:`LatentModel` is the exponent table of the polynomial library (pysindy's
+``powers_[i, j]``: exponent of input ``j`` in term ``i``, the inputs being ``z_x`` then
+``z_u``) and the masked coefficients ``Xi`` of shape ``(d, n_state)``:
+
+.. math:: z_{x,j}(t+1) = \sum_i \Xi_{ij} \prod_k w_k(t)^{E_{ik}}, \qquad
+          w = (z_x, z_u).
+
+sympy expressions, LaTeX and text (:mod:`symctl.symbolic.expressions`) and CasADi functions
+(:mod:`symctl.symbolic.to_casadi`) are all built from it, never from strings.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["FORMAT", "LatentModel"]
+
+FORMAT, FORMAT_VERSION = "symctl-latent-model", 1
+
+
+@dataclass(frozen=True, eq=False)
+class LatentModel:
+    """Exponent table, coefficients and provenance of a latent SINDy-C model.
+
+    Attributes
+    ----------
+    exponents : ndarray of int, shape (d, n_state + n_control)
+    coefficients : ndarray of float, shape (d, n_state)
+        The coefficients the model uses (zero where a term is removed).
+    n_state, n_control : int
+    provenance : dict
+        Free JSON data: the run, the threshold, errors of the sparse and the dense model.
+    """
+
+    exponents: NDArray[np.int64]
+    coefficients: NDArray[np.float64]
+    n_state: int
+    n_control: int
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        e = np.array(self.exponents, dtype=np.int64)
+        c = np.array(self.coefficients, dtype=np.float64)
+        if e.ndim != 2 or e.shape[1] != self.n_state + self.n_control or np.any(e < 0):
+            raise ValueError(
+                f"exponents must be non-negative integers of shape (d, {self.n_state} + "
+                f"{self.n_control}), got {e.shape}"
+            )
+        if c.shape != (len(e), self.n_state) or not np.all(np.isfinite(c)):
+            raise ValueError(
+                f"coefficients must be finite of shape ({len(e)}, {self.n_state}), got {c.shape}"
+            )
+        e.setflags(write=False)
+        c.setflags(write=False)
+        object.__setattr__(self, "exponents", e)
+        object.__setattr__(self, "coefficients", c)
+
+    @classmethod
+    def from_model(cls, model: Any, **provenance: Any) -> LatentModel:
+        """The latent model of a fitted :class:`~symctl.surrogate.model.AESINDyC`."""
+        library = model.library
+        return cls(
+            exponents=np.asarray(library.exponents),
+            coefficients=model.coefficients.detach().double().numpy(),
+            n_state=library.n_state,
+            n_control=library.n_control,
+            provenance=provenance,
+        )
+
+    @property
+    def n_terms(self) -> int:
+        """Number of library terms ``d``."""
+        return len(self.exponents)
+
+    @property
+    def active_terms(self) -> int:
+        """Number of non-zero coefficients."""
+        return int(np.count_nonzero(self.coefficients))
+
+    def theta(self, z_x: ArrayLike, z_u: ArrayLike) -> NDArray[np.float64]:
+        """Library values ``(..., d)`` at latent states ``(..., n_state)`` and controls."""
+        w = np.concatenate([np.asarray(z_x, np.float64), np.asarray(z_u, np.float64)], axis=-1)
+        return np.prod(w[..., None, :] ** self.exponents, axis=-1)
+
+    def step(self, z_x: ArrayLike, z_u: ArrayLike) -> NDArray[np.float64]:
+        """The next latent states ``(..., n_state)``."""
+        return self.theta(z_x, z_u) @ self.coefficients
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (floats are written with full precision by ``json``)."""
+        return {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "n_state": self.n_state,
+            "n_control": self.n_control,
+            "exponents": self.exponents.tolist(),
+            "coefficients": self.coefficients.tolist(),
+            "active_terms": self.active_terms,
+            "provenance": self.provenance,
+        }
+
+    def to_json(self) -> str:
+        """The model as JSON text (a round trip through :meth:`from_json` is exact)."""
+        return json.dumps(self.to_dict(), indent=1, allow_nan=False)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LatentModel:
+        """Rebuild from :meth:`to_dict`; unknown formats and keys are errors."""
+        if data.get("format") != FORMAT or data.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"not a {FORMAT} of version {FORMAT_VERSION}")
+        known = {
+            "format",
+            "format_version",
+            "n_state",
+            "n_control",
+            "exponents",
+            "coefficients",
+            "active_terms",
+            "provenance",
+        }
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown keys in a latent model: {sorted(unknown)}")
+        model = cls(
+            exponents=np.array(data["exponents"], dtype=np.int64),
+            coefficients=np.array(data["coefficients"], dtype=np.float64),
+            n_state=int(data["n_state"]),
+            n_control=int(data["n_control"]),
+            provenance=dict(data.get("provenance", {})),
+        )
+        if "active_terms" in data and data["active_terms"] != model.active_terms:
+            raise ValueError("active_terms does not match the coefficients")
+        return model
+
+    @classmethod
+    def from_json(cls, text: str) -> LatentModel:
+        """Read :meth:`to_json` output."""
+        return cls.from_dict(json.loads(text))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, LatentModel):
+            return NotImplemented
+        return (
+            np.array_equal(self.exponents, other.exponents)
+            and np.array_equal(self.coefficients, other.coefficients)
+            and (self.n_state, self.n_control) == (other.n_state, other.n_control)
+            and self.provenance == other.provenance
+        )
+
+    __hash__ = None  # type: ignore[assignment]

@@ -1,0 +1,114 @@
+"""CasADi functions of the latent model, built from its exponent table (imports casadi lazily).
+
+- :func:`latent_map` — ``F(z_x, z_u) -> z_x'``;
+- :func:`latent_jacobians` — ``J(z_x, z_u) -> (A, B)`` with ``A = dF/dz_x``, ``B = dF/dz_u``;
+- :func:`sympy_to_casadi` — a tree walker for arbitrary sympy expressions (sums, products,
+  integer powers, numbers, symbols), raising on anything else.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import sympy
+
+from symctl.symbolic.latent_model import LatentModel
+
+__all__ = ["latent_jacobians", "latent_map", "sympy_to_casadi"]
+
+
+def _symbols(model: LatentModel) -> tuple[Any, Any]:
+    import casadi
+
+    return casadi.SX.sym("z_x", model.n_state), casadi.SX.sym("z_u", model.n_control)
+
+
+def _map_expression(model: LatentModel, z_x: Any, z_u: Any) -> Any:
+    import casadi
+
+    w = [z_x[i] for i in range(model.n_state)] + [z_u[j] for j in range(model.n_control)]
+    out = []
+    for j in range(model.n_state):
+        total = casadi.SX(0)
+        for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
+            if c == 0:
+                continue
+            term = casadi.SX(float(c))
+            for wk, e in zip(w, row, strict=True):
+                if e:
+                    term = term * (wk ** int(e) if e > 1 else wk)
+            total = total + term
+        out.append(total)
+    return casadi.vertcat(*out)
+
+
+def latent_map(model: LatentModel, name: str = "F") -> Any:
+    """``casadi.Function`` ``F(z_x, z_u) -> z_x'`` of the latent model."""
+    import casadi
+
+    z_x, z_u = _symbols(model)
+    return casadi.Function(
+        name, [z_x, z_u], [_map_expression(model, z_x, z_u)], ["z_x", "z_u"], ["z_next"]
+    )
+
+
+def latent_jacobians(model: LatentModel, name: str = "J") -> Any:
+    """``casadi.Function`` ``J(z_x, z_u) -> (A, B)``, the Jacobians of the latent map."""
+    import casadi
+
+    z_x, z_u = _symbols(model)
+    f = _map_expression(model, z_x, z_u)
+    return casadi.Function(
+        name,
+        [z_x, z_u],
+        [casadi.jacobian(f, z_x), casadi.jacobian(f, z_u)],
+        ["z_x", "z_u"],
+        ["A", "B"],
+    )
+
+
+def sympy_to_casadi(expr: sympy.Expr, mapping: Mapping[sympy.Symbol, Any]) -> Any:
+    """Translate a sympy expression into CasADi, symbols replaced through ``mapping``.
+
+    Numbers are converted exactly where float64 allows (rationals as ``p / q``).
+
+    Raises
+    ------
+    TypeError
+        For any node other than a number, a mapped symbol, a sum, a product or an integer
+        power.
+    """
+    import casadi
+
+    if isinstance(expr, sympy.Symbol):
+        if expr not in mapping:
+            raise TypeError(f"symbol {expr} has no CasADi counterpart in the mapping")
+        return mapping[expr]
+    if isinstance(expr, sympy.Integer):
+        return casadi.SX(float(int(expr)))
+    if isinstance(expr, sympy.Rational):
+        return casadi.SX(float(expr.p)) / float(expr.q)
+    if isinstance(expr, sympy.Float):
+        return casadi.SX(float(expr))
+    if isinstance(expr, sympy.Add):
+        out = casadi.SX(0)
+        for arg in expr.args:
+            out = out + sympy_to_casadi(arg, mapping)
+        return out
+    if isinstance(expr, sympy.Mul):
+        out = casadi.SX(1)
+        for arg in expr.args:
+            out = out * sympy_to_casadi(arg, mapping)
+        return out
+    if isinstance(expr, sympy.Pow) and expr.exp.is_Integer:
+        return sympy_to_casadi(expr.base, mapping) ** int(expr.exp)
+    raise TypeError(f"cannot translate {type(expr).__name__} ({expr}) to CasADi")
+
+
+def evaluate(function: Any, *args: Any) -> list[np.ndarray]:
+    """Call a CasADi function and return its outputs as numpy arrays."""
+    out = function(*args)
+    out = out if isinstance(out, tuple | list) else [out]
+    return [np.array(o.full()) for o in out]
