@@ -2,6 +2,8 @@
 
 - :func:`latent_map` — ``F(z_x, z_u) -> z_x'``;
 - :func:`latent_jacobians` — ``J(z_x, z_u) -> (A, B)`` with ``A = dF/dz_x``, ``B = dF/dz_u``;
+- :func:`autoencoder_functions` — the trained encoder and decoder MLPs (with their input
+  normalisation), so an optimiser can go from an observation to the latent state and back;
 - :func:`sympy_to_casadi` — a tree walker for arbitrary sympy expressions (sums, products,
   integer powers, numbers, symbols), raising on anything else.
 """
@@ -16,7 +18,7 @@ import sympy
 
 from symctl.symbolic.latent_model import LatentModel
 
-__all__ = ["latent_jacobians", "latent_map", "sympy_to_casadi"]
+__all__ = ["autoencoder_functions", "evaluate", "latent_jacobians", "latent_map", "sympy_to_casadi"]
 
 
 def _symbols(model: LatentModel) -> tuple[Any, Any]:
@@ -112,3 +114,50 @@ def evaluate(function: Any, *args: Any) -> list[np.ndarray]:
     out = function(*args)
     out = out if isinstance(out, tuple | list) else [out]
     return [np.array(o.full()) for o in out]
+
+
+_ACTIVATIONS = {
+    "sigmoid": lambda x: 1 / (1 + _casadi().exp(-x)),
+    "tanh": lambda x: _casadi().tanh(x),
+    "relu": lambda x: _casadi().fmax(x, 0),
+    "elu": lambda x: _casadi().if_else(x > 0, x, _casadi().exp(x) - 1),
+    "identity": lambda x: x,
+    "softmax": lambda x: _casadi().exp(x) / _casadi().sum1(_casadi().exp(x)),
+}
+
+
+def _casadi() -> Any:
+    import casadi
+
+    return casadi
+
+
+def _layer(x: Any, linear: Any) -> Any:
+    casadi = _casadi()
+    weight = casadi.DM(linear.weight.detach().double().numpy())
+    bias = casadi.DM(linear.bias.detach().double().numpy())
+    return casadi.mtimes(weight, x) + bias
+
+
+def autoencoder_functions(autoencoder: Any, prefix: str) -> tuple[Any, Any]:
+    """``encode`` and ``decode`` of a trained :class:`~symctl.surrogate.Autoencoder` in CasADi.
+
+    The weights and the input normalisation are copied in float64, so the functions match
+    the torch module evaluated in float64.
+
+    Returns
+    -------
+    encode, decode : casadi.Function
+        ``{prefix}_encode(x) -> z`` and ``{prefix}_decode(z) -> x``.
+    """
+    casadi = _casadi()
+    act = _ACTIVATIONS[autoencoder.activation]
+    mean = casadi.DM(autoencoder.mean.detach().double().numpy())
+    scale = casadi.DM(autoencoder.scale.detach().double().numpy())
+    x = casadi.SX.sym("x", autoencoder.n_in)
+    z = casadi.SX.sym("z", autoencoder.n_latent)
+    hidden = act(_layer((x - mean) / scale, autoencoder.encoder[0]))
+    encode = casadi.Function(f"{prefix}_encode", [x], [_layer(hidden, autoencoder.encoder[2])])
+    hidden = act(_layer(z, autoencoder.decoder[0]))
+    decoded = mean + scale * _layer(hidden, autoencoder.decoder[2])
+    return encode, casadi.Function(f"{prefix}_decode", [z], [decoded])

@@ -143,3 +143,50 @@ def test_bad_shapes_are_rejected():
         LatentModel(_known().exponents, np.zeros((10, 2)), 2, 2)
     with pytest.raises(ValueError, match="exponents"):
         LatentModel(-_known().exponents, np.zeros((11, 2)), 2, 2)
+
+
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "elu", "softmax", "identity"])
+def test_exported_encoders_and_decoders_match_the_torch_mlps(activation):
+    from symctl.symbolic.to_casadi import autoencoder_functions
+
+    torch.manual_seed(0)
+    model = AESINDyC(Architecture(12, 3, 2, 2, 7, 4, activation=activation)).double()
+    model.set_normalisation(
+        torch.randn(50, 12, dtype=torch.float64) * 2 + 1, torch.randn(50, 3, dtype=torch.float64)
+    )
+    rng = np.random.default_rng(0)
+    for ae, width in ((model.state_ae, 12), (model.control_ae, 3)):
+        encode, decode = autoencoder_functions(ae, "ae")
+        x = rng.normal(size=(5, width))
+        z = rng.normal(size=(5, ae.n_latent))
+        with torch.no_grad():
+            codes = ae.encode(torch.from_numpy(x)).numpy()
+            decoded = ae.decode(torch.from_numpy(z)).numpy()
+        for i in range(5):
+            np.testing.assert_allclose(
+                evaluate(encode, x[i])[0].ravel(), codes[i], rtol=1e-10, atol=1e-12
+            )
+            np.testing.assert_allclose(
+                evaluate(decode, z[i])[0].ravel(), decoded[i], rtol=1e-10, atol=1e-12
+            )
+
+
+def test_the_threshold_sweep_is_monotone_and_leaves_the_surrogate_alone():
+    from symctl.data.synthetic import known_system_buffer
+    from symctl.surrogate import Surrogate
+    from symctl.symbolic.sweep import coefficient_table, threshold_sweep
+
+    buffer = known_system_buffer(20, seed=0)
+    arch = Architecture(64, 2, 2, 2, 16, 4, activation="tanh")
+    surrogate = Surrogate(arch, epochs=5, seed=0).fit(buffer)
+    before = surrogate.model_.xi.detach().clone()
+    thresholds = [0.0, 0.01, 0.05, 0.1, 0.3, 1.0, 10.0]
+    for refit in (False, True):
+        points = threshold_sweep(surrogate, buffer, thresholds, refit=refit)
+        counts = [p["active_terms"] for p in points]
+        assert counts == sorted(counts, reverse=True) and counts[0] == 22 and counts[-1] == 0
+        assert all(np.isfinite(p["one_step_error"]) for p in points)
+    assert torch.equal(surrogate.model_.xi, before)
+    table = coefficient_table(LatentModel.from_model(surrogate.model_))
+    assert table["terms"][:4] == ["z_{x,1}", "z_{x,2}", "z_{x,1}^{2}", "z_{x,1} z_{x,2}"]
+    assert table["terms"][-1] == "z_{u,2}" and np.shape(table["values"]) == (11, 2)
