@@ -19,7 +19,7 @@ import sympy
 
 from symctl.symbolic.latent_model import LatentModel
 
-__all__ = ["symbols", "to_latex", "to_markdown", "to_sympy", "to_text"]
+__all__ = ["symbols", "term_name", "to_latex", "to_markdown", "to_sympy", "to_text"]
 
 
 def symbols(model: LatentModel) -> tuple[list[sympy.Symbol], list[sympy.Symbol]]:
@@ -56,7 +56,11 @@ def to_sympy(model: LatentModel, rational: bool = False) -> sympy.Matrix:
     return sympy.Matrix(rows)
 
 
-def _monomial(row: np.ndarray, n_state: int, time: str, sep: str) -> str:
+def term_name(row: np.ndarray, n_state: int, time: str = "", sep: str = " ") -> str:
+    """LaTeX of one library term from its exponent row (``z_{x,1}^{2} z_{x,2}``).
+
+    ``time`` follows every factor (``"(t)"`` in equations), ``sep`` joins the factors.
+    """
     factors = []
     for k, e in enumerate(row):
         if e == 0:
@@ -82,7 +86,7 @@ def _rhs(
             continue
         sign = "-" if c < 0 else "+"
         value = f"{abs(c):.{precision}f}"
-        parts.append((sign, f"{value}{times}{_monomial(row, model.n_state, time, sep)}"))
+        parts.append((sign, f"{value}{times}{term_name(row, model.n_state, time, sep)}"))
     if not parts:
         return "0"
     first_sign, first = parts[0]

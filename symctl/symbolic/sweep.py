@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from symctl.surrogate.threshold import sparsity_mask, threshold
+from symctl.symbolic.expressions import term_name
 
 __all__ = ["coefficient_table", "threshold_sweep"]
 
@@ -79,15 +80,7 @@ def coefficient_table(latent: Any) -> dict[str, Any]:
     dict
         ``terms`` (d names, LaTeX), ``states`` (``z_{x,j}(t+1)``), ``values`` (d x n_state).
     """
-    names = []
-    for row in latent.exponents:
-        factors = [
-            (f"z_{{x,{k + 1}}}" if k < latent.n_state else f"z_{{u,{k - latent.n_state + 1}}}")
-            + (f"^{{{e}}}" if e > 1 else "")
-            for k, e in enumerate(row)
-            if e
-        ]
-        names.append(" ".join(factors))
+    names = [term_name(row, latent.n_state) for row in latent.exponents]
     return {
         "terms": names,
         "states": [f"z_{{x,{j + 1}}}(t+1)" for j in range(latent.n_state)],
