@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Set up (scripts/setup.sh), then run the checks: lint and docstrings (ruff), types (mypy),
+# Set up (scripts/setup.sh, and the Debian packages of scripts/system-packages.sh), then run the checks: lint and docstrings (ruff), types (mypy),
 # and the test suite (pytest on two processes). Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+bash scripts/system-packages.sh
 .venv/bin/ruff check symctl tests benchmarks notebooks
 .venv/bin/ruff format --check symctl tests benchmarks notebooks
 .venv/bin/mypy

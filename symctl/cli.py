@@ -17,6 +17,7 @@ from symctl.evaluation import CASES, PROTOCOLS, SEEDS, EvaluationResult, evaluat
 __all__ = ["format_table", "main"]
 
 CONTROLLERS = ("zero", "p", "constant", "open-loop")
+FORMATS = ("latex", "text", "markdown", "json")  # symctl.pipeline.equations.FORMATS
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -157,6 +158,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_equations(args: argparse.Namespace) -> int:
+    from symctl.pipeline.equations import export_equations
+
+    result = export_equations(
+        args.directory, args.threshold, args.display_only, args.precision, args.c_code
+    )
+    print(result.render(args.format))
+    written = ", ".join(str(f.relative_to(args.directory)) for f in result.files)
+    print(f"wrote {written} in {args.directory}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``symctl``."""
     parser = argparse.ArgumentParser(prog="symctl", description=__doc__)
@@ -186,6 +199,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--fast", action="store_true", help="every budget cut (tests, quick looks)")
     tr.set_defaults(func=_cmd_train)
+
+    eq = sub.add_parser("equations", help="print and write the latent equations of a Dyna run")
+    eq.add_argument("directory", type=Path, help="a run directory written by `symctl train`")
+    eq.add_argument(
+        "--threshold",
+        type=float,
+        help="another threshold than the run's: refit the run's dense model on its buffer",
+    )
+    eq.add_argument(
+        "--display-only",
+        action="store_true",
+        help="with --threshold: only hide smaller terms in the printout (no refit)",
+    )
+    eq.add_argument("--precision", type=int, default=3, help="decimals (default: %(default)s)")
+    eq.add_argument("--format", choices=FORMATS, default="latex")
+    eq.add_argument("--c-code", action="store_true", help="also generate C code in DIR/c/")
+    eq.set_defaults(func=_cmd_equations)
 
     bl = sub.add_parser("baselines", help="evaluate every classical baseline on every case")
     common(bl)

@@ -8,6 +8,7 @@
     DIR/progress.csv      SB3's logger (and TensorBoard files when tensorboard is installed)
     DIR/buffer.npz        the transition buffer (Dyna)
     DIR/surrogate/        the fitted, thresholded surrogate (Dyna; symctl.surrogate.io)
+    DIR/surrogate-dense/  the same surrogate before its final thresholding (Dyna)
     DIR/policy.pt         the PPO policy's state_dict (tensors only)
     DIR/policy.json       what rebuilds the policy: config name, spaces, parameter counts
 
@@ -27,6 +28,7 @@ from typing import Any
 import torch
 
 from symctl.config import TrainConfig, config_from_dict, config_to_dict
+from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.rl.policy import PolicyController, make_ppo
@@ -34,7 +36,16 @@ from symctl.rl.train import TrainResult
 from symctl.rl.wrappers import RescaleActions
 from symctl.surrogate import AESINDyC, load_model, save_model
 
-__all__ = ["LoadedRun", "RunFileError", "load_run", "save_run"]
+__all__ = [
+    "LoadedRun",
+    "RunFileError",
+    "RunInfo",
+    "load_buffer",
+    "load_run",
+    "load_surrogate",
+    "read_run",
+    "save_run",
+]
 
 PACKAGES = ("symctl", "numpy", "scipy", "torch", "gymnasium", "stable-baselines3")
 
@@ -61,6 +72,8 @@ def save_run(result: TrainResult, directory: str | os.PathLike[str]) -> Path:
         result.buffer.save(path / "buffer.npz")
     if result.surrogate is not None:
         save_model(result.surrogate.model_, path / "surrogate")
+    if result.dense_model is not None:
+        save_model(result.dense_model, path / "surrogate-dense")
     torch.save(result.model.policy.state_dict(), path / "policy.pt")
     space = result.model.observation_space
     _write_json(
@@ -99,13 +112,24 @@ class LoadedRun:
     surrogate: AESINDyC | None
 
 
-def load_run(directory: str | os.PathLike[str]) -> LoadedRun:
-    """Read a run written by :func:`save_run` without retraining anything.
+@dataclass(frozen=True)
+class RunInfo:
+    """What a run directory says about itself: its config, seed, ``fast`` flag and metrics."""
+
+    directory: Path
+    config: TrainConfig
+    seed: int
+    fast: bool
+    metrics: dict[str, Any]
+
+
+def read_run(directory: str | os.PathLike[str]) -> RunInfo:
+    """Read a finished run's config and metrics (no models are loaded).
 
     Raises
     ------
     RunFileError
-        If a file is missing or the saved policy does not fit the config's PPO.
+        If the directory holds no finished run or its config does not parse.
     """
     path = Path(directory)
     try:
@@ -118,6 +142,57 @@ def load_run(directory: str | os.PathLike[str]) -> LoadedRun:
         config = config_from_dict(stored)
     except (KeyError, TypeError, ValueError) as err:
         raise RunFileError(f"{path}/config.json is not a run config: {err}") from None
+    return RunInfo(path, config, seed, fast, metrics)
+
+
+def load_surrogate(directory: str | os.PathLike[str], dense: bool = False) -> AESINDyC:
+    """The run's deployed (thresholded) surrogate model, or with ``dense`` the one before.
+
+    Raises
+    ------
+    RunFileError
+        If the run has no such model (a model-free run has none).
+    """
+    path = Path(directory) / ("surrogate-dense" if dense else "surrogate")
+    if not path.is_dir():
+        what = "dense surrogate (surrogate-dense/)" if dense else "surrogate"
+        raise RunFileError(
+            f"{Path(directory)} has no {what}: only Dyna runs have a latent model"
+            + (", and runs written before it was saved lack the dense one" if dense else "")
+        )
+    return load_model(path)
+
+
+def load_buffer(directory: str | os.PathLike[str]) -> TransitionBuffer:
+    """The run's transition buffer (Dyna runs).
+
+    Raises
+    ------
+    RunFileError
+        If the run has none.
+    """
+    path = Path(directory) / "buffer.npz"
+    if not path.is_file():
+        raise RunFileError(f"{Path(directory)} has no buffer.npz: only Dyna runs keep their data")
+    return TransitionBuffer.load(path)
+
+
+def load_run(directory: str | os.PathLike[str]) -> LoadedRun:
+    """Read a run written by :func:`save_run` without retraining anything.
+
+    Raises
+    ------
+    RunFileError
+        If a file is missing or the saved policy does not fit the config's PPO.
+    """
+    info = read_run(directory)
+    path, config, seed, fast, metrics = (
+        info.directory,
+        info.config,
+        info.seed,
+        info.fast,
+        info.metrics,
+    )
     task, _ = make_task(config.env, **config.env_overrides)
     env = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
     model = make_ppo(config.ppo, env, seed=None)

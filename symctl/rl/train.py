@@ -11,6 +11,7 @@ counts B) and is the x-axis of the learning curve; evaluation runs on separate e
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import time
 from collections.abc import Callable
@@ -29,10 +30,17 @@ from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
 from symctl.rl.policy import PolicyController, make_ppo, parameter_counts
 from symctl.rl.wrappers import InteractionCounter, RescaleActions
-from symctl.surrogate import ARCHITECTURES, Architecture, LossWeights, Surrogate, threshold
+from symctl.surrogate import (
+    ARCHITECTURES,
+    AESINDyC,
+    Architecture,
+    LossWeights,
+    Surrogate,
+    threshold,
+)
 from symctl.surrogate.env import initial_observations, surrogate_vec_env
 
-__all__ = ["TrainResult", "train", "train_dyna", "train_model_free"]
+__all__ = ["TrainResult", "make_surrogate", "train", "train_dyna", "train_model_free"]
 
 Progress = Callable[[dict[str, Any]], None]
 
@@ -52,6 +60,7 @@ class TrainResult:
     final: dict[str, Any]
     parameters: dict[str, int]
     surrogate: Surrogate | None = None
+    dense_model: AESINDyC | None = None  # the surrogate's model before the final threshold
     buffer: TransitionBuffer | None = None
     fits: list[dict[str, Any]] = field(default_factory=list)
     threshold: dict[str, Any] | None = None
@@ -200,7 +209,8 @@ def _members(steps: int, episode_steps: int) -> tuple[int, int]:
     return steps // episode_steps, episode_steps
 
 
-def _surrogate(config: TrainConfig, seed: int) -> Surrogate:
+def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
+    """The unfitted :class:`~symctl.surrogate.Surrogate` of a config's surrogate settings."""
     s = config.surrogate
     arch = ARCHITECTURES[s.architecture]
     arch = Architecture(**{**asdict(arch), "activation": s.activation})
@@ -239,7 +249,7 @@ def train_dyna(
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
     _collect(run.real_env(n), steps, random_actions, buffer, warmup=True)
-    surrogate = _surrogate(config, seed).fit(buffer)
+    surrogate = make_surrogate(config, seed).fit(buffer)
     fits = [asdict(surrogate.result_)]
     env = surrogate_env(surrogate)
     model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
@@ -263,11 +273,17 @@ def train_dyna(
             )
         if (collection + 1) % config.eval_every == 0:
             run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
+    dense, dense_fits = copy.deepcopy(surrogate.model_), surrogate.n_fits_
     sparse = threshold(
         surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
     )
     return run.finish(
-        model, surrogate=surrogate, buffer=buffer, fits=fits, threshold=sparse.to_dict()
+        model,
+        surrogate=surrogate,
+        dense_model=dense,
+        buffer=buffer,
+        fits=fits,
+        threshold={**sparse.to_dict(), "dense_fits": dense_fits},
     )
 
 

@@ -220,6 +220,24 @@ class Surrogate:
         """Whether :meth:`fit` has run."""
         return hasattr(self, "model_")
 
+    @property
+    def n_fits_(self) -> int:
+        """Fits run so far; with ``seed`` it seeds the next fit's random stream."""
+        return self._n_fits
+
+    def warm_start(self, model: AESINDyC, n_fits: int = 0) -> Surrogate:
+        """Continue from a fitted ``model`` (one loaded from a run, say); returns ``self``.
+
+        The next :meth:`fit` warm-starts from it. ``n_fits`` is the number of fits the model
+        has had (:attr:`n_fits_` when it was saved): the next fit then draws the same random
+        stream as it would have in the original surrogate, so refitting a saved model
+        repeats the original refit exactly.
+        """
+        if n_fits < 0:
+            raise ValueError(f"n_fits must be >= 0, got {n_fits}")
+        self.model_, self.history_, self._n_fits = model, [], int(n_fits)
+        return self
+
     def _check_fitted(self) -> AESINDyC:
         if not self.is_fitted:
             raise NotFittedError("this Surrogate is not fitted yet; call fit(buffer) first")

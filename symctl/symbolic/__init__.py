@@ -1,6 +1,23 @@
 """The sparse latent model as a symbolic system: data, sympy, LaTeX and CasADi."""
 
-from symctl.symbolic.expressions import symbols, to_latex, to_markdown, to_sympy, to_text
+from symctl.symbolic.expressions import (
+    symbols,
+    terms_table,
+    to_latex,
+    to_latex_document,
+    to_markdown,
+    to_sympy,
+    to_text,
+)
 from symctl.symbolic.latent_model import LatentModel
 
-__all__ = ["LatentModel", "symbols", "to_latex", "to_markdown", "to_sympy", "to_text"]
+__all__ = [
+    "LatentModel",
+    "symbols",
+    "terms_table",
+    "to_latex",
+    "to_latex_document",
+    "to_markdown",
+    "to_sympy",
+    "to_text",
+]

@@ -14,12 +14,23 @@ the paper's equations, one ``align`` row per latent state:
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import sympy
 
 from symctl.symbolic.latent_model import LatentModel
 
-__all__ = ["symbols", "term_name", "to_latex", "to_markdown", "to_sympy", "to_text"]
+__all__ = [
+    "symbols",
+    "term_name",
+    "terms_table",
+    "to_latex",
+    "to_latex_document",
+    "to_markdown",
+    "to_sympy",
+    "to_text",
+]
 
 
 def symbols(model: LatentModel) -> tuple[list[sympy.Symbol], list[sympy.Symbol]]:
@@ -86,7 +97,8 @@ def _rhs(
             continue
         sign = "-" if c < 0 else "+"
         value = f"{abs(c):.{precision}f}"
-        parts.append((sign, f"{value}{times}{term_name(row, model.n_state, time, sep)}"))
+        name = term_name(row, model.n_state, time, sep)
+        parts.append((sign, f"{value}{times}{name}" if name else value))
     if not parts:
         return "0"
     first_sign, first = parts[0]
@@ -124,3 +136,39 @@ def to_text(model: LatentModel, precision: int = 3, display_threshold: float = 0
         f"z_{{x,{j + 1}}}(t+1) = " + _rhs(model, j, precision, display_threshold, "(t)", "*", " ")
         for j in range(model.n_state)
     )
+
+
+def to_latex_document(
+    model: LatentModel, precision: int = 3, display_threshold: float = 0.0, title: str = ""
+) -> str:
+    """A complete LaTeX document (``article`` + ``amsmath``) holding :func:`to_latex`."""
+    heading = f"\\section*{{{title}}}\n" if title else ""
+    return (
+        "\\documentclass{article}\n\\usepackage{amsmath}\n\\begin{document}\n"
+        + heading
+        + to_latex(model, precision, display_threshold)
+        + "\n\\end{document}\n"
+    )
+
+
+def terms_table(model: LatentModel, display_threshold: float = 0.0) -> list[dict[str, Any]]:
+    """The non-zero terms as records ``{"equation", "state", "term", "exponents", "coefficient"}``.
+
+    ``equation`` is 1-based like the printed names; ``term`` is the term's LaTeX name
+    (``"1"`` for the constant); coefficients are the full float64 values.
+    """
+    rows = []
+    for j in range(model.n_state):
+        for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
+            if c == 0 or abs(c) < display_threshold:
+                continue
+            rows.append(
+                {
+                    "equation": j + 1,
+                    "state": f"z_{{x,{j + 1}}}",
+                    "term": term_name(row, model.n_state) or "1",
+                    "exponents": [int(e) for e in row],
+                    "coefficient": float(c),
+                }
+            )
+    return rows

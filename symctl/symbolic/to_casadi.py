@@ -5,12 +5,16 @@
 - :func:`autoencoder_functions` — the trained encoder and decoder MLPs (with their input
   normalisation), so an optimiser can go from an observation to the latent state and back;
 - :func:`sympy_to_casadi` — a tree walker for arbitrary sympy expressions (sums, products,
-  integer powers, numbers, symbols), raising on anything else.
+  integer powers, numbers, symbols), raising on anything else;
+- :func:`generate_c` — C source of any of these functions (CasADi's code generator), to
+  compile into a controller without Python.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,7 +22,14 @@ import sympy
 
 from symctl.symbolic.latent_model import LatentModel
 
-__all__ = ["autoencoder_functions", "evaluate", "latent_jacobians", "latent_map", "sympy_to_casadi"]
+__all__ = [
+    "autoencoder_functions",
+    "evaluate",
+    "generate_c",
+    "latent_jacobians",
+    "latent_map",
+    "sympy_to_casadi",
+]
 
 
 def _symbols(model: LatentModel) -> tuple[Any, Any]:
@@ -161,3 +172,24 @@ def autoencoder_functions(autoencoder: Any, prefix: str) -> tuple[Any, Any]:
     hidden = act(_layer(z, autoencoder.decoder[0]))
     decoded = mean + scale * _layer(hidden, autoencoder.decoder[2])
     return encode, casadi.Function(f"{prefix}_decode", [z], [decoded])
+
+
+def generate_c(
+    functions: Sequence[Any], directory: str | os.PathLike[str], name: str = "symctl_latent"
+) -> Path:
+    """Write C source ``{name}.c`` and header ``{name}.h`` of CasADi ``functions``.
+
+    The file compiles on its own (``cc -shared -fPIC {name}.c -o {name}.so``) and follows
+    CasADi's calling convention, so ``casadi.external(f.name(), "{name}.so")`` loads each
+    function back. Returns the directory.
+    """
+    casadi = _casadi()
+    if not name.isidentifier():
+        raise ValueError(f"name must be a C identifier, got {name!r}")
+    path = Path(directory)
+    path.mkdir(parents=True, exist_ok=True)
+    generator = casadi.CodeGenerator(f"{name}.c", {"with_header": True})
+    for function in functions:
+        generator.add(function)
+    generator.generate(str(path) + os.sep)
+    return path

@@ -171,7 +171,7 @@ def test_exported_encoders_and_decoders_match_the_torch_mlps(activation):
             )
 
 
-def test_the_threshold_sweep_is_monotone_and_leaves_the_surrogate_alone():
+def test_the_threshold_sweep_is_monotone_and_leaves_the_surrogate_alone(tmp_path):
     from symctl.data.synthetic import known_system_buffer
     from symctl.surrogate import Surrogate
     from symctl.symbolic.sweep import coefficient_table, threshold_sweep
@@ -190,3 +190,16 @@ def test_the_threshold_sweep_is_monotone_and_leaves_the_surrogate_alone():
     table = coefficient_table(LatentModel.from_model(surrogate.model_))
     assert table["terms"][:4] == ["z_{x,1}", "z_{x,2}", "z_{x,1}^{2}", "z_{x,1} z_{x,2}"]
     assert table["terms"][-1] == "z_{u,2}" and np.shape(table["values"]) == (11, 2)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from symctl.symbolic.plots import plot_coefficients, plot_threshold_sweep
+
+    for fig in (
+        plot_coefficients(LatentModel.from_model(surrogate.model_)),
+        plot_threshold_sweep(points),
+    ):
+        fig.savefig(tmp_path / "figure.png")
+        assert (tmp_path / "figure.png").stat().st_size > 5000
+    with pytest.raises(ValueError, match="at least one point"):
+        plot_threshold_sweep([])

@@ -1,0 +1,224 @@
+"""The equations stage: a run's sparse latent model as a file, LaTeX, Markdown and text.
+
+:func:`export_equations` reads a Dyna run directory and writes
+
+::
+
+    DIR/latent_model.json   the LatentModel (exact JSON) with its provenance
+    DIR/equations.tex       the equations, one LaTeX ``align`` block
+    DIR/equations.md        the same in ``$$`` blocks (renders on GitHub)
+    DIR/c/                  with ``c_code``: C source of the latent map, its Jacobians and
+                            the encoders/decoder (CasADi code generation)
+
+Three modes, and every output says which one it is:
+
+- ``deployed`` (no threshold, or the run's own): the sparse model training ended with, the
+  model the surrogate env, the MPC and the analysis use;
+- ``refit`` (another threshold): the run's dense model (``surrogate-dense/``) is thresholded
+  at the new value and refit on the run's buffer with the run's settings, as training does;
+  the refit surrogate is written to ``DIR/surrogate-threshold-T/`` and the latent model names
+  it, so later stages use the encoders that belong to it;
+- ``display`` (``display_only``): the deployed model, with terms below the threshold hidden
+  from the printout only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from symctl.rl.train import make_surrogate
+from symctl.runs import RunFileError, RunInfo, load_buffer, load_surrogate, read_run
+from symctl.surrogate import AESINDyC, ThresholdResult, save_model, threshold
+from symctl.symbolic.expressions import terms_table, to_latex, to_markdown, to_text
+from symctl.symbolic.latent_model import LatentModel
+
+__all__ = ["FORMATS", "EquationsResult", "export_equations", "rethreshold"]
+
+FORMATS = ("latex", "text", "markdown", "json")
+
+
+@dataclass(frozen=True)
+class EquationsResult:
+    """What :func:`export_equations` wrote.
+
+    Attributes
+    ----------
+    latent : LatentModel
+        The model (its ``provenance`` holds the mode, threshold and errors).
+    mode : {"deployed", "refit", "display"}
+    threshold : float
+        The model's threshold (``deployed``, ``refit``) or the display threshold.
+    precision : int
+        Decimals of the printed coefficients.
+    files : list of Path
+    """
+
+    latent: LatentModel
+    mode: str
+    threshold: float
+    precision: int
+    files: list[Path] = field(default_factory=list)
+
+    @property
+    def display_threshold(self) -> float:
+        """The threshold that hides terms in the printout (zero unless ``display``)."""
+        return self.threshold if self.mode == "display" else 0.0
+
+    def label(self) -> str:
+        """One line saying which model this is and what its sparsity cost."""
+        p = self.latent.provenance
+        errors = ""
+        if p.get("one_step_error_sparse") is not None:
+            errors = (
+                f"; held-out one-step error {p['one_step_error_sparse']:.3g} "
+                f"(dense {p['one_step_error_dense']:.3g})"
+            )
+        active = f"{self.latent.active_terms} active terms"
+        if self.mode == "display":
+            return (
+                f"deployed model of {p['run']} (threshold {p['threshold']:g}, {active}), "
+                f"terms below {self.threshold:g} hidden in this printout only; the model is "
+                f"unchanged{errors}"
+            )
+        what = "deployed sparse model" if self.mode == "deployed" else "model refit"
+        return f"{what} of {p['run']} at threshold {self.threshold:g}, {active}{errors}"
+
+    def render(self, fmt: str = "latex") -> str:
+        """The equations in one of :data:`FORMATS`, headed by :meth:`label`."""
+        shown, digits = self.display_threshold, self.precision
+        if fmt == "latex":
+            return f"% {self.label()}\n{to_latex(self.latent, digits, shown)}"
+        if fmt == "text":
+            return f"# {self.label()}\n{to_text(self.latent, digits, shown)}"
+        if fmt == "markdown":
+            return f"{self.label()}\n\n{to_markdown(self.latent, digits, shown)}"
+        if fmt == "json":
+            table = {
+                "mode": self.mode,
+                "label": self.label(),
+                "terms": terms_table(self.latent, shown),
+            }
+            return json.dumps(table, indent=1, allow_nan=False)
+        raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
+
+
+def rethreshold(info: RunInfo, value: float) -> tuple[AESINDyC, ThresholdResult]:
+    """The run's dense model thresholded at ``value`` and refit on its buffer.
+
+    With the run's own threshold this repeats the run's final thresholding exactly.
+    """
+    dense = load_surrogate(info.directory, dense=True)
+    buffer = load_buffer(info.directory)
+    fits = (info.metrics.get("threshold") or {}).get("dense_fits")
+    if fits is None:
+        raise RunFileError(f"{info.directory}/metrics.json does not say how often it was fit")
+    surrogate = make_surrogate(info.config, info.seed).warm_start(dense, n_fits=int(fits))
+    result = threshold(surrogate, buffer, value, info.config.surrogate.threshold_rounds)
+    return surrogate.model_, result
+
+
+def export_equations(
+    directory: str | os.PathLike[str],
+    threshold_value: float | None = None,
+    display_only: bool = False,
+    precision: int = 3,
+    c_code: bool = False,
+) -> EquationsResult:
+    """Write the run's latent model and its equations (see the module docstring).
+
+    Parameters
+    ----------
+    directory : path
+        A Dyna run directory written by ``symctl train``.
+    threshold_value : float, optional
+        Another threshold than the run's: refit (or, with ``display_only``, hide terms).
+    display_only : bool
+        Only hide terms below ``threshold_value`` in the printout.
+    precision : int
+        Decimals of the printed coefficients.
+    c_code : bool
+        Also generate C code of the CasADi functions in ``DIR/c/``.
+
+    Raises
+    ------
+    RunFileError
+        If the run is not a Dyna run or lacks a file the mode needs.
+    ValueError
+        For a negative threshold or precision, or ``display_only`` without a threshold.
+    """
+    if precision < 0:
+        raise ValueError(f"precision must be >= 0, got {precision}")
+    if threshold_value is not None and threshold_value < 0:
+        raise ValueError(f"threshold must be >= 0, got {threshold_value}")
+    if display_only and threshold_value is None:
+        raise ValueError("display_only needs a threshold to hide terms below")
+    info = read_run(directory)
+    if info.config.method != "dyna":
+        raise RunFileError(
+            f"{info.directory} is a model-free run ({info.config.name}): it has no latent model"
+        )
+    record = info.metrics.get("threshold") or {}
+    run_threshold = float(record.get("threshold", info.config.surrogate.threshold))
+    provenance: dict[str, Any] = {
+        "run": info.directory.name,
+        "preset": info.config.name,
+        "seed": info.seed,
+        "fast": info.fast,
+        "threshold": run_threshold,
+        "surrogate": "surrogate",
+        "one_step_error_sparse": record.get("one_step_error_after"),
+        "one_step_error_dense": record.get("one_step_error_before"),
+        "rollout_error_sparse": record.get("rollout_error_after"),
+        "rollout_error_dense": record.get("rollout_error_before"),
+    }
+    if threshold_value is None or (threshold_value == run_threshold and not display_only):
+        mode, shown = "deployed", run_threshold
+        model = load_surrogate(info.directory)
+    elif display_only:
+        mode, shown = "display", float(threshold_value)
+        model = load_surrogate(info.directory)
+        provenance["display_threshold"] = shown
+    else:
+        mode, shown = "refit", float(threshold_value)
+        model, result = rethreshold(info, shown)
+        name = f"surrogate-threshold-{shown:g}"
+        save_model(model, info.directory / name)
+        provenance.update(
+            threshold=shown,
+            surrogate=name,
+            one_step_error_sparse=result.one_step_error_after,
+            one_step_error_dense=result.one_step_error_before,
+            rollout_error_sparse=result.rollout_error_after,
+            rollout_error_dense=result.rollout_error_before,
+            refit_rounds=result.rounds,
+            converged=result.converged,
+        )
+    provenance["mode"] = mode
+    latent = LatentModel.from_model(model, **provenance)
+    out = EquationsResult(latent, mode, shown, precision)
+    files = [info.directory / "latent_model.json", info.directory / "equations.tex"]
+    files.append(info.directory / "equations.md")
+    files[0].write_text(latent.to_json() + "\n")
+    files[1].write_text(out.render("latex") + "\n")
+    files[2].write_text(f"# Latent equations\n\n{out.render('markdown')}\n")
+    if c_code:
+        files.append(_generate_c(model, latent, info.directory / "c"))
+    return EquationsResult(latent, mode, shown, precision, files)
+
+
+def _generate_c(model: AESINDyC, latent: LatentModel, directory: Path) -> Path:
+    from symctl.symbolic.to_casadi import (
+        autoencoder_functions,
+        generate_c,
+        latent_jacobians,
+        latent_map,
+    )
+
+    functions = [latent_map(latent), latent_jacobians(latent)]
+    functions += autoencoder_functions(model.state_ae, "state")
+    functions.append(autoencoder_functions(model.control_ae, "control")[0])
+    return generate_c(functions, directory, "symctl_latent")

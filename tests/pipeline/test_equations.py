@@ -1,0 +1,189 @@
+"""The equations stage on real (fast) runs: modes, files, exact refits, pdflatex, C code."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from symctl import cli
+from symctl.cli import main
+from symctl.config import PRESETS
+from symctl.pipeline.equations import FORMATS, export_equations, rethreshold
+from symctl.rl import train
+from symctl.runs import load_surrogate, read_run, save_run
+from symctl.surrogate import load_model
+from symctl.symbolic import LatentModel, to_latex_document
+from symctl.symbolic.to_casadi import evaluate, generate_c, latent_jacobians, latent_map
+
+
+@pytest.fixture(scope="module")
+def dyna_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dyna") / "run"
+    save_run(train(PRESETS["burgers-po-k5"], seed=3, fast=True), out)
+    return out
+
+
+@pytest.fixture
+def run_copy(dyna_run, tmp_path):
+    """A private copy: the stage writes into the run directory."""
+    return shutil.copytree(dyna_run, tmp_path / "run")
+
+
+def test_deployed_model_is_written_with_its_provenance(run_copy):
+    result = export_equations(run_copy)
+    assert result.mode == "deployed" and result.threshold == 0.15
+    stored = LatentModel.from_json((run_copy / "latent_model.json").read_text())
+    assert stored == result.latent
+    np.testing.assert_array_equal(
+        stored.coefficients, LatentModel.from_model(load_surrogate(run_copy)).coefficients
+    )
+    metrics = json.loads((run_copy / "metrics.json").read_text())["threshold"]
+    p = stored.provenance
+    assert (p["mode"], p["surrogate"], p["preset"], p["seed"]) == (
+        "deployed",
+        "surrogate",
+        "burgers-po-k5",
+        3,
+    )
+    assert p["one_step_error_sparse"] == metrics["one_step_error_after"]
+    tex = (run_copy / "equations.tex").read_text()
+    assert tex.startswith("% deployed sparse model of run at threshold 0.15")
+    assert "\\begin{align}" in tex and "$$" in (run_copy / "equations.md").read_text()
+
+
+def test_refit_at_the_runs_threshold_repeats_training_exactly(dyna_run):
+    model, result = rethreshold(read_run(dyna_run), 0.15)
+    saved = load_surrogate(dyna_run).state_dict()
+    for name, tensor in model.state_dict().items():
+        assert torch.equal(tensor, saved[name]), name
+    assert result.threshold == 0.15
+
+
+def test_another_threshold_refits_and_says_so(run_copy, dyna_run):
+    result = export_equations(run_copy, threshold_value=0.01)
+    assert result.mode == "refit"
+    assert result.latent.provenance["surrogate"] == "surrogate-threshold-0.01"
+    refit = load_model(run_copy / "surrogate-threshold-0.01")
+    np.testing.assert_array_equal(
+        LatentModel.from_model(refit).coefficients, result.latent.coefficients
+    )
+    kept = np.abs(result.latent.coefficients[result.latent.coefficients != 0])
+    assert not result.latent.provenance["converged"] or np.all(kept >= 0.01)
+    stored = LatentModel.from_json((run_copy / "latent_model.json").read_text())
+    assert stored.provenance["threshold"] == 0.01 and stored.provenance["mode"] == "refit"
+    assert (run_copy / "surrogate-threshold-0.01" / "surrogate.json").is_file()
+    assert "model refit of run at threshold 0.01" in (run_copy / "equations.tex").read_text()
+    # the deployed surrogate is untouched
+    np.testing.assert_array_equal(
+        load_surrogate(run_copy).xi.detach().numpy(),
+        load_surrogate(dyna_run).xi.detach().numpy(),
+    )
+
+
+def test_display_only_hides_terms_and_leaves_the_model(run_copy):
+    deployed = export_equations(run_copy).latent
+    result = export_equations(run_copy, threshold_value=10.0, display_only=True)
+    assert result.mode == "display"
+    np.testing.assert_array_equal(result.latent.coefficients, deployed.coefficients)
+    assert "printout only" in result.label()
+    assert all(line.endswith("= 0") for line in result.render("text").splitlines()[1:])
+    assert json.loads(result.render("json"))["terms"] == []
+    assert not (run_copy / "surrogate-threshold-10").exists()
+
+
+def test_cli_prints_every_format(run_copy, capsys):
+    assert cli.FORMATS == FORMATS
+    for fmt in FORMATS:
+        assert main(["equations", str(run_copy), "--format", fmt, "--precision", "5"]) == 0
+        out = capsys.readouterr().out
+        if fmt == "json":
+            table = json.loads(out)
+            assert table["mode"] == "deployed" and len(table["terms"]) >= 0
+        else:
+            assert "z_{x,1}(t+1)" in out
+
+
+def test_cli_rejects_a_model_free_run_and_bad_arguments(tmp_path, capsys, run_copy):
+    out = tmp_path / "baseline"
+    save_run(train(PRESETS["burgers-po-baseline"], seed=0, fast=True), out)
+    assert main(["equations", str(out)]) == 2
+    assert "model-free run" in capsys.readouterr().err
+    assert main(["equations", str(run_copy), "--display-only"]) == 2
+    assert "needs a threshold" in capsys.readouterr().err
+    assert main(["equations", str(run_copy), "--threshold", "-1"]) == 2
+    assert main(["equations", str(tmp_path / "missing")]) == 2
+    assert "not a readable run directory" in capsys.readouterr().err
+    (run_copy / "surrogate-dense" / "surrogate.json").unlink()
+    assert main(["equations", str(run_copy), "--threshold", "0.3"]) == 2
+    assert "surrogate" in capsys.readouterr().err
+
+
+def _known_model() -> LatentModel:
+    exponents = [[1, 0, 0], [0, 1, 0], [2, 0, 0], [1, 1, 0], [0, 0, 1], [3, 0, 1]]
+    coefficients = [[0.9, 0.0], [-0.25, 0.0], [0.0, 0.0], [-0.688, 0.0], [1.5, 0.0], [0.01, 0.0]]
+    return LatentModel(np.array(exponents), np.array(coefficients), 2, 1)
+
+
+def _pdflatex(source: str, directory) -> subprocess.CompletedProcess:
+    (directory / "doc.tex").write_text(source)
+    return subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+        cwd=directory,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_latex_compiles_with_pdflatex(tmp_path, run_copy):
+    assert shutil.which("pdflatex"), "pdflatex missing: scripts/system-packages.sh installs it"
+    for i, source in enumerate(
+        [
+            to_latex_document(_known_model(), precision=4, title="Known model"),
+            to_latex_document(LatentModel(np.eye(3, dtype=int), np.zeros((3, 2)), 2, 1)),
+            "\\documentclass{article}\\usepackage{amsmath}\\begin{document}\n"
+            + export_equations(run_copy).render("latex")
+            + "\n\\end{document}\n",
+        ]
+    ):
+        work = tmp_path / f"doc{i}"
+        work.mkdir()
+        done = _pdflatex(source, work)
+        assert done.returncode == 0, done.stdout[-2000:]
+        assert (work / "doc.pdf").stat().st_size > 1000
+    broken = tmp_path / "broken"
+    broken.mkdir()  # the check can fail: a malformed block does not compile
+    bad = to_latex_document(_known_model()).replace("\\end{align}", "")
+    assert _pdflatex(bad, broken).returncode != 0
+
+
+def test_generated_c_compiles_and_matches(tmp_path):
+    import casadi
+
+    model = _known_model()
+    functions = [latent_map(model), latent_jacobians(model)]
+    generate_c(functions, tmp_path, "toy")
+    library = tmp_path / "toy.so"
+    done = subprocess.run(
+        ["gcc", "-shared", "-fPIC", "-O1", str(tmp_path / "toy.c"), "-o", str(library)],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "toy.h").is_file()
+    ctypes.CDLL(str(library))  # a loadable shared object
+    rng = np.random.default_rng(0)
+    for f in functions:
+        compiled = casadi.external(f.name(), str(library))
+        for _ in range(5):
+            z, u = rng.normal(size=2), rng.normal(size=1)
+            for a, b in zip(evaluate(compiled, z, u), evaluate(f, z, u), strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-14)
+    with pytest.raises(ValueError, match="C identifier"):
+        generate_c(functions, tmp_path, "not-an-identifier")
