@@ -1,0 +1,288 @@
+r"""The latent plant: what every model-based controller of symctl optimises over.
+
+A :class:`LatentPlant` bundles the sparse latent model with the maps between the real and the
+latent world, all as CasADi functions, and the env's quadratic cost:
+
+- ``encode_state``  :math:`\varphi_x`: observation ``(n_obs,)`` to latent state ``z_x``;
+- ``decode_state``  :math:`\psi_x`: latent state back to an observation;
+- ``encode_control`` :math:`\varphi_u`: real actuator command ``(n_u,)`` to latent control;
+- the latent map :math:`F(z_x, z_u)` of the :class:`~symctl.symbolic.LatentModel`, and
+  :meth:`LatentPlant.step`, the map on real commands :math:`G(z, u) = F(z, \varphi_u(u))`;
+- the env's stage cost on observations, ``q |y - y_ref(t)|^2 + r |u - u_ref|^2``, where
+  ``y_ref(t)`` is the reference the reward compares the observation reached at step ``t``
+  with (zero for Burgers, the reference flow for Navier--Stokes).
+
+:func:`linearise` gives the affine model ``z+ = A z + B u + c`` about a point, with the real
+actuators as inputs (``B`` goes through the control encoder's Jacobian) and the latent state
+weight ``Q_z = q J_psi^T J_psi`` (DESIGN.md), which is what the linear MPC and LQR use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from symctl.envs.rewards import observation_weight
+from symctl.symbolic.latent_model import LatentModel
+from symctl.symbolic.to_casadi import autoencoder_functions, latent_map
+
+__all__ = ["LatentPlant", "Linearisation", "linearise"]
+
+Array = NDArray[np.float64]
+
+
+def _identity(name: str, n: int) -> Any:
+    import casadi
+
+    x = casadi.SX.sym("x", n)
+    return casadi.Function(name, [x], [x])
+
+
+@dataclass(frozen=True, eq=False)
+class LatentPlant:
+    r"""A latent model with its encoders, decoder, actuator bounds and cost.
+
+    Attributes
+    ----------
+    latent : LatentModel
+    encode_state, decode_state, encode_control : casadi.Function
+        :math:`\varphi_x`, :math:`\psi_x` and :math:`\varphi_u` (one input, one output).
+    action_low, action_high : ndarray, shape (n_u,)
+        Box bounds on the real actuator commands.
+    q_weight, r_weight : float
+        Weights of the stage cost on observations and commands.
+    obs_ref : ndarray, shape (T, n_obs)
+        ``obs_ref[t]`` is the reference of the observation reached at step ``t``; steps
+        past the end use the last row.
+    u_ref : ndarray, shape (n_u,)
+        Reference command of the cost (also the command of the linearisation point).
+    """
+
+    latent: LatentModel
+    encode_state: Any
+    decode_state: Any
+    encode_control: Any
+    action_low: Array
+    action_high: Array
+    q_weight: float
+    r_weight: float
+    obs_ref: Array
+    u_ref: Array
+
+    def __post_init__(self) -> None:
+        low = np.asarray(self.action_low, np.float64).ravel()
+        high = np.asarray(self.action_high, np.float64).ravel()
+        ref = np.atleast_2d(np.asarray(self.obs_ref, np.float64))
+        u_ref = np.broadcast_to(np.asarray(self.u_ref, np.float64), low.shape).copy()
+        if low.shape != high.shape or np.any(low > high):
+            raise ValueError(f"action bounds must be ordered arrays of one shape: {low}, {high}")
+        if self.encode_state.size1_in(0) != ref.shape[1]:
+            raise ValueError(
+                f"obs_ref has width {ref.shape[1]}; the state encoder takes "
+                f"{self.encode_state.size1_in(0)}"
+            )
+        if self.encode_control.size1_in(0) != len(low):
+            raise ValueError(
+                f"{len(low)} action bounds; the control encoder takes "
+                f"{self.encode_control.size1_in(0)}"
+            )
+        for name, value in (("action_low", low), ("action_high", high)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "obs_ref", ref)
+        object.__setattr__(self, "u_ref", u_ref)
+
+    # -- sizes -----------------------------------------------------------------------------
+
+    @property
+    def n_obs(self) -> int:
+        """Width of an observation."""
+        return int(self.encode_state.size1_in(0))
+
+    @property
+    def n_actions(self) -> int:
+        """Number of real actuators."""
+        return len(self.action_low)
+
+    @property
+    def n_state(self) -> int:
+        """Latent state dimension."""
+        return self.latent.n_state
+
+    # -- constructors ----------------------------------------------------------------------
+
+    @classmethod
+    def from_surrogate(
+        cls, model: Any, task: Any, latent: LatentModel | None = None
+    ) -> LatentPlant:
+        """The plant of a fitted :class:`~symctl.surrogate.AESINDyC` on a real task.
+
+        Parameters
+        ----------
+        model : AESINDyC
+            Its autoencoders become the CasADi encoders and decoder.
+        task : BurgersTask or NavierStokesTask
+            Gives the actuator bounds and the cost (on observations: the state weight is
+            scaled by :func:`~symctl.envs.rewards.observation_weight`).
+        latent : LatentModel, optional
+            The latent model (default: the model's own coefficients).
+        """
+        latent = latent if latent is not None else LatentModel.from_model(model)
+        encode_x, decode_x = autoencoder_functions(model.state_ae, "state")
+        encode_u, _ = autoencoder_functions(model.control_ae, "control")
+        if _is_ns(task):  # observes the whole velocity field: the reward's own weight
+            q = task.q_weight
+            obs_ref = task.velocity_ref.reshape(len(task.velocity_ref), -1)
+            u_ref = np.full(len(task.action_low), task.action_ref)
+        else:  # point sensors: the weight that estimates the full-state cost
+            q = observation_weight(task.q_weight, task.state_shape[0], task.n_obs)
+            obs_ref = np.zeros((1, task.n_obs))
+            u_ref = np.zeros(len(task.action_low))
+        return cls(
+            latent,
+            encode_x,
+            decode_x,
+            encode_u,
+            task.action_low,
+            task.action_high,
+            q,
+            task.r_weight,
+            obs_ref,
+            u_ref,
+        )
+
+    @classmethod
+    def identity(
+        cls,
+        latent: LatentModel,
+        action_low: ArrayLike,
+        action_high: ArrayLike,
+        q_weight: float = 1.0,
+        r_weight: float = 0.01,
+        obs_ref: ArrayLike | None = None,
+        u_ref: ArrayLike = 0.0,
+    ) -> LatentPlant:
+        """A plant whose observations are the latent states and commands the latent controls.
+
+        For toy models and tests: the encoders and the decoder are identities.
+        """
+        ref = np.zeros((1, latent.n_state)) if obs_ref is None else obs_ref
+        return cls(
+            latent,
+            _identity("state_encode", latent.n_state),
+            _identity("state_decode", latent.n_state),
+            _identity("control_encode", latent.n_control),
+            np.asarray(action_low, np.float64),
+            np.asarray(action_high, np.float64),
+            float(q_weight),
+            float(r_weight),
+            np.asarray(ref, np.float64),
+            np.asarray(u_ref, np.float64),
+        )
+
+    # -- maps ------------------------------------------------------------------------------
+
+    def reference(self, t: int) -> Array:
+        """The observation reference of step ``t`` (the last one past the end)."""
+        return self.obs_ref[min(max(int(t), 0), len(self.obs_ref) - 1)]
+
+    def encode(self, observation: ArrayLike) -> Array:
+        """Latent state ``(n_state,)`` of one observation."""
+        return np.asarray(self.encode_state(np.asarray(observation, np.float64))).ravel()
+
+    def decode(self, z: ArrayLike) -> Array:
+        """Observation ``(n_obs,)`` of one latent state."""
+        return np.asarray(self.decode_state(np.asarray(z, np.float64))).ravel()
+
+    def latent_reference(self, t: int) -> Array:
+        """The encoded reference of step ``t``, ``z_ref = phi_x(y_ref(t))``."""
+        return self.encode(self.reference(t))
+
+    def latent_map(self) -> Any:
+        """``casadi.Function`` ``F(z_x, z_u)``."""
+        return latent_map(self.latent)
+
+    def step(self) -> Any:
+        """``casadi.Function`` ``G(z, u) -> z+`` on real commands, ``F(z, phi_u(u))``."""
+        import casadi
+
+        z = casadi.SX.sym("z", self.n_state)
+        u = casadi.SX.sym("u", self.n_actions)
+        nxt = self.latent_map()(z, self.encode_control(u))
+        return casadi.Function("G", [z, u], [nxt], ["z", "u"], ["z_next"])
+
+    def decoder_jacobian(self, z: ArrayLike) -> Array:
+        """``J_psi(z) = d psi_x / dz``, shape ``(n_obs, n_state)``."""
+        import casadi
+
+        zs = casadi.SX.sym("z", self.n_state)
+        jac = casadi.Function("Jpsi", [zs], [casadi.jacobian(self.decode_state(zs), zs)])
+        return np.asarray(jac(np.asarray(z, np.float64)), np.float64)
+
+    def state_weight(self, z: ArrayLike) -> Array:
+        """``Q_z = q J_psi(z)^T J_psi(z)``, the observation cost pulled back to latent space."""
+        j = self.decoder_jacobian(z)
+        return self.q_weight * (j.T @ j)
+
+
+def _is_ns(task: Any) -> bool:
+    return hasattr(task, "velocity_ref")
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """The affine latent model ``z+ = z_eq + A (z - z_eq) + B (u - u_eq) + c`` about a point.
+
+    Attributes
+    ----------
+    z_eq : ndarray, shape (n_state,)
+    u_eq : ndarray, shape (n_u,)
+        The point (real commands).
+    A : ndarray, shape (n_state, n_state)
+        ``dF/dz_x`` at the point.
+    B : ndarray, shape (n_state, n_u)
+        ``dF/dz_u @ dphi_u/du``: the real actuators as inputs.
+    c : ndarray, shape (n_state,)
+        ``G(z_eq, u_eq) - z_eq``, zero at an equilibrium.
+    Q : ndarray, shape (n_state, n_state)
+        Latent state weight ``Q_z`` at the point.
+    R : ndarray, shape (n_u, n_u)
+        The env's command weight times the identity.
+    residual : float
+        ``|c|``, how far the point is from an equilibrium.
+    """
+
+    z_eq: Array
+    u_eq: Array
+    A: Array
+    B: Array
+    c: Array
+    Q: Array
+    R: Array
+    residual: float
+
+
+def linearise(plant: LatentPlant, z: ArrayLike, u: ArrayLike | None = None) -> Linearisation:
+    """Linearise the plant at latent state ``z`` and real command ``u`` (default ``u_ref``)."""
+    import casadi
+
+    z_eq = np.asarray(z, np.float64).ravel()
+    u_eq = plant.u_ref if u is None else np.asarray(u, np.float64).ravel()
+    zs = casadi.SX.sym("z", plant.n_state)
+    us = casadi.SX.sym("u", plant.n_actions)
+    nxt = plant.step()(zs, us)
+    jac = casadi.Function("AB", [zs, us], [nxt, casadi.jacobian(nxt, zs), casadi.jacobian(nxt, us)])
+    f, a, b = (np.asarray(v) for v in jac(z_eq, u_eq))
+    c = f.ravel() - z_eq
+    return Linearisation(
+        z_eq=z_eq,
+        u_eq=u_eq,
+        A=a,
+        B=b,
+        c=c,
+        Q=plant.state_weight(z_eq),
+        R=plant.r_weight * np.eye(plant.n_actions),
+        residual=float(np.linalg.norm(c)),
+    )
