@@ -14,10 +14,21 @@ from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import CASES, PROTOCOLS, SEEDS, EvaluationResult, evaluate, evaluation_task
 
-__all__ = ["format_table", "main"]
+__all__ = ["format_benchmark", "format_table", "main"]
 
 CONTROLLERS = ("zero", "p", "constant", "open-loop")
 FORMATS = ("latex", "text", "markdown", "json")  # symctl.pipeline.equations.FORMATS
+BENCHMARK_CONTROLLERS = (  # symctl.pipeline.control.CONTROLLERS
+    "ppo",
+    "nmpc",
+    "lmpc",
+    "lqr",
+    "zero",
+    "p",
+    "constant",
+    "open-loop",
+    "baseline-ppo",
+)
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -170,6 +181,75 @@ def _cmd_equations(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from symctl.pipeline.control import analyze_run
+
+    data = analyze_run(args.directory, n_starts=args.starts, seed=args.seed)
+    for e in data["equilibria"]:
+        print(
+            f"equilibrium z = {_vector(e['z'])}: spectral radius {e['spectral_radius']:.4g} "
+            f"({'stable' if e['stable'] else 'unstable'}), ctrb rank {e['ctrb_rank']}, "
+            f"obsv rank {e['obsv_rank']}, closed-loop radius "
+            f"{_maybe(e['closed_loop_spectral_radius'])}"
+        )
+    if not data["equilibria"]:
+        fb = data["fallback"]
+        print(f"no equilibrium: {fb['reason']} (residual {fb['residual']:.3g})")
+    loop = data["ppo_closed_loop"]
+    print(
+        f"PPO closed loop at the linearisation point: spectral radius {loop['spectral_radius']:.4g}"
+    )
+    print(f"wrote analysis.json in {args.directory}", file=sys.stderr)
+    return 0
+
+
+def _vector(values: Sequence[float | None]) -> str:
+    return "[" + ", ".join(_maybe(v) for v in values) + "]"
+
+
+def _maybe(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    from symctl.pipeline.control import benchmark_run
+
+    controllers = [c for c in args.controllers.split(",") if c] if args.controllers else None
+    data = benchmark_run(
+        args.directory, controllers, args.seeds, args.horizon, args.baseline, args.protocol
+    )
+    print(format_benchmark(data))
+    print(f"wrote benchmark.json and benchmark.csv in {args.directory}", file=sys.stderr)
+    return 0
+
+
+def format_benchmark(data: dict[str, Any]) -> str:
+    """The benchmark as a table: one row per controller, case and window."""
+    head = ["controller", "case", "window", "per-step reward", "diverged", "failures", "latency"]
+    rows = []
+    for name, entry in data["controllers"].items():
+        latency = entry["latency_ms"]
+        for case, result in entry["cases"].items():
+            for window, w in result["windows"].items():
+                rows.append(
+                    [
+                        name,
+                        case,
+                        window,
+                        f"{w['per_step_mean']:.4g} ± {w['per_step_std']:.2g}",
+                        f"{result['diverged']}/{len(result['seeds'])}",
+                        str(entry["failures"]),
+                        f"{latency['median']:.3g} ms (p95 {latency['p95']:.3g})",
+                    ]
+                )
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=False)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return "\n".join(
+        [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
+        + [fmt.format(*row) for row in rows]
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``symctl``."""
     parser = argparse.ArgumentParser(prog="symctl", description=__doc__)
@@ -216,6 +296,27 @@ def build_parser() -> argparse.ArgumentParser:
     eq.add_argument("--format", choices=FORMATS, default="latex")
     eq.add_argument("--c-code", action="store_true", help="also generate C code in DIR/c/")
     eq.set_defaults(func=_cmd_equations)
+
+    an = sub.add_parser("analyze", help="equilibria, stability and LQR of a run's latent model")
+    an.add_argument("directory", type=Path, help="a run directory after `symctl equations`")
+    an.add_argument("--starts", type=int, default=64, help="Newton starts (Sobol points)")
+    an.add_argument("--seed", type=int, default=0, help="seed of the Sobol points")
+    an.set_defaults(func=_cmd_analyze)
+
+    be = sub.add_parser("benchmark", help="race the controllers of a run on the real PDE")
+    be.add_argument("directory", type=Path, help="a run directory after `symctl analyze`")
+    be.add_argument(
+        "--controllers",
+        help="comma-separated, from " + ",".join(BENCHMARK_CONTROLLERS) + " (default: all "
+        "that apply to the run)",
+    )
+    be.add_argument("--horizon", type=int, default=20, help="MPC horizon (default: %(default)s)")
+    be.add_argument("--baseline", type=Path, help="a model-free run for baseline-ppo")
+    be.add_argument(
+        "--seeds", type=_seeds, default=SEEDS, help="evaluation seeds (default: %(default)s)"
+    )
+    be.add_argument("--protocol", choices=PROTOCOLS, default="corrected")
+    be.set_defaults(func=_cmd_benchmark)
 
     bl = sub.add_parser("baselines", help="evaluate every classical baseline on every case")
     common(bl)

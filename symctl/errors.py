@@ -12,7 +12,9 @@ from collections.abc import Iterable
 __all__ = [
     "ActionError",
     "InitialStateError",
+    "MPCConfigError",
     "NotFittedError",
+    "ObservationError",
     "UnknownNameError",
     "suggest",
 ]
@@ -20,6 +22,14 @@ __all__ = [
 
 class ActionError(ValueError):
     """An action has the wrong shape or holds non-finite values."""
+
+
+class MPCConfigError(ValueError):
+    """An argument of an MPC controller is out of its range."""
+
+
+class ObservationError(ValueError):
+    """An observation has the wrong shape or holds non-finite values."""
 
 
 class InitialStateError(ValueError):

@@ -20,6 +20,7 @@ weight ``Q_z = q J_psi^T J_psi`` (DESIGN.md), which is what the linear MPC and L
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -213,17 +214,28 @@ class LatentPlant:
         nxt = self.latent_map()(z, self.encode_control(u))
         return casadi.Function("G", [z, u], [nxt], ["z", "u"], ["z_next"])
 
-    def decoder_jacobian(self, z: ArrayLike) -> Array:
-        """``J_psi(z) = d psi_x / dz``, shape ``(n_obs, n_state)``."""
+    @cached_property
+    def _decoder_jacobian(self) -> Any:
+        # built once, on MX: the decoder is called, not inlined (an SX Jacobian of a decoder
+        # with hundreds of outputs takes about half a second to build)
         import casadi
 
-        zs = casadi.SX.sym("z", self.n_state)
-        jac = casadi.Function("Jpsi", [zs], [casadi.jacobian(self.decode_state(zs), zs)])
-        return np.asarray(jac(np.asarray(z, np.float64)), np.float64)
+        zs = casadi.MX.sym("z", self.n_state)
+        return casadi.Function("J_psi", [zs], [casadi.jacobian(self.decode_state(zs), zs)])
+
+    def decoder_jacobian(self, z: ArrayLike) -> Array:
+        """``J_psi(z) = d psi_x / dz``, shape ``(n_obs, n_state)``."""
+        return np.asarray(self._decoder_jacobian(np.asarray(z, np.float64)), np.float64)
 
     def state_weight(self, z: ArrayLike) -> Array:
-        """``Q_z = q J_psi(z)^T J_psi(z)``, the observation cost pulled back to latent space."""
-        j = self.decoder_jacobian(z)
+        """``Q_z = q J_psi(z)^T J_psi(z)``, the observation cost pulled back to latent space.
+
+        ``z`` of shape ``(n_state,)`` gives one matrix, ``(T, n_state)`` one per row.
+        """
+        points = np.asarray(z, np.float64)
+        if points.ndim == 2:
+            return np.stack([self.state_weight(row) for row in points])
+        j = self.decoder_jacobian(points)
         return self.q_weight * (j.T @ j)
 
 

@@ -25,6 +25,7 @@ Three modes, and every output says which one it is:
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,7 +76,12 @@ class EquationsResult:
         if p.get("one_step_error_sparse") is not None:
             errors = (
                 f"; held-out one-step error {p['one_step_error_sparse']:.3g} "
-                f"(dense {p['one_step_error_dense']:.3g})"
+                f"(dense {_number(p['one_step_error_dense'])})"
+            )
+        if "rollout_error_sparse" in p:
+            errors += (
+                ", rollout error "
+                f"{_number(p['rollout_error_sparse'])} (dense {_number(p['rollout_error_dense'])})"
             )
         active = f"{self.latent.active_terms} active terms"
         if self.mode == "display":
@@ -104,6 +110,10 @@ class EquationsResult:
             }
             return json.dumps(table, indent=1, allow_nan=False)
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
+
+
+def _number(value: float | None) -> str:
+    return "diverged" if value is None else f"{value:.3g}"
 
 
 def rethreshold(info: RunInfo, value: float) -> tuple[AESINDyC, ThresholdResult]:
@@ -198,6 +208,9 @@ def export_equations(
             converged=result.converged,
         )
     provenance["mode"] = mode
+    for key, value in provenance.items():  # a diverged rollout has an infinite error
+        if isinstance(value, float) and not math.isfinite(value):
+            provenance[key] = None
     latent = LatentModel.from_model(model, **provenance)
     out = EquationsResult(latent, mode, shown, precision)
     files = [info.directory / "latent_model.json", info.directory / "equations.tex"]

@@ -1,0 +1,316 @@
+"""The analysis and benchmark stages: the run's latent model as a plant, analysed and raced.
+
+- :func:`run_plant` builds the :class:`~symctl.control.LatentPlant` of a run from the files
+  the equations stage wrote (``latent_model.json`` and the surrogate it names);
+- :func:`analyze_run` writes ``DIR/analysis.json``: the equilibria of the latent map at the
+  reference command in the latent region the run's data covers, each with eigenvalues,
+  controllability, LQR and Lyapunov data, and the closed-loop Jacobian of the run's PPO
+  agent;
+- :func:`benchmark_run` runs every controller on the real PDE with the evaluation protocol
+  and writes ``DIR/benchmark.json`` and ``DIR/benchmark.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from symctl.control import LatentPlant, linearise
+from symctl.control.analysis import AnalysisResult, analyse, closed_loop_jacobian
+from symctl.control.equilibria import latent_region
+from symctl.controllers import BASELINES, make_baseline
+from symctl.errors import UnknownNameError
+from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.runs import RunFileError, RunInfo, load_buffer, load_run, read_run
+from symctl.surrogate import AESINDyC, load_model
+from symctl.symbolic.latent_model import LatentModel
+
+__all__ = [
+    "CONTROLLERS",
+    "MissingStageError",
+    "RunPlant",
+    "analyze_run",
+    "benchmark_run",
+    "run_plant",
+]
+
+#: Every controller the benchmark knows, in the order of its table.
+CONTROLLERS = ("ppo", "nmpc", "lmpc", "lqr", "zero", "p", "constant", "open-loop", "baseline-ppo")
+
+
+class MissingStageError(RunFileError):
+    """A stage's input is missing: the message names the command that writes it."""
+
+
+class ControllerUnavailable(ValueError):
+    """A controller cannot be built for this model (say, LQR without a Riccati solution)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RunPlant:
+    """A run's latent plant with what it was built from."""
+
+    info: RunInfo
+    plant: LatentPlant
+    surrogate: AESINDyC
+    case: str
+    env_overrides: dict[str, Any]
+
+
+def _eval_overrides(info: RunInfo) -> dict[str, Any]:
+    return {k: v for k, v in info.config.env_overrides.items() if k != "episode_steps"}
+
+
+def run_plant(directory: str | os.PathLike[str]) -> RunPlant:
+    """The latent plant of a run's exported latent model, on the run's evaluation case.
+
+    Raises
+    ------
+    MissingStageError
+        If ``symctl equations`` has not run on the directory.
+    RunFileError
+        If the latent model does not belong to the surrogate it names.
+    """
+    info = read_run(directory)
+    path = info.directory / "latent_model.json"
+    if info.config.method != "dyna":
+        raise RunFileError(f"{info.directory} is a model-free run: it has no latent model")
+    if not path.is_file():
+        raise MissingStageError(
+            f"{info.directory} has no latent_model.json; run `symctl equations "
+            f"{info.directory}` first"
+        )
+    latent = LatentModel.from_json(path.read_text())
+    surrogate = load_model(info.directory / str(latent.provenance.get("surrogate", "surrogate")))
+    if not np.array_equal(LatentModel.from_model(surrogate).coefficients, latent.coefficients):
+        raise RunFileError(
+            f"{path} does not match the surrogate it names; rerun `symctl equations "
+            f"{info.directory}`"
+        )
+    surrogate = surrogate.double()
+    overrides = _eval_overrides(info)
+    task = evaluation_task(info.config.eval_case, **overrides)
+    plant = LatentPlant.from_surrogate(surrogate, task, latent)
+    return RunPlant(info, plant, surrogate, info.config.eval_case, overrides)
+
+
+def _region(rp: RunPlant, margin: float = 0.1) -> Any:
+    """The box of the encoded observations of the run's buffer, widened by ``margin``."""
+    buffer = load_buffer(rp.info.directory)
+    obs = torch.tensor(np.array(buffer.observations), dtype=torch.float64)
+    with torch.no_grad():
+        z = rp.surrogate.encode(obs).numpy()
+    return latent_region(z, margin)
+
+
+def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int = 0) -> dict:
+    """Analyse the run's latent model and write ``DIR/analysis.json``; returns its content."""
+    rp = run_plant(directory)
+    result: AnalysisResult = analyse(rp.plant, region=_region(rp), n_starts=n_starts, seed=seed)
+    point = result.linearisation
+    controller = load_run(rp.info.directory).controller
+
+    def ppo(observation: np.ndarray) -> np.ndarray:
+        return np.asarray(controller.predict(observation[None])[0][0], np.float64)
+
+    # PPO's float32 network: the default step is the cube root of float32's epsilon
+    ppo_loop = closed_loop_jacobian(rp.plant, ppo, point.z, step=5e-3)
+    data = {
+        "run": rp.info.directory.name,
+        "preset": rp.info.config.name,
+        "latent_model": {
+            k: rp.plant.latent.provenance.get(k) for k in ("mode", "threshold", "surrogate")
+        },
+        "active_terms": rp.plant.latent.active_terms,
+        **result.to_dict(),
+        "ppo_closed_loop": {"at": "linearisation point", **ppo_loop.to_dict()},
+    }
+    text = json.dumps(data, indent=1, allow_nan=False)
+    (rp.info.directory / "analysis.json").write_text(text + "\n")
+    return data
+
+
+class _Timed:
+    """A controller whose ``predict`` calls are timed per member (one control step each)."""
+
+    def __init__(self, controller: Any) -> None:
+        self.controller = controller
+        self.times: list[float] = []
+
+    def predict(
+        self,
+        observation: NDArray[np.float64],
+        state: Any = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float64], Any]:
+        """The wrapped controller's ``predict``, timed."""
+        tic = time.perf_counter()
+        out = self.controller.predict(observation, state, episode_start, deterministic)
+        members = max(len(np.atleast_2d(observation)), 1)
+        self.times.append((time.perf_counter() - tic) / members)
+        return out
+
+
+def _controller(name: str, rp: RunPlant, horizon: int, baseline: Path | None, task: Any) -> Any:
+    from symctl.control.linear import LinearMPC, LQRController
+    from symctl.control.nmpc import LatentNMPC
+
+    if name == "ppo":
+        return load_run(rp.info.directory).controller
+    if name == "baseline-ppo":
+        if baseline is None:
+            raise ValueError("controller baseline-ppo needs --baseline DIR (a model-free run)")
+        return load_run(baseline).controller
+    if name == "nmpc":
+        return LatentNMPC(rp.plant, horizon=horizon)
+    if name in ("lmpc", "lqr"):
+        point = _linearisation_point(rp)
+        lin = linearise(rp.plant, point["z"], point["u"])
+        try:
+            if name == "lmpc":
+                return LinearMPC(rp.plant, lin, horizon=horizon)
+            return LQRController(rp.plant, lin)
+        except ValueError as err:  # no Riccati solution: (A, B) not stabilisable
+            raise ControllerUnavailable(f"{name}: {err}") from None
+    return make_baseline(name, task)
+
+
+def _linearisation_point(rp: RunPlant) -> dict[str, Any]:
+    """The point of analysis.json (the nearest equilibrium, else the fallback)."""
+    path = rp.info.directory / "analysis.json"
+    if not path.is_file():
+        raise MissingStageError(
+            f"{rp.info.directory} has no analysis.json; run `symctl analyze "
+            f"{rp.info.directory}` first"
+        )
+    data = json.loads(path.read_text())
+    point = data["equilibria"][0] if data["equilibria"] else data["fallback"]
+    return {"z": np.asarray(point["z"], np.float64), "u": np.asarray(point["u"], np.float64)}
+
+
+def default_controllers(rp: RunPlant, baseline: Path | None = None) -> tuple[str, ...]:
+    """The controllers of a run's benchmark: model-based, PPO and the env's baselines."""
+    family = "ns" if rp.case.startswith("ns") else "burgers"
+    names = ["ppo", "nmpc", "lmpc", "lqr", *BASELINES[family]]
+    return tuple(names + (["baseline-ppo"] if baseline is not None else []))
+
+
+def benchmark_run(
+    directory: str | os.PathLike[str],
+    controllers: Sequence[str] | None = None,
+    seeds: Sequence[int] = SEEDS,
+    horizon: int = 20,
+    baseline: str | os.PathLike[str] | None = None,
+    protocol: str = "corrected",
+) -> dict[str, Any]:
+    """Run each controller on the real PDE and write ``DIR/benchmark.json`` and ``.csv``.
+
+    Burgers runs are also scored on the out-of-distribution ``bell`` case. Returns the
+    content of ``benchmark.json``.
+    """
+    rp = run_plant(directory)
+    baseline_dir = None if baseline is None else Path(baseline)
+    names = tuple(controllers) if controllers else default_controllers(rp, baseline_dir)
+    for name in names:
+        if name not in CONTROLLERS:
+            raise UnknownNameError("controller", name, CONTROLLERS)
+    cases = {"nominal": rp.case}
+    if not rp.case.startswith("ns"):
+        cases["bell"] = f"{rp.case}-bell"
+    tasks = {key: evaluation_task(case, **rp.env_overrides) for key, case in cases.items()}
+    table: dict[str, Any] = {}
+    for name in names:
+        entry: dict[str, Any] = {"cases": {}, "failures": 0, "diverged": 0}
+        times: list[float] = []
+        for key, case in cases.items():
+            try:
+                built = _controller(name, rp, horizon, baseline_dir, tasks[key])
+            except ControllerUnavailable as err:  # say why, and race the others
+                entry = {"unavailable": str(err)}
+                break
+            controller = _Timed(built)
+            result = evaluate(controller, case, seeds, protocol, name, task=tasks[key])
+            entry["cases"][key] = result.to_dict()
+            entry["diverged"] += result.diverged
+            entry["failures"] += int(getattr(controller.controller, "n_failures", 0))
+            times += controller.times
+        if "unavailable" in entry:
+            table[name] = entry
+            continue
+        ms = 1e3 * np.asarray(times)
+        entry["latency_ms"] = {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}
+        table[name] = entry
+    data = {
+        "run": rp.info.directory.name,
+        "env": rp.case,
+        "protocol": protocol,
+        "seeds": [int(s) for s in seeds],
+        "horizon": horizon,
+        "latent_model": {
+            k: rp.plant.latent.provenance.get(k) for k in ("mode", "threshold", "surrogate")
+        },
+        "controllers": table,
+    }
+    out = rp.info.directory
+    (out / "benchmark.json").write_text(json.dumps(_finite(data), indent=1, allow_nan=False))
+    _write_csv(out / "benchmark.csv", data)
+    return data
+
+
+def _finite(data: Any) -> Any:
+    if isinstance(data, dict):
+        return {k: _finite(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_finite(v) for v in data]
+    if isinstance(data, float) and not np.isfinite(data):
+        return None
+    return data
+
+
+def _write_csv(path: Path, data: dict[str, Any]) -> None:
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(
+            [
+                "controller",
+                "case",
+                "window",
+                "per_step_mean",
+                "per_step_std",
+                "sum_mean",
+                "sum_std",
+                "diverged",
+                "failures",
+                "latency_median_ms",
+                "latency_p95_ms",
+            ]
+        )
+        for name, entry in data["controllers"].items():
+            for case, result in entry["cases"].items():
+                for window, w in result["windows"].items():
+                    writer.writerow(
+                        [
+                            name,
+                            case,
+                            window,
+                            w["per_step_mean"],
+                            w["per_step_std"],
+                            w["sum_mean"],
+                            w["sum_std"],
+                            result["diverged"],
+                            entry["failures"],
+                            entry["latency_ms"]["median"],
+                            entry["latency_ms"]["p95"],
+                        ]
+                    )
