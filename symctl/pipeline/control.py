@@ -16,6 +16,7 @@ import csv
 import json
 import os
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,7 +181,9 @@ def _controller(name: str, rp: RunPlant, horizon: int, baseline: Path | None, ta
         try:
             if name == "lmpc":
                 return LinearMPC(rp.plant, lin, horizon=horizon)
-            return LQRController(rp.plant, lin)
+            with warnings.catch_warnings():  # the residual is in benchmark.json instead
+                warnings.simplefilter("ignore", UserWarning)
+                return LQRController(rp.plant, lin)
         except ValueError as err:  # no Riccati solution: (A, B) not stabilisable
             raise ControllerUnavailable(f"{name}: {err}") from None
     return make_baseline(name, task)
@@ -196,7 +199,12 @@ def _linearisation_point(rp: RunPlant) -> dict[str, Any]:
         )
     data = json.loads(path.read_text())
     point = data["equilibria"][0] if data["equilibria"] else data["fallback"]
-    return {"z": np.asarray(point["z"], np.float64), "u": np.asarray(point["u"], np.float64)}
+    return {
+        "z": np.asarray(point["z"], np.float64),
+        "u": np.asarray(point["u"], np.float64),
+        "residual": point["residual"],
+        "source": "nearest equilibrium" if data["equilibria"] else "fallback (no equilibrium)",
+    }
 
 
 def default_controllers(rp: RunPlant, baseline: Path | None = None) -> tuple[str, ...]:
@@ -262,6 +270,14 @@ def benchmark_run(
         },
         "controllers": table,
     }
+    if {"lmpc", "lqr"} & set(names):
+        point = _linearisation_point(rp)
+        data["linearisation"] = {
+            "z": point["z"].tolist(),
+            "u": point["u"].tolist(),
+            "residual": point["residual"],
+            "source": point["source"],
+        }
     out = rp.info.directory
     (out / "benchmark.json").write_text(json.dumps(_finite(data), indent=1, allow_nan=False))
     _write_csv(out / "benchmark.csv", data)
@@ -294,9 +310,15 @@ def _write_csv(path: Path, data: dict[str, Any]) -> None:
                 "failures",
                 "latency_median_ms",
                 "latency_p95_ms",
+                "unavailable",
             ]
         )
         for name, entry in data["controllers"].items():
+            if "unavailable" in entry:
+                writer.writerow(
+                    [name, "", "", "", "", "", "", "", "", "", "", entry["unavailable"]]
+                )
+                continue
             for case, result in entry["cases"].items():
                 for window, w in result["windows"].items():
                     writer.writerow(
@@ -312,5 +334,6 @@ def _write_csv(path: Path, data: dict[str, Any]) -> None:
                             entry["failures"],
                             entry["latency_ms"]["median"],
                             entry["latency_ms"]["p95"],
+                            "",
                         ]
                     )

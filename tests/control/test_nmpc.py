@@ -8,8 +8,7 @@ import pytest
 
 from symctl.control import LatentPlant
 from symctl.control.nmpc import LatentNMPC, NMPCMemory
-from symctl.errors import MPCConfigError, ObservationError
-from symctl.errors import UnknownNameError
+from symctl.errors import MPCConfigError, ObservationError, UnknownNameError
 from symctl.symbolic import LatentModel
 
 # z1+ = 0.9 z1 + 0.2 z2 - 0.1 z1^3 + 0.5 u,  z2+ = -0.3 z1 + 1.05 z2 + 0.2 u

@@ -1,0 +1,88 @@
+"""The analysis and benchmark stages on real (fast) runs, through the command line."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+
+import pytest
+
+from symctl.cli import BENCHMARK_CONTROLLERS, main
+from symctl.config import PRESETS
+from symctl.pipeline.control import CONTROLLERS
+from symctl.rl import train
+from symctl.runs import save_run
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    save_run(train(PRESETS["burgers-po-k5"], seed=1, fast=True), root / "dyna")
+    save_run(train(PRESETS["burgers-po-baseline"], seed=1, fast=True), root / "baseline")
+    return root
+
+
+def test_stages_say_which_command_to_run_first(runs, tmp_path, capsys):
+    run = shutil.copytree(runs / "dyna", tmp_path / "run")
+    assert main(["analyze", str(run)]) == 2
+    assert f"run `symctl equations {run}` first" in capsys.readouterr().err
+    assert main(["equations", str(run)]) == 0
+    assert main(["benchmark", str(run), "--seeds", "42"]) == 2
+    assert f"run `symctl analyze {run}` first" in capsys.readouterr().err
+    assert main(["analyze", str(runs / "baseline")]) == 2
+    assert "model-free run" in capsys.readouterr().err
+
+
+def test_analyze_then_benchmark_every_controller(runs, tmp_path, capsys):
+    assert BENCHMARK_CONTROLLERS == CONTROLLERS
+    run = shutil.copytree(runs / "dyna", tmp_path / "run")
+    assert main(["equations", str(run)]) == 0
+    assert main(["analyze", str(run)]) == 0
+    analysis = json.loads((run / "analysis.json").read_text())
+    assert analysis["equilibria"] or analysis["fallback"]["reason"]
+    for e in analysis["equilibria"]:
+        assert e["stable"] == (e["spectral_radius"] < 1)
+        assert 0 <= e["ctrb_rank"] <= 2 and 0 <= e["obsv_rank"] <= 2
+    assert analysis["ppo_closed_loop"]["spectral_radius"] >= 0
+    names = "ppo,nmpc,lmpc,lqr,zero,p,baseline-ppo"
+    args = ["benchmark", str(run), "--controllers", names, "--seeds", "42,123", "--horizon", "5"]
+    assert main([*args, "--baseline", str(runs / "baseline")]) == 0
+    printed = capsys.readouterr().out
+    data = json.loads((run / "benchmark.json").read_text())
+    assert list(data["controllers"]) == names.split(",")
+    assert data["env"] == "burgers-po" and data["seeds"] == [42, 123] and data["horizon"] == 5
+    for name, entry in data["controllers"].items():
+        assert name in printed
+        if "unavailable" in entry:  # only a linear controller may lack a Riccati solution
+            assert name in ("lmpc", "lqr") and "stabilisable" in entry["unavailable"]
+            continue
+        assert set(entry["cases"]) == {"nominal", "bell"}
+        for case in entry["cases"].values():
+            assert set(case["windows"]) == {"train", "extrapolation"}
+        assert entry["latency_ms"]["median"] > 0 and entry["failures"] >= 0
+    rows = list(csv.DictReader((run / "benchmark.csv").open()))
+    assert {r["controller"] for r in rows} <= set(names.split(","))
+    assert main(["benchmark", str(run), "--controllers", "baseline-ppo", "--seeds", "42"]) == 2
+    assert "--baseline" in capsys.readouterr().err
+    assert main(["benchmark", str(run), "--controllers", "nmcp", "--seeds", "42"]) == 2
+    assert "did you mean 'nmpc'" in capsys.readouterr().err
+
+
+def test_navier_stokes_benchmark_has_its_baselines(tmp_path):
+    run = tmp_path / "ns"
+    save_run(train(PRESETS["ns-k5-lat4"], seed=0, fast=True), run)
+    assert main(["equations", str(run)]) == 0
+    assert main(["analyze", str(run), "--starts", "8"]) == 0
+    args = ["benchmark", str(run), "--controllers", "ppo,lqr,constant,open-loop"]
+    assert main([*args, "--seeds", "42", "--horizon", "3"]) == 0
+    data = json.loads((run / "benchmark.json").read_text())
+    assert data["env"] == "ns" and list(data["controllers"]) == [
+        "ppo",
+        "lqr",
+        "constant",
+        "open-loop",
+    ]
+    for name in ("ppo", "constant", "open-loop"):
+        assert set(data["controllers"][name]["cases"]) == {"nominal"}
+        assert set(data["controllers"][name]["cases"]["nominal"]["windows"]) == {"episode"}
