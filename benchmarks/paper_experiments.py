@@ -26,18 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from symctl.config import PRESETS
+from symctl.config import PAPER_RESULTS, PRESETS
 
 PAPER = {  # the paper's reported per-step rewards and real interactions (its protocol)
-    "burgers-fo-baseline": ("-8.52 ± 3.47", 12000),
-    "burgers-fo-k5": ("-17.24", 2400),
-    "burgers-fo-k10": ("-17.22", 1200),
-    "burgers-po-baseline": ("-85.42", 12000),
-    "burgers-po-k5": ("-51.95", 2400),
-    "burgers-po-k10": ("-82.52", 1200),
-    "ns-baseline": ("-24.88", 97280),
-    "ns-k5-lat8": ("-3.61", 19456),
-    "ns-k5-lat4": ("-60.09", 19456),
+    preset: (f"{mean:.2f}" + (f" ± {std:.2f}" if std is not None else ""), steps)
+    for preset, (mean, std, steps) in PAPER_RESULTS.items()
 }
 
 

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Set up (scripts/setup.sh), then run the main job: the classical baselines on every
-# evaluation case of both PDEs; Dyna-style PPO on the surrogate (burgers-fo-k5 at the paper's
-# full budget of 2,400 real steps, about 70 s); the run's sparse latent equations, their
-# equilibria and stability; and the benchmark of PPO, the latent NMPC, the linear MPC, LQR
-# and the classical controllers on the real PDE. The run directory is runs/quickstart (kept
-# out of git); a finished one is moved aside to runs/quickstart.previous.
+# evaluation case of both PDEs, then the whole pipeline on burgers-fo-k5 at the paper's full
+# budget (2,400 real steps): Dyna-style PPO on the surrogate, the sparse latent equations,
+# their equilibria and stability, the benchmark of PPO, the latent NMPC, the linear MPC, LQR
+# and the classical controllers on the real PDE, and the report
+# (runs/quickstart/report/report.md and index.html). About 3 minutes on 2 cores. The run
+# directory is kept out of git; a previous one is moved aside to runs/quickstart.previous.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -14,7 +15,4 @@ if [ -e "$run" ]; then
     mv "$run" "$run.previous"
 fi
 .venv/bin/symctl baselines "$@"
-.venv/bin/symctl train burgers-fo-k5 --out "$run" --seed 0
-.venv/bin/symctl equations "$run"
-.venv/bin/symctl analyze "$run"
-.venv/bin/symctl benchmark "$run"
+.venv/bin/symctl run burgers-fo-k5 --out "$run" --seed 0

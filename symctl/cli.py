@@ -250,6 +250,38 @@ def format_benchmark(data: dict[str, Any]) -> str:
     )
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from symctl.pipeline.report import write_report
+
+    out = write_report(args.directory, args.baseline)
+    print(f"wrote {out / 'report.md'} and {out / 'index.html'}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from symctl.config import load_config
+    from symctl.pipeline.run import run_pipeline
+
+    config = load_config(args.config)
+    budget = (config.fast() if args.fast else config).real_step_budget
+    show = _progress_line(budget)
+    pending = [False]  # a progress line without its newline yet
+
+    def progress(event: dict[str, Any]) -> None:
+        pending[0] = True
+        show(event)
+
+    def say(text: str) -> None:
+        print(("\n" if pending[0] else "") + text, file=sys.stderr, flush=True)
+        pending[0] = False
+
+    out = run_pipeline(
+        config, args.out, args.seed, args.fast, args.baseline, args.threshold, say, progress
+    )
+    print(f"report: {out / 'report.md'} and {out / 'index.html'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``symctl``."""
     parser = argparse.ArgumentParser(prog="symctl", description=__doc__)
@@ -317,6 +349,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     be.add_argument("--protocol", choices=PROTOCOLS, default="corrected")
     be.set_defaults(func=_cmd_benchmark)
+
+    rp = sub.add_parser("report", help="write the report of a run (Markdown and HTML)")
+    rp.add_argument("directory", type=Path, help="a run directory after `symctl benchmark`")
+    rp.add_argument("--baseline", type=Path, help="a model-free run for the learning curve")
+    rp.set_defaults(func=_cmd_report)
+
+    ru = sub.add_parser(
+        "run", help="the whole pipeline: train, equations, analyze, benchmark, report"
+    )
+    ru.add_argument("config", help="a Dyna preset name or a TOML file")
+    ru.add_argument("--out", type=Path, required=True, help="run directory to write")
+    ru.add_argument("--seed", type=int, default=0)
+    ru.add_argument("--baseline", type=Path, help="a model-free run to race and to plot")
+    ru.add_argument("--threshold", type=float, help="refit the latent model at this threshold")
+    ru.add_argument("--fast", action="store_true", help="every budget cut (tests only)")
+    ru.set_defaults(func=_cmd_run)
 
     bl = sub.add_parser("baselines", help="evaluate every classical baseline on every case")
     common(bl)

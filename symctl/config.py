@@ -28,6 +28,7 @@ from typing import Any
 from symctl.errors import UnknownNameError, suggest
 
 __all__ = [
+    "PAPER_RESULTS",
     "PRESETS",
     "PPOConfig",
     "SurrogateConfig",
@@ -303,3 +304,20 @@ def load_config(preset_or_file: str | Path) -> TrainConfig:
             data = tomllib.load(f)
         return config_from_dict({"name": Path(text).stem, **data})
     return PRESETS[_preset_name(text)]
+
+
+#: The paper's reported results per preset: per-step reward (train window; NS: its episode
+#: measure), its standard deviation where reported, and the real interactions it counted.
+#: Its protocol differs from symctl's (one initial condition for all seeds, NS surrogate
+#: steps counted as real, observations one step late), so these are marks, not targets.
+PAPER_RESULTS: dict[str, tuple[float, float | None, int]] = {
+    "burgers-fo-baseline": (-8.52, 3.47, 12000),
+    "burgers-fo-k5": (-17.24, None, 2400),
+    "burgers-fo-k10": (-17.22, None, 1200),
+    "burgers-po-baseline": (-85.42, None, 12000),
+    "burgers-po-k5": (-51.95, None, 2400),
+    "burgers-po-k10": (-82.52, None, 1200),
+    "ns-baseline": (-24.88, None, 97280),
+    "ns-k5-lat8": (-3.61, None, 19456),
+    "ns-k5-lat4": (-60.09, None, 19456),
+}

@@ -42,6 +42,7 @@ __all__ = [
     "RunPlant",
     "analyze_run",
     "benchmark_run",
+    "build_controller",
     "run_plant",
 ]
 
@@ -163,7 +164,16 @@ class _Timed:
         return out
 
 
-def _controller(name: str, rp: RunPlant, horizon: int, baseline: Path | None, task: Any) -> Any:
+def build_controller(
+    name: str, rp: RunPlant, horizon: int, baseline: Path | None, task: Any
+) -> Any:
+    """The controller ``name`` of :data:`CONTROLLERS` for a run's plant on ``task``.
+
+    Raises
+    ------
+    ControllerUnavailable
+        If a linear controller has no Riccati solution at the linearisation point.
+    """
     from symctl.control.linear import LinearMPC, LQRController
     from symctl.control.nmpc import LatentNMPC
 
@@ -243,7 +253,7 @@ def benchmark_run(
         times: list[float] = []
         for key, case in cases.items():
             try:
-                built = _controller(name, rp, horizon, baseline_dir, tasks[key])
+                built = build_controller(name, rp, horizon, baseline_dir, tasks[key])
             except ControllerUnavailable as err:  # say why, and race the others
                 entry = {"unavailable": str(err)}
                 break

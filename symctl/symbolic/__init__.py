@@ -6,6 +6,7 @@ from symctl.symbolic.expressions import (
     to_latex,
     to_latex_document,
     to_markdown,
+    to_mathml,
     to_sympy,
     to_text,
 )
@@ -18,6 +19,7 @@ __all__ = [
     "to_latex",
     "to_latex_document",
     "to_markdown",
+    "to_mathml",
     "to_sympy",
     "to_text",
 ]

@@ -28,6 +28,7 @@ __all__ = [
     "to_latex",
     "to_latex_document",
     "to_markdown",
+    "to_mathml",
     "to_sympy",
     "to_text",
 ]
@@ -172,3 +173,41 @@ def terms_table(model: LatentModel, display_threshold: float = 0.0) -> list[dict
                 }
             )
     return rows
+
+
+def _mathml_variable(kind: str, index: int, time: str) -> str:
+    sub = f"<msub><mi>z</mi><mrow><mi>{kind}</mi><mo>,</mo><mn>{index}</mn></mrow></msub>"
+    left, right = '<mo stretchy="false">(</mo>', '<mo stretchy="false">)</mo>'
+    if time == "t":
+        return f"{sub}{left}<mi>t</mi>{right}"
+    return f"{sub}{left}<mi>t</mi><mo>+</mo><mn>1</mn>{right}"
+
+
+def to_mathml(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> list[str]:
+    """One presentation-MathML ``<math display="block">`` element per latent equation.
+
+    Browsers render MathML natively, so an HTML report shows the equations without any
+    script or network access.
+    """
+    equations = []
+    for j in range(model.n_state):
+        parts: list[str] = []
+        for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
+            if c == 0 or abs(c) < display_threshold:
+                continue
+            factors = []
+            for k, e in enumerate(row):
+                if e == 0:
+                    continue
+                kind, index = ("x", k + 1) if k < model.n_state else ("u", k - model.n_state + 1)
+                factor = _mathml_variable(kind, index, "t")
+                if e > 1:
+                    factor = f"<msup><mrow>{factor}</mrow><mn>{e}</mn></msup>"
+                factors.append(factor)
+            sign = "<mo>&#x2212;</mo>" if c < 0 else ("<mo>+</mo>" if parts else "")
+            body = "<mo>&#x2062;</mo>".join([f"<mn>{abs(c):.{precision}f}</mn>", *factors])
+            parts.append(sign + body)
+        rhs = "".join(parts) or "<mn>0</mn>"
+        lhs = _mathml_variable("x", j + 1, "t+1")
+        equations.append(f'<math display="block"><mrow>{lhs}<mo>=</mo>{rhs}</mrow></math>')
+    return equations
