@@ -100,10 +100,14 @@ class SurrogateConfig:
     threshold_every_refit: bool = False
     buffer_capacity: int = 2400
     renormalise: bool = False
+    init: str = "random"
 
     def __post_init__(self) -> None:
+        from symctl.surrogate.init import INITIALISATIONS
         from symctl.surrogate.model import ARCHITECTURES
 
+        if self.init not in INITIALISATIONS:
+            raise UnknownNameError("surrogate initialisation", self.init, INITIALISATIONS)
         if self.architecture not in ARCHITECTURES:
             raise UnknownNameError("surrogate architecture", self.architecture, ARCHITECTURES)
         if min(self.epochs, self.batch_size, self.horizon, self.threshold_rounds) < 1:
@@ -208,7 +212,7 @@ def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) 
         method=method,
         eval_case=env,
         ppo=PPOConfig(log_std_init=BURGERS_LOG_STD),
-        surrogate=SurrogateConfig(architecture=env),
+        surrogate=overrides.pop("surrogate", SurrogateConfig(architecture=env)),
         **budget,
         **overrides,
     )
@@ -260,9 +264,25 @@ PRESETS: dict[str, TrainConfig] = {
         _ns("ns-baseline", "model-free", "ns-lat8"),
         _ns("ns-k5-lat8", "dyna", "ns-lat8"),
         _ns("ns-k5-lat4", "dyna", "ns-lat4"),
+        *(
+            _burgers(
+                f"{env}-k5-predictive",
+                env,
+                "dyna",
+                5,
+                surrogate=SurrogateConfig(
+                    architecture=env, init="predictive", sparsity=0.01, consistency=0.0
+                ),
+            )
+            for env in ("burgers-fo", "burgers-po")
+        ),
     ]
 }
-"""The paper's experiments (DESIGN.md's budget table) and the harder nu = 0.01 cases."""
+"""The paper's experiments (DESIGN.md's budget table), the harder nu = 0.01 cases, and the
+``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
+started from the linear least-squares model of the warm-up data (``init="predictive"``),
+a sparsity weight of 0.01 and no consistency term, with which the fitted model keeps its
+actuators (reports/control-benchmark.md)."""
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:

@@ -24,7 +24,7 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 13
+    assert len(PRESETS) == 15
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

@@ -223,6 +223,7 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
         epochs=s.epochs,
         seed=seed,
         renormalise=s.renormalise,
+        init=s.init,
     )
 
 

@@ -22,6 +22,7 @@ import torch
 
 from symctl.data.buffer import TransitionBuffer
 from symctl.errors import NotFittedError, UnknownNameError
+from symctl.surrogate.init import INITIALISATIONS, init_predictive
 from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
 from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
 
@@ -162,6 +163,14 @@ class Surrogate:
         normalisation of the first fit is kept, and data that leave its range (a policy
         that drives the state far from the warm-up data) arrive in units the networks
         cannot reach.
+    init : {"random", "predictive"}
+        How the first ``fit`` initialises the model: PyTorch's random weights (with the
+        identity on the linear state terms of Xi), or the linear least-squares model of the
+        training data (:func:`~symctl.surrogate.init.init_predictive`: the persistent
+        directions of the observations, the action directions that move them, and the
+        least-squares Xi), which keeps a fit on noisy data from starting in the basin where
+        the latent state is noise and the model ignores the actuators. Refits warm-start
+        either way.
 
     Notes
     -----
@@ -196,6 +205,7 @@ class Surrogate:
         seed: int = 0,
         num_threads: int | None = 1,
         renormalise: bool = False,
+        init: str = "random",
     ) -> None:
         if batch_size < 1 or epochs < 1 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
             raise ValueError(
@@ -213,6 +223,9 @@ class Surrogate:
         self.val_fraction, self.rollout_horizon, self.seed = val_fraction, rollout_horizon, seed
         self.num_threads = num_threads
         self.renormalise = renormalise
+        if init not in INITIALISATIONS:
+            raise UnknownNameError("surrogate initialisation", init, INITIALISATIONS)
+        self.init = init
         self._n_fits = 0
 
     @property
@@ -289,6 +302,10 @@ class Surrogate:
         data = _Data(buffer, self)
         if not self.is_fitted:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
+            if self.init == "predictive":
+                init_predictive(
+                    model, data.obs[data.train], data.actions[data.train], data.next_obs[data.train]
+                )
             self.model_, self.history_ = model, []
         elif self.renormalise:
             model.state_ae.renormalise(data.obs[data.train])

@@ -1,0 +1,117 @@
+r"""Data-driven initialisation of an AE+SINDy-C model (``Surrogate(init="predictive")``).
+
+With heavy sensor noise the default random initialisation lands in a basin where the latent
+state follows the largest-variance directions of the observations (noise, or the white
+initial condition) and the latent model ignores the actuators. This starts the fit instead
+from the linear model that a few least-squares steps estimate from the training data:
+
+1. the state directions: the top eigenvectors of the symmetrised one-step cross-covariance
+   :math:`\tfrac12(C_{01} + C_{01}^\top)` of the normalised observations,
+   :math:`C_{01} = \operatorname{cov}(\hat x_t, \hat x_{t+1})`. Sensor noise is independent
+   from one step to the next, so it drops out of :math:`C_{01}` in expectation and the
+   leading directions are the ones that persist (on Burgers with nu = 1: the spatial mean),
+   where plain PCA of 200 noisy 256-dim observations returns noise directions;
+2. the state autoencoder is set to (approximately) the orthogonal projection onto them,
+   ``z = V x_hat`` and ``x_hat = V^T z``, with the sigmoid units in their linear range;
+3. the control directions: the left singular vectors of the least-squares control matrix
+   :math:`B` of :math:`z_{t+1} \approx A z_t + B \hat u_t + c` (the action directions that
+   move the latent state), completed with principal directions of the actions when the
+   latent control has more dimensions than :math:`B` has rank; the control autoencoder is
+   set to the projection onto them;
+4. :math:`\Xi`: the least-squares linear map :math:`z_{t+1} \approx A z_t + B' z_u` on the
+   encoded data in the linear state and control terms, zero elsewhere.
+
+Everything is in the autoencoders' normalised units, so the latent coordinates have the
+scale of the data's leading directions (which keeps the threshold on :math:`|\Xi|`
+meaningful).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from symctl.surrogate.autoencoder import Autoencoder
+from symctl.surrogate.model import AESINDyC
+
+__all__ = ["INITIALISATIONS", "init_linear", "init_predictive", "persistent_directions"]
+
+INITIALISATIONS = ("random", "predictive")
+"""Values of ``Surrogate(init=...)``."""
+
+
+@torch.no_grad()
+def init_linear(ae: Autoencoder, directions: np.ndarray, gain: float = 0.5) -> None:
+    """Set ``ae`` to about the projection onto orthonormal rows ``directions`` (k, n_in).
+
+    ``encode(x) ~ V (x - mu) / sigma`` and ``decode(z) ~ mu + sigma V^T z``: ``k`` hidden units
+    of each network carry the ``k`` coordinates at slope ``gain`` (the sigmoid's linear range
+    for coordinates of order 1); the other hidden units keep a tenth of their random weights
+    and start disconnected from the output.
+    """
+    v = torch.as_tensor(np.asarray(directions), dtype=torch.float32)
+    k = v.shape[0]
+    if v.shape[1] != ae.n_in or k > min(ae.n_latent, ae.n_hidden):
+        raise ValueError(
+            f"need at most {min(ae.n_latent, ae.n_hidden)} directions of width {ae.n_in}"
+        )
+    if ae.activation != "sigmoid":
+        raise ValueError(f"the linear initialisation is for sigmoid units, not {ae.activation!r}")
+    e1, e2, d1, d2 = ae.encoder[0], ae.encoder[2], ae.decoder[0], ae.decoder[2]
+    for layer in (e1, e2, d1, d2):
+        layer.weight.mul_(0.1)
+        layer.bias.mul_(0.1)
+    # sigmoid(g s) ~ 1/2 + g s / 4, so (4 / g) (h - 1/2) recovers s
+    e1.weight[:k], e1.bias[:k] = gain * v, 0.0
+    e2.weight[:k] = 0.0
+    e2.weight[:k, :k] = torch.eye(k) * (4 / gain)
+    e2.bias[:k] = -2 / gain
+    d1.weight[:k] = 0.0
+    d1.weight[:k, :k] = torch.eye(k) * gain
+    d1.bias[:k] = 0.0
+    d2.weight.zero_()
+    d2.weight[:, :k] = v.T * (4 / gain)
+    d2.bias.copy_(-(2 / gain) * v.sum(dim=0))
+
+
+def persistent_directions(x: np.ndarray, x_next: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` leading eigenvectors (rows) of the symmetrised cross-covariance of x and x'."""
+    c = (x - x.mean(0)).T @ (x_next - x_next.mean(0)) / len(x)
+    w, v = np.linalg.eigh((c + c.T) / 2)
+    return v[:, np.argsort(-w)[:k]].T
+
+
+def _principal(x: np.ndarray, k: int) -> np.ndarray:
+    return np.linalg.svd(x - x.mean(0), full_matrices=False)[2][:k]
+
+
+@torch.no_grad()
+def init_predictive(
+    model: AESINDyC, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor
+) -> None:
+    """Initialise ``model`` (its normalisation already set) from training transitions."""
+    arch = model.architecture
+    kx, ku = arch.n_latent_state, arch.n_latent_control
+    sx, su = model.state_ae, model.control_ae
+    x = ((obs - sx.mean) / sx.scale).double().numpy()
+    xn = ((next_obs - sx.mean) / sx.scale).double().numpy()
+    u = ((actions - su.mean) / su.scale).double().numpy()
+    vx = persistent_directions(x, xn, kx)
+    init_linear(sx, vx)
+    z, zn = x @ vx.T, xn @ vx.T
+    features = np.c_[z, u, np.ones(len(z))]
+    b = np.linalg.lstsq(features, zn, rcond=None)[0][kx : kx + u.shape[1]]  # (n_u, kx)
+    left, s, _ = np.linalg.svd(b, full_matrices=False)
+    vu = left[:, : min(ku, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
+    if len(vu) < ku:
+        rest = u - u @ vu.T @ vu
+        vu = np.r_[vu, _principal(rest, ku - len(vu))]
+    init_linear(su, vu)
+    zx, zu, zxn = model.encode(obs), model.encode_control(actions), model.encode(next_obs)
+    coef = torch.linalg.lstsq(torch.cat([zx, zu], 1).double(), zxn.double()).solution.float()
+    # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
+    linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}
+    model.xi.zero_()
+    for j in range(kx + ku):
+        model.xi[linear[j]] = coef[j]
+    model.xi.mul_(model.mask)

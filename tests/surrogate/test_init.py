@@ -1,0 +1,79 @@
+"""The predictive initialisation (``Surrogate(init="predictive")``) on noisy data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from symctl.data import TransitionBuffer
+from symctl.errors import UnknownNameError
+from symctl.surrogate import Architecture, Autoencoder, LossWeights, Surrogate
+from symctl.surrogate.init import init_linear, persistent_directions
+
+N_OBS, N_U = 256, 8
+ARCH = Architecture(N_OBS, N_U, 2, 2, hidden_state=8, hidden_control=4)
+
+
+def noisy_mean_buffer(n_episodes: int = 10, steps: int = 20, seed: int = 0) -> TransitionBuffer:
+    """A conserved field mean moved by the mean action, observed with noise 0.5 per sensor.
+
+    As on Burgers with nu = 1: a white initial state, then only the mean survives; it moves
+    by 0.05 per unit of mean action. The signal is about 1% of the observations' variance.
+    """
+    rng = np.random.default_rng(seed)
+    buffer = TransitionBuffer(N_OBS, N_U, capacity=10_000)
+    for _ in range(n_episodes):
+        field = rng.uniform(-1, 1, N_OBS)
+        actions = rng.uniform(-1, 1, (steps, N_U))
+        states = [field]
+        for a in actions:
+            states.append(np.full(N_OBS, states[-1].mean() + 0.05 * a.mean()))
+        buffer.add_episode(
+            np.array(states) + 0.5 * rng.standard_normal((steps + 1, N_OBS)), actions
+        )
+    return buffer
+
+
+def test_the_linear_initialisation_is_the_projection_onto_the_directions():
+    torch.manual_seed(0)
+    ae = Autoencoder(16, 6, 2)
+    v = np.linalg.qr(np.random.default_rng(0).standard_normal((16, 2)))[0].T
+    init_linear(ae, v)
+    x = 0.1 * torch.randn(50, 16)
+    z = ae.encode(x)
+    assert torch.allclose(z, x @ torch.as_tensor(v, dtype=torch.float32).T, atol=5e-3)
+    projection = torch.as_tensor(v.T @ v, dtype=torch.float32)
+    assert torch.allclose(ae(x), x @ projection, atol=5e-3)
+
+
+def test_the_persistent_directions_find_the_mean_where_pca_finds_noise():
+    buffer = noisy_mean_buffer()
+    x, xn = buffer.observations, buffer.next_observations
+    mean_mode = np.ones(N_OBS) / np.sqrt(N_OBS)
+    top_pc = np.linalg.svd(x - x.mean(0), full_matrices=False)[2][0]
+    assert abs(persistent_directions(x, xn, 1)[0] @ mean_mode) > 0.6
+    assert abs(top_pc @ mean_mode) < 0.4
+
+
+def test_the_predictive_initialisation_sees_the_actuators_and_survives_thresholding():
+    from symctl.surrogate import threshold
+
+    buffer = noisy_mean_buffer(40)
+    x = buffer.observations[buffer.steps > 0][:100]
+    ones, zeros = np.ones((len(x), N_U)), np.zeros((len(x), N_U))
+    response = {}
+    for init in ("random", "predictive"):
+        surrogate = Surrogate(ARCH, LossWeights(sparsity=1e-2), epochs=20, seed=0, init=init)
+        surrogate.fit(buffer)
+        response[init] = (surrogate.predict(x, ones) - surrogate.predict(x, zeros)).mean()
+    assert abs(response["random"]) < 0.005  # blind to the actuators
+    assert 0.02 < response["predictive"] < 0.08  # the real response is 0.05
+    threshold(surrogate, buffer, 0.15, rounds=2)
+    control_rows = np.asarray(surrogate.model_.library.exponents)[:, 2:].sum(1) == 1
+    assert surrogate.model_.mask.numpy()[control_rows].any()  # a control term is kept
+
+
+def test_an_unknown_initialisation_is_refused():
+    with pytest.raises(UnknownNameError):
+        Surrogate(ARCH, init="pca")
