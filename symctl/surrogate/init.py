@@ -28,6 +28,8 @@ meaningful).
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import torch
 
@@ -57,7 +59,10 @@ def init_linear(ae: Autoencoder, directions: np.ndarray, gain: float = 0.5) -> N
         )
     if ae.activation != "sigmoid":
         raise ValueError(f"the linear initialisation is for sigmoid units, not {ae.activation!r}")
-    e1, e2, d1, d2 = ae.encoder[0], ae.encoder[2], ae.decoder[0], ae.decoder[2]
+    e1, e2, d1, d2 = (
+        cast(torch.nn.Linear, layer)
+        for layer in (ae.encoder[0], ae.encoder[2], ae.decoder[0], ae.decoder[2])
+    )
     for layer in (e1, e2, d1, d2):
         layer.weight.mul_(0.1)
         layer.bias.mul_(0.1)

@@ -67,9 +67,11 @@ def test_the_html_report_renders_offline_in_chromium(burgers_run):
         requests: list[str] = []
         context.route(
             "**/*",
-            lambda route: route.continue_()
-            if route.request.url.startswith(("file:", "data:"))
-            else (requests.append(route.request.url), route.abort())[1],
+            lambda route: (
+                route.continue_()
+                if route.request.url.startswith(("file:", "data:"))
+                else (requests.append(route.request.url), route.abort())[1]
+            ),
         )
         page = context.new_page()
         errors: list[str] = []
