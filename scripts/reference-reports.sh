@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate the committed reports of the reference runs (reports/<preset>/): the whole
 # pipeline at the full budget, training seed 0, single-threaded as the other reports. About
-# 15 minutes on 2 cores (the Navier-Stokes run alone takes about 9). The run directories go
+# 17 minutes on 2 cores (the Navier-Stokes run alone takes about 9). The run directories go
 # to runs/reference/ (kept out of git); the NS latent model is refit at threshold 0.01, at
 # which it keeps 9 terms (the paper's 0.15 leaves none).
 set -euo pipefail
@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export OMP_NUM_THREADS=1
 mkdir -p runs/reference
-for spec in burgers-fo-k5 burgers-po-k5 ns-k5-lat8:0.01; do
+for spec in burgers-fo-k5 burgers-po-k5 burgers-fo-k5-predictive ns-k5-lat8:0.01; do
     preset=${spec%%:*}
     threshold=${spec#*:}
     run=runs/reference/$preset

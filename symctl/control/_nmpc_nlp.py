@@ -24,7 +24,7 @@ def _stage_parameters(plant: LatentPlant, cost: str) -> Array:
     """
     if cost == "exact":
         return plant.obs_ref.copy()
-    z_refs = np.stack([plant.encode(y) for y in plant.obs_ref])
+    z_refs = plant.latent_references()
     weights = plant.state_weight(z_refs)
     return np.concatenate([z_refs, weights.reshape(len(z_refs), -1)], axis=1)
 

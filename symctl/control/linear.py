@@ -265,7 +265,7 @@ class LinearMPC:
         self._bound = self._soft_bound(soft_state_bound)
         self._build_prediction()
         self._build_qp(slack_l1, slack_quadratic)
-        refs = np.stack([plant.encode(row) for row in plant.obs_ref]) - linearisation.z_eq
+        refs = plant.latent_references() - linearisation.z_eq
         self._references = refs if np.any(refs != 0) else None
         self._setup_solver(eps_abs, eps_rel, max_iter, polishing, dict(solver_options or {}))
         self.n_solves, self.n_failures = 0, 0

@@ -19,6 +19,7 @@ weight ``Q_z = q J_psi^T J_psi`` (DESIGN.md), which is what the linear MPC and L
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -60,6 +61,12 @@ class LatentPlant:
         past the end use the last row.
     u_ref : ndarray, shape (n_u,)
         Reference command of the cost (also the command of the linearisation point).
+    latent_ref : ndarray, shape (T, n_state), optional
+        The latent references the controllers track, one per row of ``obs_ref``. Default:
+        the encoded observation references, ``phi_x(y_ref(t))``. An encoder fitted to noisy
+        observations maps the noise-free target elsewhere than the noisy observations of
+        it, so a controller can do better with the latent point that stands for the target
+        in the model (:meth:`with_latent_reference`).
     """
 
     latent: LatentModel
@@ -72,6 +79,7 @@ class LatentPlant:
     r_weight: float
     obs_ref: Array
     u_ref: Array
+    latent_ref: Array | None = None
 
     def __post_init__(self) -> None:
         low = np.asarray(self.action_low, np.float64).ravel()
@@ -94,6 +102,14 @@ class LatentPlant:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "obs_ref", ref)
         object.__setattr__(self, "u_ref", u_ref)
+        if self.latent_ref is not None:
+            latent = np.atleast_2d(np.asarray(self.latent_ref, np.float64))
+            if latent.shape != (len(ref), self.latent.n_state):
+                raise ValueError(
+                    f"latent_ref must have shape ({len(ref)}, {self.latent.n_state}), one row "
+                    f"per obs_ref row; got {latent.shape}"
+                )
+            object.__setattr__(self, "latent_ref", latent)
 
     # -- sizes -----------------------------------------------------------------------------
 
@@ -116,7 +132,12 @@ class LatentPlant:
 
     @classmethod
     def from_surrogate(
-        cls, model: Any, task: Any, latent: LatentModel | None = None
+        cls,
+        model: Any,
+        task: Any,
+        latent: LatentModel | None = None,
+        noise_samples: int = 512,
+        seed: int = 0,
     ) -> LatentPlant:
         """The plant of a fitted :class:`~symctl.surrogate.AESINDyC` on a real task.
 
@@ -129,6 +150,13 @@ class LatentPlant:
             scaled by :func:`~symctl.envs.rewards.observation_weight`).
         latent : LatentModel, optional
             The latent model (default: the model's own coefficients).
+        noise_samples, seed : int
+            With sensor noise, the latent reference is the mean encoding of
+            ``noise_samples`` noisy observations of each target, ``E[phi_x(y_ref +
+            noise)]``: the point where the data the model was fitted on put the target.
+            The encoder is nonlinear and was fitted to noisy observations, so
+            ``phi_x(y_ref)`` itself lies elsewhere (on ``burgers-fo-k5-predictive``,
+            tracking it cost the NMPC -35 per step against -11 with the mean encoding).
         """
         latent = latent if latent is not None else LatentModel.from_model(model)
         encode_x, decode_x = autoencoder_functions(model.state_ae, "state")
@@ -141,6 +169,19 @@ class LatentPlant:
             q = observation_weight(task.q_weight, task.state_shape[0], task.n_obs)
             obs_ref = np.zeros((1, task.n_obs))
             u_ref = np.zeros(len(task.action_low))
+        noise = float(getattr(task, "observation_noise_std", 0.0))
+        latent_ref = None
+        if noise > 0 and noise_samples > 0:
+            rng = np.random.default_rng(seed)
+            many = encode_x.map(noise_samples)
+            latent_ref = np.stack(
+                [
+                    many(y[:, None] + noise * rng.standard_normal((len(y), noise_samples)))
+                    .full()
+                    .mean(axis=1)
+                    for y in obs_ref
+                ]
+            )
         return cls(
             latent,
             encode_x,
@@ -152,6 +193,7 @@ class LatentPlant:
             task.r_weight,
             obs_ref,
             u_ref,
+            latent_ref,
         )
 
     @classmethod
@@ -197,9 +239,23 @@ class LatentPlant:
         """Observation ``(n_obs,)`` of one latent state."""
         return np.asarray(self.decode_state(np.asarray(z, np.float64))).ravel()
 
+    def latent_references(self) -> Array:
+        """The latent reference of every row of ``obs_ref``, shape ``(T, n_state)``."""
+        if self.latent_ref is not None:
+            return self.latent_ref.copy()
+        return np.stack([self.encode(y) for y in self.obs_ref])
+
     def latent_reference(self, t: int) -> Array:
-        """The encoded reference of step ``t``, ``z_ref = phi_x(y_ref(t))``."""
-        return self.encode(self.reference(t))
+        """The latent reference of step ``t`` (default ``phi_x(y_ref(t))``)."""
+        if self.latent_ref is None:
+            return self.encode(self.reference(t))
+        return self.latent_ref[min(max(int(t), 0), len(self.latent_ref) - 1)].copy()
+
+    def with_latent_reference(self, z: ArrayLike) -> LatentPlant:
+        """The same plant tracking the latent point(s) ``z``: ``(n_state,)`` or ``(T, n_state)``."""
+        rows = np.asarray(z, np.float64)
+        rows = np.broadcast_to(rows, (len(self.obs_ref), self.n_state)) if rows.ndim == 1 else rows
+        return dataclasses.replace(self, latent_ref=np.array(rows))
 
     def latent_map(self) -> Any:
         """``casadi.Function`` ``F(z_x, z_u)``."""

@@ -169,13 +169,15 @@ def _run_section(rp: Any, versions: dict[str, str]) -> Section:
 
 def _equations_section(latent: LatentModel) -> Section:
     p = latent.provenance
+    rollouts = (p.get("rollout_error_sparse"), p.get("rollout_error_dense"))
+    diverged = " (n/a: the rollout diverged)" if None in rollouts else ""
     text = (
         f"The {p.get('mode', 'deployed')} sparse model at threshold {p.get('threshold')}: "
         f"{latent.active_terms} active of {latent.coefficients.size} coefficients. "
         f"Held-out one-step error {_fmt(p.get('one_step_error_sparse'), 3)} against the dense "
         f"model's {_fmt(p.get('one_step_error_dense'), 3)}; rollout error "
-        f"{_fmt(p.get('rollout_error_sparse'), 3)} (dense {_fmt(p.get('rollout_error_dense'), 3)}"
-        "; n/a: the rollout diverged). This is the model the surrogate env, the MPC and the "
+        f"{_fmt(rollouts[0], 3)} against {_fmt(rollouts[1], 3)}{diverged} (1 is no better "
+        "than predicting the mean). This is the model the surrogate env, the MPC and the "
         "analysis use."
     )
     return Section(SECTIONS[1], [text, Equations(to_markdown(latent), to_mathml(latent))])
