@@ -61,6 +61,7 @@ def run_pipeline(
     from symctl.pipeline.equations import export_equations
     from symctl.pipeline.report import write_report
     from symctl.rl import train
+    from symctl.rl.checkpoint import remove_checkpoints
     from symctl.runs import save_run
 
     if config.method != "dyna":
@@ -79,13 +80,12 @@ def run_pipeline(
         action()
         say(f"[{i}/{len(STAGES)}] {name} done in {time.perf_counter() - tic:.1f} s")
 
-    stage(
-        1,
-        "train",
-        lambda: save_run(
-            train(config, seed=seed, fast=fast, log_dir=path, progress=train_progress), path
-        ),
-    )
+    def train_stage() -> None:
+        result = train(config, seed=seed, fast=fast, log_dir=path, progress=train_progress)
+        save_run(result, path)
+        remove_checkpoints(path)
+
+    stage(1, "train", train_stage)
     stage(2, "equations", lambda: export_equations(path, threshold))
     stage(3, "analyze", lambda: analyze_run(path, n_starts=starts))
     stage(4, "benchmark", lambda: benchmark_run(path, None, seeds, horizon, baseline))

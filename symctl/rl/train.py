@@ -20,14 +20,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.logger import configure
 
-from symctl.config import TrainConfig
+from symctl.config import TrainConfig, config_to_dict
 from symctl.data import TransitionBuffer
 from symctl.envs import PDETask, make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.rl.checkpoint import (
+    Checkpoint,
+    generator_state,
+    global_rng_states,
+    latest_checkpoint,
+    set_generator_state,
+    set_global_rng_states,
+    write_checkpoint,
+)
 from symctl.rl.policy import PolicyController, make_ppo, parameter_counts
 from symctl.rl.wrappers import InteractionCounter, RescaleActions
 from symctl.surrogate import (
@@ -36,6 +46,7 @@ from symctl.surrogate import (
     Architecture,
     LossWeights,
     Surrogate,
+    load_model,
     threshold,
 )
 from symctl.surrogate.env import initial_observations, surrogate_vec_env
@@ -92,8 +103,18 @@ class _Run:
         fast: bool,
         log_dir: Path | None,
         progress: Progress | None,
+        resume: bool = False,
     ) -> None:
         self.config, self.seed, self.fast, self.progress = config, seed, fast, progress
+        self.log_dir = log_dir
+        if resume and log_dir is None:
+            raise ValueError("resume needs the run directory (log_dir) holding the checkpoints")
+        if resume and log_dir is not None and (log_dir / "progress.csv").exists():
+            # SB3's CSV logger truncates the file it opens: keep the earlier part
+            parts = sorted(log_dir.glob("progress.before-resume-*.csv"))
+            (log_dir / "progress.csv").rename(
+                log_dir / f"progress.before-resume-{len(parts) + 1}.csv"
+            )
         self.streams = np.random.SeedSequence(seed)  # independent streams per env and pool
         self.tic = time.perf_counter()
         self.task: PDETask = make_task(config.env, **config.env_overrides)[0]
@@ -108,6 +129,75 @@ class _Run:
         if log_dir is not None:
             formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
             self.logger = configure(str(log_dir), formats)
+
+    def latest_checkpoint(self) -> Checkpoint:
+        assert self.log_dir is not None  # checked in __init__
+        return latest_checkpoint(self.log_dir, self.config, self.seed, self.fast)
+
+    def checkpoint(
+        self,
+        done: int,
+        buffer: TransitionBuffer,
+        surrogate: Surrogate,
+        model: PPO,
+        fits: list[dict[str, Any]],
+        collector: InteractionCounter,
+        rng: np.random.Generator,
+    ) -> None:
+        """Write the state after ``done`` collections (without a run directory: nothing)."""
+        if self.log_dir is None:
+            return
+        state = {
+            "config": config_to_dict(self.config),
+            "seed": self.seed,
+            "fast": self.fast,
+            "elapsed_s": time.perf_counter() - self.tic,
+            "streams_spawned": self.streams.n_children_spawned,
+            "counts": [env.count for env in self.real_envs],
+            "curve": self.curve,
+            "fits": fits,
+            "n_fits": surrogate.n_fits_,
+            "sb3": {
+                "num_timesteps": model.num_timesteps,
+                "n_updates": model._n_updates,
+                "episode_num": model._episode_num,
+            },
+            "rng": {
+                **global_rng_states(),
+                "collector": [generator_state(g) for g in _generators(collector)],
+                "warmup_actions": generator_state(rng),
+            },
+        }
+        write_checkpoint(self.log_dir, done, state, buffer, surrogate.model_, model)
+
+    def restore(
+        self,
+        saved: Checkpoint,
+        model: PPO,
+        collector: InteractionCounter,
+        rng: np.random.Generator,
+    ) -> int:
+        """Put the run, PPO and the generators in the checkpoint's state; returns its position."""
+        state = saved.state
+        self.tic = time.perf_counter() - state["elapsed_s"]
+        self.streams = np.random.SeedSequence(
+            self.seed, n_children_spawned=state["streams_spawned"]
+        )
+        for env, count in zip(self.real_envs, state["counts"], strict=True):
+            env.count = count
+        self.curve = list(state["curve"])
+        model.policy.load_state_dict(saved.ppo["policy"])
+        model.policy.optimizer.load_state_dict(saved.ppo["optimizer"])
+        model.num_timesteps = state["sb3"]["num_timesteps"]
+        model._n_updates = state["sb3"]["n_updates"]
+        model._episode_num = state["sb3"]["episode_num"]
+        for generator, value in zip(_generators(collector), state["rng"]["collector"], strict=True):
+            set_generator_state(generator, value)
+        collector.venv._reset_seeds()  # its seeds were consumed by its first reset
+        set_generator_state(rng, state["rng"]["warmup_actions"])
+        set_global_rng_states(state["rng"])
+        torch.set_rng_state(saved.ppo["torch_rng"])
+        return int(state["done"])
 
     @property
     def interactions(self) -> int:
@@ -172,6 +262,20 @@ class _Run:
         )
 
 
+def _generators(env: InteractionCounter) -> list[np.random.Generator]:
+    """The random generators of a counted real env's members (initial states, noise)."""
+    return env.venv._batch.rngs  # type: ignore[attr-defined]
+
+
+def _restored_data(
+    saved: Checkpoint, config: TrainConfig, seed: int
+) -> tuple[TransitionBuffer, Surrogate, list[dict[str, Any]]]:
+    buffer = TransitionBuffer.load(saved.directory / "buffer.npz")
+    model = load_model(saved.directory / "surrogate")
+    surrogate = make_surrogate(config, seed).warm_start(model, n_fits=saved.state["n_fits"])
+    return buffer, surrogate, list(saved.state["fits"])
+
+
 def _collect(
     env: InteractionCounter,
     steps_per_env: int,
@@ -233,9 +337,14 @@ def train_dyna(
     fast: bool = False,
     log_dir: Path | None = None,
     progress: Progress | None = None,
+    resume: bool = False,
 ) -> TrainResult:
-    """Dyna-style PPO on the AE+SINDy-C surrogate (see the module docstring)."""
-    run = _Run(config, seed, fast, log_dir, progress)
+    """Dyna-style PPO on the AE+SINDy-C surrogate (see the module docstring).
+
+    With a ``log_dir`` a checkpoint is written there after every collection
+    (:mod:`symctl.rl.checkpoint`); ``resume`` continues from the latest one.
+    """
+    run = _Run(config, seed, fast, log_dir, progress, resume)
     task, ppo = run.task, config.ppo
     rng = np.random.default_rng(seed)
     buffer = TransitionBuffer(task.n_obs, task.n_actions, config.surrogate.buffer_capacity)
@@ -249,9 +358,14 @@ def train_dyna(
         return RescaleActions(surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs))
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
-    _collect(run.real_env(n), steps, random_actions, buffer, warmup=True)
-    surrogate = make_surrogate(config, seed).fit(buffer)
-    fits = [asdict(surrogate.result_)]
+    warmup = run.real_env(n)
+    saved = run.latest_checkpoint() if resume else None
+    if saved is None:
+        _collect(warmup, steps, random_actions, buffer, warmup=True)
+        surrogate = make_surrogate(config, seed).fit(buffer)
+        fits = [asdict(surrogate.result_)]
+    else:  # the buffer and surrogate of the last completed collection
+        buffer, surrogate, fits = _restored_data(saved, config, seed)
     env = surrogate_env(surrogate)
     model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
     if run.logger is not None:
@@ -259,7 +373,8 @@ def train_dyna(
     policy = run.controller(model)
     n, steps = _members(config.steps_per_collection, task.episode_steps)
     collector = run.real_env(n)
-    for collection in range(config.n_collections):
+    start = 0 if saved is None else run.restore(saved, model, collector, rng)
+    for collection in range(start, config.n_collections):
         if collection:  # the refit moved the encoder: a fresh surrogate env
             env = surrogate_env(surrogate)
             model.set_env(env)
@@ -274,6 +389,7 @@ def train_dyna(
             )
         if (collection + 1) % config.eval_every == 0:
             run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
+        run.checkpoint(collection + 1, buffer, surrogate, model, fits, collector, rng)
     dense, dense_fits = copy.deepcopy(surrogate.model_), surrogate.n_fits_
     sparse = threshold(
         surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
@@ -318,9 +434,18 @@ def train(
     fast: bool = False,
     log_dir: Path | None = None,
     progress: Progress | None = None,
+    resume: bool = False,
 ) -> TrainResult:
-    """Train a config by its method (``--fast``: :meth:`TrainConfig.fast`, a cut budget)."""
+    """Train a config by its method (``--fast``: :meth:`TrainConfig.fast`, a cut budget).
+
+    ``resume`` continues a Dyna run from the latest checkpoint in ``log_dir``.
+    """
     if fast:
         config = config.fast()
-    loop = train_dyna if config.method == "dyna" else train_model_free
-    return loop(config, seed, fast, log_dir, progress)
+    if config.method == "dyna":
+        return train_dyna(config, seed, fast, log_dir, progress, resume)
+    if resume:
+        raise ValueError(
+            f"{config.name} is a model-free run: only Dyna runs write checkpoints to resume from"
+        )
+    return train_model_free(config, seed, fast, log_dir, progress)

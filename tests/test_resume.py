@@ -1,0 +1,87 @@
+"""A Dyna run killed with SIGKILL resumes from its last checkpoint and ends where an
+uninterrupted run ends."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from symctl.config import PRESETS
+from symctl.rl import train
+from symctl.rl.checkpoint import CheckpointError, latest_checkpoint
+
+ARGS = ["train", "burgers-po-k5", "--fast", "--seed", "5"]
+
+
+def _symctl(*args: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "symctl.cli", *args],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _comparable(data):
+    """metrics.json without what a clock measures."""
+    if isinstance(data, dict):
+        clock = ("wall_time_s", "predict_time_s")
+        return {k: _comparable(v) for k, v in data.items() if k not in clock}
+    if isinstance(data, list):
+        return [_comparable(v) for v in data]
+    return data
+
+
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    done = _symctl(*ARGS, "--out", str(whole))
+    victim = _symctl(*ARGS, "--out", str(killed))
+    marker = killed / "checkpoint-00001" / "state.json"
+    deadline = time.monotonic() + 300
+    while not marker.exists():
+        assert victim.poll() is None, f"the run ended before its first checkpoint: {victim.stderr}"
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    alive = victim.poll() is None
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    assert alive, "the run finished before it could be killed; the test proves nothing"
+    assert not (killed / "metrics.json").exists()  # killed mid-way: no finished run
+    assert done.wait() == 0, done.stderr.read() if done.stderr else ""
+    resumed = _symctl(*ARGS, "--out", str(killed), "--resume")
+    assert resumed.wait() == 0, resumed.stderr.read() if resumed.stderr else ""
+    a = json.loads((whole / "metrics.json").read_text())
+    b = json.loads((killed / "metrics.json").read_text())
+    assert _comparable(a) == _comparable(b)
+    for name in ("policy.pt", "surrogate/surrogate.pt", "surrogate-dense/surrogate.pt"):
+        x = torch.load(whole / name, weights_only=True)
+        y = torch.load(killed / name, weights_only=True)
+        assert x.keys() == y.keys() and all(torch.equal(x[k], y[k]) for k in x), name
+    assert not list(killed.glob("checkpoint-*"))  # removed once the run is saved
+    assert (killed / "progress.before-resume-1.csv").is_file()  # the first part's log kept
+
+
+def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path):
+    config = PRESETS["burgers-po-k5"]
+    train(config, seed=1, fast=True, log_dir=tmp_path)
+    with pytest.raises(CheckpointError, match="seed differs"):
+        latest_checkpoint(Path(tmp_path), config.fast(), 2, True)
+    with pytest.raises(CheckpointError, match="config differs"):
+        latest_checkpoint(Path(tmp_path), PRESETS["burgers-fo-k5"].fast(), 1, True)
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        train(config, seed=1, fast=True, log_dir=tmp_path / "empty", resume=True)
+    (tmp_path / "checkpoint-00002" / "state.json").unlink()  # interrupted while writing
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        latest_checkpoint(Path(tmp_path), config.fast(), 1, True)
+    with pytest.raises(ValueError, match="model-free"):
+        train(PRESETS["burgers-po-baseline"], seed=1, fast=True, log_dir=tmp_path, resume=True)
