@@ -18,8 +18,6 @@ from symctl.config import PRESETS
 from symctl.rl import train
 from symctl.rl.checkpoint import CheckpointError, latest_checkpoint
 
-ARGS = ["train", "burgers-po-k5", "--fast", "--seed", "5"]
-
 
 def _symctl(*args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONHASHSEED": "0"}
@@ -42,10 +40,12 @@ def _comparable(data):
     return data
 
 
-def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
+@pytest.mark.parametrize("preset", ["burgers-po-k5", "burgers-po-baseline"])
+def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
+    args = ["train", preset, "--fast", "--seed", "5"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
-    done = _symctl(*ARGS, "--out", str(whole))
-    victim = _symctl(*ARGS, "--out", str(killed))
+    done = _symctl(*args, "--out", str(whole))
+    victim = _symctl(*args, "--out", str(killed))
     marker = killed / "checkpoint-00001" / "state.json"
     deadline = time.monotonic() + 300
     while not marker.exists():
@@ -58,12 +58,15 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     assert alive, "the run finished before it could be killed; the test proves nothing"
     assert not (killed / "metrics.json").exists()  # killed mid-way: no finished run
     assert done.wait() == 0, done.stderr.read() if done.stderr else ""
-    resumed = _symctl(*ARGS, "--out", str(killed), "--resume")
+    resumed = _symctl(*args, "--out", str(killed), "--resume")
     assert resumed.wait() == 0, resumed.stderr.read() if resumed.stderr else ""
     a = json.loads((whole / "metrics.json").read_text())
     b = json.loads((killed / "metrics.json").read_text())
     assert _comparable(a) == _comparable(b)
-    for name in ("policy.pt", "surrogate/surrogate.pt", "surrogate-dense/surrogate.pt"):
+    names = ["policy.pt"]
+    if PRESETS[preset].method == "dyna":
+        names += ["surrogate/surrogate.pt", "surrogate-dense/surrogate.pt"]
+    for name in names:
         x = torch.load(whole / name, weights_only=True)
         y = torch.load(killed / name, weights_only=True)
         assert x.keys() == y.keys() and all(torch.equal(x[k], y[k]) for k in x), name
@@ -83,5 +86,3 @@ def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path
     (tmp_path / "checkpoint-00002" / "state.json").unlink()  # interrupted while writing
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
         latest_checkpoint(Path(tmp_path), config.fast(), 1, True)
-    with pytest.raises(ValueError, match="model-free"):
-        train(PRESETS["burgers-po-baseline"], seed=1, fast=True, log_dir=tmp_path, resume=True)

@@ -1,8 +1,9 @@
 """Checkpoints of a Dyna training run, so that an interrupted run resumes where it stopped.
 
 After every collection (real data, refit, evaluation) :func:`train_dyna` writes
-``DIR/checkpoint-NNNNN/`` (``NNNNN``: collections done) holding everything the rest of the
-run depends on:
+``DIR/checkpoint-NNNNN/`` (``NNNNN``: collections done), and after every evaluation chunk
+:func:`train_model_free` does the same (``NNNNN``: PPO updates done), holding everything the
+rest of the run depends on:
 
 ::
 
@@ -10,8 +11,10 @@ run depends on:
                    the surrogate fits so far, the seed streams' position, the states of every
                    random generator (numpy's global one, the real collector's members, the
                    warm-up actions'), SB3's counters, and the config it belongs to
-    buffer.npz     the transition buffer
-    surrogate/     the surrogate model (symctl.surrogate.io)
+    buffer.npz     the transition buffer (Dyna)
+    surrogate/     the surrogate model (Dyna; symctl.surrogate.io)
+    arrays.npz     the real training env's states and SB3's last observations (model-free:
+                   that env carries on between PPO updates)
     ppo.pt         the policy's and its optimiser's state_dicts and torch's RNG state
                    (tensors and numbers only: read with ``weights_only=True``)
 
@@ -62,6 +65,17 @@ class Checkpoint:
     state: dict[str, Any]
     ppo: dict[str, Any]
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The checkpoint's ``arrays.npz`` (empty when it has none)."""
+        path = self.directory / "arrays.npz"
+        if not path.is_file():
+            return {}
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        except (OSError, ValueError) as err:
+            raise CheckpointError(f"{path} is unreadable: {err}") from None
+
 
 def _legacy_numpy_state() -> dict[str, Any]:
     # SB3 shuffles its minibatches with numpy's legacy global generator
@@ -104,19 +118,28 @@ def write_checkpoint(
     directory: Path,
     done: int,
     state: dict[str, Any],
-    buffer: Any,
-    surrogate_model: Any,
     model: Any,
+    buffer: Any = None,
+    surrogate_model: Any = None,
+    arrays: dict[str, np.ndarray] | None = None,
 ) -> Path:
-    """Write checkpoint ``done`` into ``directory`` (state.json last) and drop older ones."""
+    """Write checkpoint ``done`` into ``directory`` (state.json last) and drop older ones.
+
+    ``arrays`` (saved as ``arrays.npz``) holds what else the run needs, such as the states
+    of a real env that carries on between PPO updates.
+    """
     from symctl.surrogate import save_model
 
     path = directory / f"{_PREFIX}{done:05d}"
     if path.exists():
         shutil.rmtree(path)
     path.mkdir(parents=True)
-    buffer.save(path / "buffer.npz")
-    save_model(surrogate_model, path / "surrogate")
+    if buffer is not None:
+        buffer.save(path / "buffer.npz")
+    if surrogate_model is not None:
+        save_model(surrogate_model, path / "surrogate")
+    if arrays:
+        np.savez(path / "arrays.npz", allow_pickle=False, **arrays)
     torch.save(
         {
             "policy": model.policy.state_dict(),

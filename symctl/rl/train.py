@@ -134,6 +134,45 @@ class _Run:
         assert self.log_dir is not None  # checked in __init__
         return latest_checkpoint(self.log_dir, self.config, self.seed, self.fast)
 
+    def _state(self, model: PPO, generators: list[np.random.Generator]) -> dict[str, Any]:
+        """What both loops checkpoint: the run's position, SB3's counters, the generators."""
+        return {
+            "config": config_to_dict(self.config),
+            "seed": self.seed,
+            "fast": self.fast,
+            "elapsed_s": time.perf_counter() - self.tic,
+            "streams_spawned": self.streams.n_children_spawned,
+            "counts": [env.count for env in self.real_envs],
+            "curve": self.curve,
+            "sb3": {
+                "num_timesteps": model.num_timesteps,
+                "n_updates": model._n_updates,
+                "episode_num": model._episode_num,
+            },
+            "rng": {**global_rng_states(), "envs": [generator_state(g) for g in generators]},
+        }
+
+    def _restore(self, saved: Checkpoint, model: PPO, env: InteractionCounter) -> dict[str, Any]:
+        state = saved.state
+        self.tic = time.perf_counter() - state["elapsed_s"]
+        self.streams = np.random.SeedSequence(
+            self.seed, n_children_spawned=state["streams_spawned"]
+        )
+        for counted, count in zip(self.real_envs, state["counts"], strict=True):
+            counted.count = count
+        self.curve = list(state["curve"])
+        model.policy.load_state_dict(saved.ppo["policy"])
+        model.policy.optimizer.load_state_dict(saved.ppo["optimizer"])
+        model.num_timesteps = state["sb3"]["num_timesteps"]
+        model._n_updates = state["sb3"]["n_updates"]
+        model._episode_num = state["sb3"]["episode_num"]
+        for generator, value in zip(_generators(env), state["rng"]["envs"], strict=True):
+            set_generator_state(generator, value)
+        env.venv._reset_seeds()  # its seeds were consumed by its first reset
+        set_global_rng_states(state["rng"])
+        torch.set_rng_state(saved.ppo["torch_rng"])
+        return state
+
     def checkpoint(
         self,
         done: int,
@@ -144,31 +183,12 @@ class _Run:
         collector: InteractionCounter,
         rng: np.random.Generator,
     ) -> None:
-        """Write the state after ``done`` collections (without a run directory: nothing)."""
+        """Write a Dyna run's state after ``done`` collections (no run directory: nothing)."""
         if self.log_dir is None:
             return
-        state = {
-            "config": config_to_dict(self.config),
-            "seed": self.seed,
-            "fast": self.fast,
-            "elapsed_s": time.perf_counter() - self.tic,
-            "streams_spawned": self.streams.n_children_spawned,
-            "counts": [env.count for env in self.real_envs],
-            "curve": self.curve,
-            "fits": fits,
-            "n_fits": surrogate.n_fits_,
-            "sb3": {
-                "num_timesteps": model.num_timesteps,
-                "n_updates": model._n_updates,
-                "episode_num": model._episode_num,
-            },
-            "rng": {
-                **global_rng_states(),
-                "collector": [generator_state(g) for g in _generators(collector)],
-                "warmup_actions": generator_state(rng),
-            },
-        }
-        write_checkpoint(self.log_dir, done, state, buffer, surrogate.model_, model)
+        state = self._state(model, _generators(collector))
+        state.update(fits=fits, n_fits=surrogate.n_fits_, warmup_actions=generator_state(rng))
+        write_checkpoint(self.log_dir, done, state, model, buffer, surrogate.model_)
 
     def restore(
         self,
@@ -177,26 +197,38 @@ class _Run:
         collector: InteractionCounter,
         rng: np.random.Generator,
     ) -> int:
-        """Put the run, PPO and the generators in the checkpoint's state; returns its position."""
-        state = saved.state
-        self.tic = time.perf_counter() - state["elapsed_s"]
-        self.streams = np.random.SeedSequence(
-            self.seed, n_children_spawned=state["streams_spawned"]
-        )
-        for env, count in zip(self.real_envs, state["counts"], strict=True):
-            env.count = count
-        self.curve = list(state["curve"])
-        model.policy.load_state_dict(saved.ppo["policy"])
-        model.policy.optimizer.load_state_dict(saved.ppo["optimizer"])
-        model.num_timesteps = state["sb3"]["num_timesteps"]
-        model._n_updates = state["sb3"]["n_updates"]
-        model._episode_num = state["sb3"]["episode_num"]
-        for generator, value in zip(_generators(collector), state["rng"]["collector"], strict=True):
-            set_generator_state(generator, value)
-        collector.venv._reset_seeds()  # its seeds were consumed by its first reset
-        set_generator_state(rng, state["rng"]["warmup_actions"])
-        set_global_rng_states(state["rng"])
-        torch.set_rng_state(saved.ppo["torch_rng"])
+        """Put a Dyna run in the checkpoint's state; returns the collections done."""
+        state = self._restore(saved, model, collector)
+        set_generator_state(rng, state["warmup_actions"])
+        return int(state["done"])
+
+    def checkpoint_model_free(self, done: int, model: PPO, env: InteractionCounter) -> None:
+        """Write a model-free run's state after ``done`` PPO updates, its env included."""
+        if self.log_dir is None:
+            return
+        batch = env.venv._batch  # type: ignore[attr-defined]
+        arrays = {
+            "states": batch.states,
+            "t": batch.t,
+            "worst": batch.worst,
+            "is_reset": batch._is_reset,
+            "last_obs": np.asarray(model._last_obs),
+            "last_episode_starts": np.asarray(model._last_episode_starts),
+        }
+        state = self._state(model, _generators(env))
+        write_checkpoint(self.log_dir, done, state, model, arrays=arrays)
+
+    def restore_model_free(self, saved: Checkpoint, model: PPO, env: InteractionCounter) -> int:
+        """Put a model-free run in the checkpoint's state; returns the PPO updates done."""
+        state = self._restore(saved, model, env)
+        arrays = saved.arrays()
+        batch = env.venv._batch  # type: ignore[attr-defined]
+        batch.states[...] = arrays["states"]
+        batch.t[...] = arrays["t"]
+        batch.worst[...] = arrays["worst"]
+        batch._is_reset[...] = arrays["is_reset"]
+        model._last_obs = arrays["last_obs"]
+        model._last_episode_starts = arrays["last_episode_starts"]
         return int(state["done"])
 
     @property
@@ -410,21 +442,27 @@ def train_model_free(
     fast: bool = False,
     log_dir: Path | None = None,
     progress: Progress | None = None,
+    resume: bool = False,
 ) -> TrainResult:
-    """The same PPO on the real env only (the paper's baseline)."""
-    run = _Run(config, seed, fast, log_dir, progress)
+    """The same PPO on the real env only (the paper's baseline).
+
+    With a ``log_dir`` a checkpoint is written after every evaluation; ``resume`` continues
+    from the latest one.
+    """
+    run = _Run(config, seed, fast, log_dir, progress, resume)
     ppo = config.ppo
     env = run.real_env(ppo.n_envs)
     model = make_ppo(ppo, RescaleActions(env), seed)
     env.seed(run.next_seed())  # PPO's constructor seeded it with `seed`; keep it apart
     if run.logger is not None:
         model.set_logger(run.logger)
-    done = 0
+    done = 0 if not resume else run.restore_model_free(run.latest_checkpoint(), model, env)
     while done < config.baseline_updates:
         chunk = min(config.eval_every, config.baseline_updates - done)
         model.learn(chunk * ppo.n_samples, reset_num_timesteps=False)
         done += chunk
         run.record(model)
+        run.checkpoint_model_free(done, model, env)
     return run.finish(model)
 
 
@@ -438,14 +476,9 @@ def train(
 ) -> TrainResult:
     """Train a config by its method (``--fast``: :meth:`TrainConfig.fast`, a cut budget).
 
-    ``resume`` continues a Dyna run from the latest checkpoint in ``log_dir``.
+    ``resume`` continues the run from the latest checkpoint in ``log_dir``.
     """
     if fast:
         config = config.fast()
-    if config.method == "dyna":
-        return train_dyna(config, seed, fast, log_dir, progress, resume)
-    if resume:
-        raise ValueError(
-            f"{config.name} is a model-free run: only Dyna runs write checkpoints to resume from"
-        )
-    return train_model_free(config, seed, fast, log_dir, progress)
+    loop = train_dyna if config.method == "dyna" else train_model_free
+    return loop(config, seed, fast, log_dir, progress, resume)
