@@ -1,6 +1,7 @@
 """The paper's experiments: train presets x seeds, then tabulate them (run on demand).
 
-Run every point (finished run directories are skipped, so it can be restarted)::
+Run every point (a sweep, :func:`symctl.sweep.run_sweep`: finished run directories are
+skipped, so it can be restarted; ``--max-parallel N`` runs N at once, one thread each)::
 
     .venv/bin/python benchmarks/paper_experiments.py run --out runs/paper --seeds 0,1,2 \
         --presets burgers-fo-baseline,burgers-fo-k5,...
@@ -12,21 +13,22 @@ and write the report's table and figures from whatever has finished::
     .venv/bin/python benchmarks/paper_experiments.py figures --out runs/paper \
         --figures reports/figures
 
-Each point is ``symctl train PRESET --out runs/paper/PRESET/seed-S --seed S`` (the same code
-path); the table gives mean ± std over training seeds of the final per-step rewards.
+Each point is what ``symctl train PRESET --out runs/paper/PRESET/seed-S --seed S`` writes
+(the same code path); the table gives mean ± std over training seeds of the final per-step
+rewards (:func:`symctl.sweep.aggregate`, the columns of ``symctl aggregate``'s tables).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from symctl.config import PAPER_RESULTS, PRESETS
+from symctl.sweep import RESULT_COLUMNS, PointResult, SweepSpec, aggregate, result_cells, run_sweep
 
 PAPER = {  # the paper's reported per-step rewards and real interactions (its protocol)
     preset: (f"{mean:.2f}" + (f" ± {std:.2f}" if std is not None else ""), steps)
@@ -34,65 +36,31 @@ PAPER = {  # the paper's reported per-step rewards and real interactions (its pr
 }
 
 
-def run(out: Path, presets: list[str], seeds: list[int]) -> None:
-    for preset in presets:
-        for seed in seeds:
-            directory = out / preset / f"seed-{seed}"
-            if (directory / "metrics.json").exists():
-                continue
-            command = [
-                sys.executable,
-                "-m",
-                "symctl.cli",
-                "train",
-                preset,
-                "--out",
-                str(directory),
-                "--seed",
-                str(seed),
-            ]
-            print(" ".join(command), flush=True)
-            subprocess.run(command, check=False)
+def run(out: Path, presets: list[str], seeds: list[int], max_parallel: int = 1) -> None:
+    spec = SweepSpec(presets=presets, seeds=seeds, pipeline=False)  # out/PRESET/seed-S
 
+    def show(result: PointResult, done: int, total: int) -> None:
+        cost = f" ({result.cpu_s:.0f} CPU s)" if result.cpu_s else ""
+        print(f"[{done}/{total}] {result.name} {result.status}{cost}", flush=True)
 
-def _stat(values: list[float]) -> str:
-    if not values:
-        return "—"
-    return (
-        f"{np.mean(values):.4g} ± {np.std(values):.2g}" if len(values) > 1 else f"{values[0]:.4g}"
-    )
+    result = run_sweep(spec, out, max_parallel=max_parallel, progress=show)
+    for failed in result.failed:
+        print(f"{failed.name}: {failed.error}", file=sys.stderr)
 
 
 def table(out: Path) -> list[str]:
+    groups = aggregate(out, fast=False)["groups"]  # mean ± std over the training seeds
     lines = [
-        "| preset | seeds | real steps | train (NS: episode) | extrapolation | bell train "
-        "| bell extrapolation "
-        "| diverged | wall time | paper (its protocol) |",
+        "| preset | " + " | ".join(RESULT_COLUMNS) + " | paper (its protocol) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for preset in PRESETS:
-        runs = [
-            json.loads(p.read_text()) for p in sorted((out / preset).glob("seed-*/metrics.json"))
-        ]
-        runs = [r for r in runs if not r["fast"]]
-        if not runs:
+        if preset not in groups:
             continue
-        windows = [r["final"]["windows"] for r in runs]
-        names = list(windows[0])  # train, extrapolation (Burgers) or episode (NS)
-        cells = [_stat([w[name]["per_step_mean"] for w in windows]) for name in names]
-        cells += ["—"] * (2 - len(cells))
-        bell = [r["final"].get("bell") for r in runs]
-        bell_cells = [
-            _stat([b["windows"][w]["per_step_mean"] for b in bell if b])
-            for w in ("train", "extrapolation")
-        ]
         paper, paper_steps = PAPER.get(preset, ("—", None))
+        cells = [preset, *result_cells(groups[preset])]
         lines.append(
-            f"| {preset} | {len(runs)} | {runs[0]['fom_interactions']} | "
-            f"{cells[0]} | {cells[1]} | "
-            f"{bell_cells[0]} | {bell_cells[1]} | {sum(r['final']['diverged'] for r in runs)} | "
-            f"{_stat([r['wall_time_s'] for r in runs])} s | "
-            f"{paper}{f' ({paper_steps})' if paper_steps else ''} |"
+            "| " + " | ".join(cells) + f" | {paper}{f' ({paper_steps})' if paper_steps else ''} |"
         )
     return lines
 
@@ -227,9 +195,11 @@ def main() -> None:
     parser.add_argument("--presets", default=",".join(PRESETS))
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--max-parallel", type=int, default=1, help="points at once (run)")
     args = parser.parse_args()
     if args.action == "run":
-        run(args.out, args.presets.split(","), [int(s) for s in args.seeds.split(",")])
+        seeds = [int(s) for s in args.seeds.split(",")]
+        run(args.out, args.presets.split(","), seeds, args.max_parallel)
         return
     if args.action == "figures":
         print("\n".join(map(str, figures(args.out, args.figures))))

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +42,58 @@ def _seeds(text: str) -> tuple[int, ...]:
         ) from None
     if not seeds:
         raise argparse.ArgumentTypeError("--seeds needs at least one seed")
+    if min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {text!r}")
     return seeds
+
+
+def _integer(low: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _number(low: float | None = None) -> Callable[[str], float]:
+    """An argparse type: a finite number (>= ``low`` if given)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or (low is not None and value < low):
+            bound = "" if low is None else f" >= {low:g}"
+            raise argparse.ArgumentTypeError(f"must be a finite number{bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _output_file(text: str) -> Path:
+    """An argparse type: a file to write, in an existing directory (checked before the work)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory; give a file name")
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"directory {str(path.parent)!r} does not exist")
+    return path
+
+
+def _output_directory(text: str) -> Path:
+    """An argparse type: a run directory to write (new, or an existing directory)."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
+    return path
 
 
 def format_table(results: Sequence[EvaluationResult], markdown: bool = False) -> str:
@@ -84,6 +137,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
         run = load_run(args.policy)
         env = args.env or run.config.eval_case
+        replace(run.config, eval_case=env)  # a ConfigError if the policy cannot act on env
         overrides = {k: v for k, v in run.config.env_overrides.items() if k != "episode_steps"}
         task = evaluation_task(env, **overrides)
         result = evaluate(
@@ -148,17 +202,30 @@ def _progress_line(budget: int) -> Callable[[dict[str, Any]], None]:
 def _cmd_train(args: argparse.Namespace) -> int:
     from symctl.config import load_config
     from symctl.rl import train
+    from symctl.rl.checkpoint import remove_checkpoints
     from symctl.runs import save_run
 
     config = load_config(args.config)
-    if args.out.exists() and any(args.out.iterdir()):
-        raise ValueError(f"{args.out} is not empty; a run directory is never overwritten")
+    if args.resume:
+        if not args.out.is_dir():
+            raise ValueError(f"--resume needs the interrupted run's directory; {args.out} is none")
+    elif args.out.exists() and any(args.out.iterdir()):
+        raise ValueError(
+            f"{args.out} is not empty; a run directory is never overwritten (to continue an "
+            "interrupted run, add --resume)"
+        )
     budget = (config.fast() if args.fast else config).real_step_budget
     result = train(
-        config, seed=args.seed, fast=args.fast, log_dir=args.out, progress=_progress_line(budget)
+        config,
+        seed=args.seed,
+        fast=args.fast,
+        log_dir=args.out,
+        progress=_progress_line(budget),
+        resume=args.resume,
     )
     print(file=sys.stderr)
     save_run(result, args.out)
+    remove_checkpoints(args.out)  # the run is saved: its checkpoints are no longer needed
     print(
         f"{config.name}: {result.fom_interactions} real steps in {result.wall_time_s:.1f} s; "
         f"run written to {args.out}"
@@ -282,6 +349,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from symctl.sweep import load_spec, run_sweep
+
+    spec = load_spec(args.spec)
+    ray_only = {"address": args.address, "cpus_per_task": args.cpus_per_task}
+    if args.engine == "local" and any(v is not None for v in ray_only.values()):
+        raise ValueError("--address and --cpus-per-task apply to --engine ray only")
+
+    def progress(result: Any, done: int, total: int) -> None:
+        error = f": {result.error['type']}: {result.error['message']}" if result.error else ""
+        print(f"[{done}/{total}] {result.name} {result.status}{error}", file=sys.stderr)
+
+    result = run_sweep(
+        spec,
+        args.out,
+        engine=args.engine,
+        address=args.address,
+        max_parallel=args.max_parallel,
+        resources={"num_cpus": args.cpus_per_task} if args.cpus_per_task else None,
+        progress=progress,
+    )
+    counts = ", ".join(f"{result.count(s)} {s}" for s in ("done", "skipped", "failed"))
+    print(f"sweep in {args.out}: {counts}")
+    return 1 if result.failed else 0
+
+
+def _cmd_aggregate(args: argparse.Namespace) -> int:
+    from symctl.sweep import write_aggregate
+
+    write_aggregate(args.directory, fast=False if args.full_only else None)
+    print((args.directory / "aggregate.md").read_text(), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``symctl``."""
     parser = argparse.ArgumentParser(prog="symctl", description=__doc__)
@@ -295,8 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
             help="evaluation seeds, comma-separated (default: %(default)s)",
         )
         p.add_argument("--protocol", choices=PROTOCOLS, default="corrected")
-        p.add_argument("--gain", type=float, default=5.0, help="gain of the p controller")
-        p.add_argument("--json", type=Path, help="write the results as JSON")
+        p.add_argument("--gain", type=_number(), default=5.0, help="gain of the p controller")
+        p.add_argument("--json", type=_output_file, help="write the results as JSON")
 
     ev = sub.add_parser("evaluate", help="evaluate a baseline or a trained policy on one case")
     ev.add_argument("--env", choices=list(CASES), help="case (default for --policy: the run's)")
@@ -307,16 +408,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train a preset or a TOML config into a run directory")
     tr.add_argument("config", help="a preset name or a TOML file")
-    tr.add_argument("--out", type=Path, required=True, help="run directory to write")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--out", type=_output_directory, required=True, help="run directory to write")
+    tr.add_argument("--seed", type=_integer(0), default=0)
     tr.add_argument("--fast", action="store_true", help="every budget cut (tests, quick looks)")
+    tr.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted Dyna run in --out from its last checkpoint (same "
+        "config, --seed and --fast)",
+    )
     tr.set_defaults(func=_cmd_train)
 
     eq = sub.add_parser("equations", help="print and write the latent equations of a Dyna run")
     eq.add_argument("directory", type=Path, help="a run directory written by `symctl train`")
     eq.add_argument(
         "--threshold",
-        type=float,
+        type=_number(),
         help="another threshold than the run's: refit the run's dense model on its buffer",
     )
     eq.add_argument(
@@ -324,15 +431,17 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --threshold: only hide smaller terms in the printout (no refit)",
     )
-    eq.add_argument("--precision", type=int, default=3, help="decimals (default: %(default)s)")
+    eq.add_argument(
+        "--precision", type=_integer(0), default=3, help="decimals (default: %(default)s)"
+    )
     eq.add_argument("--format", choices=FORMATS, default="latex")
     eq.add_argument("--c-code", action="store_true", help="also generate C code in DIR/c/")
     eq.set_defaults(func=_cmd_equations)
 
     an = sub.add_parser("analyze", help="equilibria, stability and LQR of a run's latent model")
     an.add_argument("directory", type=Path, help="a run directory after `symctl equations`")
-    an.add_argument("--starts", type=int, default=64, help="Newton starts (Sobol points)")
-    an.add_argument("--seed", type=int, default=0, help="seed of the Sobol points")
+    an.add_argument("--starts", type=_integer(1), default=64, help="Newton starts (Sobol points)")
+    an.add_argument("--seed", type=_integer(0), default=0, help="seed of the Sobol points")
     an.set_defaults(func=_cmd_analyze)
 
     be = sub.add_parser("benchmark", help="race the controllers of a run on the real PDE")
@@ -342,7 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated, from " + ",".join(BENCHMARK_CONTROLLERS) + " (default: all "
         "that apply to the run)",
     )
-    be.add_argument("--horizon", type=int, default=20, help="MPC horizon (default: %(default)s)")
+    be.add_argument(
+        "--horizon", type=_integer(1), default=20, help="MPC horizon (default: %(default)s)"
+    )
     be.add_argument("--baseline", type=Path, help="a model-free run for baseline-ppo")
     be.add_argument(
         "--seeds", type=_seeds, default=SEEDS, help="evaluation seeds (default: %(default)s)"
@@ -359,28 +470,64 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="the whole pipeline: train, equations, analyze, benchmark, report"
     )
     ru.add_argument("config", help="a Dyna preset name or a TOML file")
-    ru.add_argument("--out", type=Path, required=True, help="run directory to write")
-    ru.add_argument("--seed", type=int, default=0)
+    ru.add_argument("--out", type=_output_directory, required=True, help="run directory to write")
+    ru.add_argument("--seed", type=_integer(0), default=0)
     ru.add_argument("--baseline", type=Path, help="a model-free run to race and to plot")
-    ru.add_argument("--threshold", type=float, help="refit the latent model at this threshold")
+    ru.add_argument(
+        "--threshold", type=_number(0.0), help="refit the latent model at this threshold"
+    )
     ru.add_argument("--fast", action="store_true", help="every budget cut (tests only)")
     ru.set_defaults(func=_cmd_run)
 
+    sw = sub.add_parser("sweep", help="run a grid of runs (presets x seeds x k_dyn x ...)")
+    sw.add_argument("spec", type=Path, help="a sweep spec (TOML; see symctl.sweep)")
+    sw.add_argument("--out", type=Path, required=True, help="directory of the sweep's runs")
+    sw.add_argument("--engine", choices=("local", "ray"), default="local")
+    sw.add_argument("--address", help="Ray cluster address (ray://host:10001 or auto)")
+    sw.add_argument(
+        "--max-parallel", type=int, help="local processes at once (default: the CPU count)"
+    )
+    sw.add_argument("--cpus-per-task", type=float, help="Ray CPUs per point (default 1)")
+    sw.set_defaults(func=_cmd_sweep)
+
+    ag = sub.add_parser("aggregate", help="mean and std over seeds of a sweep's runs")
+    ag.add_argument("directory", type=Path, help="a sweep's output directory")
+    ag.add_argument("--full-only", action="store_true", help="leave out --fast runs")
+    ag.set_defaults(func=_cmd_aggregate)
+
     bl = sub.add_parser("baselines", help="evaluate every classical baseline on every case")
     common(bl)
-    bl.add_argument("--markdown", type=Path, help="also write the table as Markdown")
+    bl.add_argument("--markdown", type=_output_file, help="also write the table as Markdown")
     bl.set_defaults(func=_cmd_baselines)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line; returns the exit status.
+
+    A user error (a typed symctl error, a bad config or TOML file, a file that cannot be read
+    or written) ends in one line ``symctl: error: ...`` on stderr and status 2; an argument
+    argparse rejects exits with 2 (``SystemExit``). Any other exception is a bug and keeps
+    its traceback.
+    """
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (UnknownNameError, ValueError) as err:
-        print(f"symctl: error: {err}", file=sys.stderr)
+    except (UnknownNameError, ValueError, OSError) as err:  # TOMLDecodeError is a ValueError
+        print(f"symctl: error: {_describe(err)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("\nsymctl: interrupted", file=sys.stderr)
+        return 130
+
+
+def _describe(err: BaseException) -> str:
+    """One line for a user error (an OSError names its file)."""
+    if isinstance(err, OSError) and err.filename is not None and err.strerror:
+        text = f"{err.filename}: {err.strerror}"
+    else:
+        text = str(err) or type(err).__name__
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -19,13 +19,15 @@ from a preset and unknown keys are errors that suggest the close match::
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
+import numbers
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from symctl.errors import UnknownNameError, suggest
+from symctl.errors import ConfigError, UnknownNameError, suggest
 
 __all__ = [
     "PAPER_RESULTS",
@@ -68,12 +70,17 @@ class PPOConfig:
     log_std_init: float = 0.0
 
     def __post_init__(self) -> None:
+        _check_types(self, "ppo")
+        _check_range(self, "ppo", "learning_rate", "max_grad_norm", "clip_range", above=0.0)
+        _check_range(self, "ppo", "gamma", above=0.0, most=1.0)
+        _check_range(self, "ppo", "gae_lambda", least=0.0, most=1.0)
+        _check_range(self, "ppo", "n_epochs", "n_envs", "hidden", least=1)
+        # SB3 normalises advantages over a minibatch: it needs two samples (an assert there)
+        _check_range(self, "ppo", "batch_size", "n_samples", least=2)
         if self.n_samples % self.n_envs:
-            raise ValueError(
-                f"n_samples ({self.n_samples}) must be a multiple of n_envs ({self.n_envs})"
+            raise ConfigError(
+                f"[ppo] n_samples ({self.n_samples}) must be a multiple of n_envs ({self.n_envs})"
             )
-        if min(self.n_epochs, self.batch_size, self.n_samples, self.n_envs, self.hidden) < 1:
-            raise ValueError(f"PPO sizes must be positive: {self}")
 
     @property
     def n_steps(self) -> int:
@@ -103,15 +110,24 @@ class SurrogateConfig:
     init: str = "random"
 
     def __post_init__(self) -> None:
+        from symctl.surrogate.autoencoder import ACTIVATIONS
         from symctl.surrogate.init import INITIALISATIONS
         from symctl.surrogate.model import ARCHITECTURES
 
+        _check_types(self, "surrogate")
         if self.init not in INITIALISATIONS:
             raise UnknownNameError("surrogate initialisation", self.init, INITIALISATIONS)
         if self.architecture not in ARCHITECTURES:
             raise UnknownNameError("surrogate architecture", self.architecture, ARCHITECTURES)
-        if min(self.epochs, self.batch_size, self.horizon, self.threshold_rounds) < 1:
-            raise ValueError(f"surrogate sizes must be positive: {self}")
+        if self.activation not in ACTIVATIONS:
+            raise UnknownNameError("surrogate activation", self.activation, ACTIVATIONS)
+        weights = ("reconstruction", "sparsity", "consistency", "multistep", "threshold")
+        _check_range(self, "surrogate", *weights, least=0.0)
+        _check_range(self, "surrogate", "lr", above=0.0)
+        _check_range(
+            self, "surrogate", "epochs", "batch_size", "horizon", "threshold_rounds", least=1
+        )
+        _check_range(self, "surrogate", "buffer_capacity", least=0)
 
 
 @dataclass(frozen=True)
@@ -163,17 +179,42 @@ class TrainConfig:
     surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
 
     def __post_init__(self) -> None:
+        from symctl.envs import ENV_PRESETS
+        from symctl.evaluation import CASES
+
+        _check_types(self, "")
         if self.method not in METHODS:
             raise UnknownNameError("training method", self.method, METHODS)
-        counts = (
-            self.steps_per_collection,
-            self.n_collections,
-            self.baseline_updates,
-            self.eval_every,
-            self.ppo_updates_per_collection + 1,
-        )
-        if min(counts) < 1 or self.warmup_steps < 0:
-            raise ValueError(f"budgets must be positive: {self}")
+        if self.env not in ENV_PRESETS:
+            raise UnknownNameError("env preset", self.env, ENV_PRESETS)
+        if self.eval_case not in CASES:
+            raise UnknownNameError("evaluation case", self.eval_case, CASES)
+        counts = ("steps_per_collection", "n_collections", "baseline_updates", "eval_every")
+        _check_range(self, "", *counts, least=1)
+        _check_range(self, "", "ppo_updates_per_collection", "warmup_steps", least=0)
+        if self.warmup_low > self.warmup_high:
+            raise ConfigError(
+                f"warmup_low ({self.warmup_low}) must not exceed warmup_high ({self.warmup_high})"
+            )
+        episode_steps = _check_env_overrides(self.env, self.env_overrides)
+        eval_env = CASES[self.eval_case].preset  # built with the same overrides
+        sensors = [
+            {**_task_defaults(e), **self.env_overrides}.get("n_sensors")
+            for e in (self.env, eval_env)
+        ]
+        if ENV_PRESETS[self.env][0] != ENV_PRESETS[eval_env][0] or sensors[0] != sensors[1]:
+            raise ConfigError(
+                f"eval_case {self.eval_case!r} runs another system than env {self.env!r}; "
+                "the policy could not act on it"
+            )
+        if self.method == "dyna":  # collections are whole episodes
+            for name in ("warmup_steps", "steps_per_collection"):
+                steps = getattr(self, name)
+                if steps < 1 or steps % episode_steps:
+                    raise ConfigError(
+                        f"{name} ({steps}) must be a positive multiple of the episode length "
+                        f"({episode_steps} steps): the Dyna loop collects whole episodes"
+                    )
 
     @property
     def real_step_budget(self) -> int:
@@ -187,8 +228,8 @@ class TrainConfig:
         return replace(
             self,
             env_overrides={**self.env_overrides, "episode_steps": 10},
-            warmup_steps=min(self.warmup_steps, 20),
-            steps_per_collection=min(self.steps_per_collection, 10),
+            warmup_steps=20 if self.method == "dyna" else min(self.warmup_steps, 20),
+            steps_per_collection=10,
             ppo_updates_per_collection=min(self.ppo_updates_per_collection, 1),
             n_collections=min(self.n_collections, 2),
             baseline_updates=min(self.baseline_updates, 2),
@@ -196,6 +237,118 @@ class TrainConfig:
             ppo=replace(self.ppo, n_samples=32, n_envs=4, batch_size=16, n_epochs=2),
             surrogate=replace(self.surrogate, epochs=2, threshold_rounds=1),
         )
+
+
+def _at(section: str) -> str:
+    return f"[{section}] " if section else ""
+
+
+_KINDS = {
+    "float": "a finite number",
+    "int": "an integer",
+    "bool": "true or false",
+    "str": "a string",
+}
+
+
+def _checked(value: Any, kind: str) -> Any:
+    """``value`` as a value of the annotation ``kind``, or None when it is not one.
+
+    Integers are accepted (and converted) where a float is expected, never the other way;
+    booleans are neither numbers nor integers here (TOML and JSON keep them apart).
+    """
+    if isinstance(value, bool):
+        return value if kind == "bool" else None
+    if kind == "float" and isinstance(value, numbers.Real) and math.isfinite(value):
+        return float(value)
+    if kind == "int" and isinstance(value, numbers.Integral):
+        return int(value)
+    if kind == "str" and isinstance(value, str):
+        return value
+    return None
+
+
+def _check_types(config: Any, section: str) -> None:
+    """Check every field of a frozen config dataclass against its annotation.
+
+    Raises
+    ------
+    ConfigError
+        Naming the table and the field: ``[ppo] learning_rate must be a finite number, got
+        'fast'``.
+    """
+    for f in fields(config):
+        value, kind = getattr(config, f.name), str(f.type)
+        if kind in _KINDS:
+            checked = _checked(value, kind)
+            if checked is None:
+                raise ConfigError(f"{_at(section)}{f.name} must be {_KINDS[kind]}, got {value!r}")
+            object.__setattr__(config, f.name, checked)  # 1 -> 1.0 where a float is expected
+        elif kind.startswith("dict"):
+            if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+                raise ConfigError(f"{_at(section)}{f.name} must be a table, got {value!r}")
+        elif kind in ("PPOConfig", "SurrogateConfig") and type(value).__name__ != kind:
+            raise ConfigError(f"{_at(section)}{f.name} must be a table, got {value!r}")
+
+
+def _check_range(
+    config: Any,
+    section: str,
+    *names: str,
+    least: float | None = None,
+    above: float | None = None,
+    most: float | None = None,
+) -> None:
+    """Check that fields lie in ``[least, most]`` (or ``(above, most]``)."""
+    for name in names:
+        value = getattr(config, name)
+        if least is not None and not value >= least:
+            raise ConfigError(f"{_at(section)}{name} must be >= {least}, got {value!r}")
+        if above is not None and not value > above:
+            raise ConfigError(f"{_at(section)}{name} must be > {above}, got {value!r}")
+        if most is not None and not value <= most:
+            raise ConfigError(f"{_at(section)}{name} must be <= {most}, got {value!r}")
+
+
+def _task_defaults(env: str) -> dict[str, Any]:
+    """The keyword arguments an env preset builds its task with (defaults included)."""
+    from symctl.envs import ENV_PRESETS
+
+    cls, kwargs = ENV_PRESETS[env]
+    defaults = {
+        name: p.default
+        for name, p in inspect.signature(cls).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
+    return {**defaults, **kwargs}
+
+
+def _check_env_overrides(env: str, overrides: dict[str, Any]) -> int:
+    """Check the names and types of ``env_overrides``; return the episode length.
+
+    A value must have the type of the task argument's default (a number for ``nu``, an
+    integer for ``episode_steps``, a string for ``initial_condition``); its range is the
+    task's to check when it is built.
+    """
+    defaults = _task_defaults(env)
+    for key, value in overrides.items():
+        if key == "controlgym_compat":
+            raise ConfigError(
+                "[env_overrides] controlgym_compat is not a training setting (the evaluation "
+                "sets the semantics by its protocol)"
+            )
+        if key not in defaults:
+            raise ConfigError(
+                f"unknown key {key!r} in [env_overrides] of env {env!r}{suggest(key, defaults)}; "
+                f"known: {', '.join(defaults)}"
+            )
+        kind = type(defaults[key]).__name__
+        if kind in _KINDS and _checked(value, kind) is None:
+            raise ConfigError(f"[env_overrides] {key} must be {_KINDS[kind]}, got {value!r}")
+    steps = overrides.get("episode_steps", defaults["episode_steps"])
+    if steps < 1:
+        raise ConfigError(f"[env_overrides] episode_steps must be >= 1, got {steps}")
+    return int(steps)
 
 
 def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) -> TrainConfig:
@@ -290,38 +443,70 @@ def config_to_dict(config: TrainConfig) -> dict[str, Any]:
     return dataclasses.asdict(config)
 
 
+def _table(data: Any, where: str) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a table of keys, got {data!r}")
+    return data
+
+
 def _build(cls: type, data: dict[str, Any], where: str, base: Any = None) -> Any:
     """Instantiate dataclass ``cls`` from ``data`` (over ``base``), rejecting unknown keys."""
     names = {f.name: f for f in fields(cls)}
     kwargs: dict[str, Any] = {}
-    for key, value in data.items():
+    for key, value in _table(data, f"[{where}]").items():
         if key not in names:
-            raise ValueError(f"unknown key {key!r} in [{where}]{suggest(key, names)}")
+            raise ConfigError(f"unknown key {key!r} in [{where}]{suggest(str(key), names)}")
         kwargs[key] = value
     return replace(base, **kwargs) if base is not None else cls(**kwargs)
 
 
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    """Build a config from a dict of the TOML layout (``preset`` optional)."""
-    data = dict(data)
+    """Build a config from a dict of the TOML layout (``preset`` optional).
+
+    Raises
+    ------
+    ConfigError
+        If a key is unknown (the message suggests the close match), a value has the wrong
+        type or is out of range.
+    UnknownNameError
+        If a preset, env, evaluation case, method, architecture, activation or
+        initialisation name is not known.
+    """
+    data = dict(_table(data, "a config"))
     base = PRESETS[_preset_name(data.pop("preset"))] if "preset" in data else TrainConfig()
     ppo = _build(PPOConfig, data.pop("ppo", {}), "ppo", base.ppo)
     surrogate = _build(SurrogateConfig, data.pop("surrogate", {}), "surrogate", base.surrogate)
     return _build(TrainConfig, {**data, "ppo": ppo, "surrogate": surrogate}, "top level", base)
 
 
-def _preset_name(name: str) -> str:
+def _preset_name(name: Any) -> str:
+    if not isinstance(name, str):
+        raise ConfigError(f"preset must be a string, got {name!r}")
     if name not in PRESETS:
         raise UnknownNameError("training preset", name, PRESETS)
     return name
 
 
 def load_config(preset_or_file: str | Path) -> TrainConfig:
-    """A preset by name, or a TOML file with the keys of :class:`TrainConfig`."""
+    """A preset by name, or a TOML file with the keys of :class:`TrainConfig`.
+
+    Raises
+    ------
+    OSError
+        If a ``.toml`` file cannot be read.
+    ConfigError
+        If the file is not valid TOML or its keys do not make a config
+        (see :func:`config_from_dict`).
+    UnknownNameError
+        If the name is neither a preset nor a file.
+    """
     text = str(preset_or_file)
     if text.endswith(".toml") or Path(text).is_file():
         with open(text, "rb") as f:
-            data = tomllib.load(f)
+            try:
+                data = tomllib.load(f)
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+                raise ConfigError(f"{text} is not a valid TOML file: {err}") from None
         return config_from_dict({"name": Path(text).stem, **data})
     return PRESETS[_preset_name(text)]
 

@@ -11,6 +11,8 @@ from collections.abc import Iterable
 
 __all__ = [
     "ActionError",
+    "ConfigError",
+    "DataError",
     "InitialStateError",
     "MPCConfigError",
     "NotFittedError",
@@ -22,6 +24,17 @@ __all__ = [
 
 class ActionError(ValueError):
     """An action has the wrong shape or holds non-finite values."""
+
+
+class ConfigError(ValueError):
+    """A training config (a TOML file, a dict or a dataclass field) is invalid.
+
+    The message names the table and the key (``[ppo] learning_rate must be > 0, got -1``).
+    """
+
+
+class DataError(ValueError):
+    """Data given to a fit are empty, too few, of the wrong width or not finite."""
 
 
 class MPCConfigError(ValueError):

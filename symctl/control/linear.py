@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from symctl.control.plant import LatentPlant, Linearisation
 from symctl.controllers.base import Array, StatelessController, as_batch
+from symctl.errors import MPCConfigError, ObservationError
 
 __all__ = ["LQRController", "LinearMPC", "LinearMPCState", "LinearMPCStep"]
 
@@ -63,7 +64,7 @@ def _encode_batch(plant: LatentPlant, observation: Array) -> Array:
     """Latent states ``(B, n_state)`` of finite observations ``(B, n_obs)``."""
     if not np.all(np.isfinite(observation)):
         bad = np.flatnonzero(~np.isfinite(observation).all(axis=1)).tolist()
-        raise ValueError(f"observations {bad} of the batch are not finite")
+        raise ObservationError(f"observations {bad} of the batch are not finite")
     return np.stack([plant.encode(row) for row in observation])
 
 
@@ -252,9 +253,9 @@ class LinearMPC:
         solver_options: dict[str, Any] | None = None,
     ) -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+            raise MPCConfigError(f"horizon must be an integer >= 1, got {horizon!r}")
         if not (slack_l1 >= 0 and slack_quadratic >= 0 and slack_l1 + slack_quadratic > 0):
-            raise ValueError(
+            raise MPCConfigError(
                 "slack_l1 and slack_quadratic must be >= 0 and not both 0, got "
                 f"{slack_l1} and {slack_quadratic}"
             )
@@ -279,10 +280,12 @@ class LinearMPC:
         n = self.plant.n_state
         b = np.asarray(bound, np.float64)
         if b.ndim > 1 or b.size not in (1, n):
-            raise ValueError(f"soft_state_bound must be a scalar or of shape ({n},), got {b.shape}")
+            raise MPCConfigError(
+                f"soft_state_bound must be a scalar or of shape ({n},), got {b.shape}"
+            )
         b = np.broadcast_to(b.ravel(), (n,)).copy()
         if np.any(np.isnan(b)) or np.any(b <= 0):
-            raise ValueError(f"soft_state_bound must be positive (inf: no bound), got {b}")
+            raise MPCConfigError(f"soft_state_bound must be positive (inf: no bound), got {b}")
         return b if np.any(np.isfinite(b)) else None
 
     def _build_prediction(self) -> None:

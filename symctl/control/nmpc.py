@@ -294,7 +294,7 @@ class LatentNMPC:
             If the observation has the wrong shape (:class:`ObservationError` if it is not
             finite), or ``state`` or ``episode_start`` do not match the batch.
         """
-        obs, single = as_batch(observation, self.plant.n_obs)
+        obs, single = as_batch(observation, self.plant.n_obs, finite=False)
         _check_finite(obs)
         memories = self._memories(state, episode_start, len(obs))
         results = [self.solve(y, m) for y, m in zip(obs, memories, strict=True)]

@@ -18,6 +18,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from symctl.errors import ObservationError
+
 __all__ = ["Controller", "StatelessController", "as_batch"]
 
 Array = NDArray[np.float64]
@@ -38,20 +40,45 @@ class Controller(Protocol):
         ...
 
 
-def as_batch(observation: Any, n_obs: int | None = None) -> tuple[Array, bool]:
+def as_batch(observation: Any, n_obs: int | None = None, finite: bool = True) -> tuple[Array, bool]:
     """Return observations as ``(B, n_obs)`` and whether a single one was given.
+
+    Parameters
+    ----------
+    observation : array_like, shape (n_obs,) or (B, n_obs)
+    n_obs : int, optional
+        The expected width (any width when None).
+    finite : bool
+        Whether non-finite values are an error.
 
     Raises
     ------
-    ValueError
-        If the observation is not one- or two-dimensional or has the wrong width.
+    ObservationError
+        If the observation is not numeric, not one- or two-dimensional, has the wrong width
+        or (with ``finite``) holds non-finite values.
     """
-    obs = np.asarray(observation, dtype=np.float64)
+    width = "n_obs" if n_obs is None else n_obs
+    expected = f"({width},) or (B, {width})"
+    try:
+        complex_ = np.iscomplexobj(observation)
+        array = None if complex_ else np.asarray(observation, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ObservationError(
+            f"observation must be numeric with shape {expected}: {err}"
+        ) from None
+    if array is None:
+        raise ObservationError(f"observation must be real with shape {expected}")
+    obs = array
     single = obs.ndim == 1
     obs = obs[None] if single else obs
     if obs.ndim != 2 or (n_obs is not None and obs.shape[1] != n_obs):
-        width = "n_obs" if n_obs is None else n_obs
-        raise ValueError(f"observation must have shape ({width},) or (B, {width}), got {obs.shape}")
+        shape = obs.shape[1:] if single else obs.shape
+        raise ObservationError(f"observation must have shape {expected}, got {shape}")
+    if finite and not np.all(np.isfinite(obs)):
+        rows = np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()
+        raise ObservationError(
+            f"observation is not finite: rows {rows[:5]} of the batch hold non-finite values"
+        )
     return obs, single
 
 

@@ -35,6 +35,10 @@ class ZeroController(StatelessController):
     """
 
     def __init__(self, n_actions: int) -> None:
+        if isinstance(n_actions, bool) or not isinstance(n_actions, int | np.integer):
+            raise TypeError(f"n_actions must be an integer, got {n_actions!r}")
+        if n_actions < 1:
+            raise ValueError(f"n_actions must be >= 1, got {n_actions}")
         self.n_actions = int(n_actions)
 
     def act(self, observation: Array) -> Array:
@@ -53,6 +57,8 @@ class ConstantController(StatelessController):
 
     def __init__(self, value: Any) -> None:
         self.value = np.atleast_1d(np.asarray(value, dtype=np.float64))
+        if self.value.ndim != 1 or not np.all(np.isfinite(self.value)):
+            raise ValueError(f"value must be a finite vector (n_actions,), got {value!r}")
 
     def act(self, observation: Array) -> Array:
         """``value`` repeated for the batch."""
@@ -83,6 +89,8 @@ class ProportionalController(StatelessController):
         counts = inside.sum(axis=1)
         if np.any(counts == 0):
             raise ValueError(f"actuators {np.flatnonzero(counts == 0).tolist()} cover no sensor")
+        if not np.isfinite(gain):
+            raise ValueError(f"gain must be a finite number, got {gain!r}")
         self.gain = float(gain)
         self.n_obs = len(sensors)
         self.averaging = inside / counts[:, None]
@@ -94,7 +102,7 @@ class ProportionalController(StatelessController):
 
     def act(self, observation: Array) -> Array:
         """``-k`` times the sensor mean inside every actuator."""
-        return -self.gain * observation @ self.averaging.T
+        return -self.gain * (observation @ self.averaging.T)  # the mean first: no inf * 0
 
 
 class OpenLoopController:
@@ -124,7 +132,12 @@ class OpenLoopController:
         """The scheduled actions; returns the advanced step counters as the new state."""
         obs, single = as_batch(observation)
         steps = np.zeros(len(obs), np.int64) if state is None else np.array(state, np.int64)
+        if steps.shape != (len(obs),):
+            raise ValueError(f"state must hold {len(obs)} step counters, got shape {steps.shape}")
         if episode_start is not None:
-            steps[np.asarray(episode_start, dtype=bool)] = 0
+            starts = np.asarray(episode_start, dtype=bool)
+            if starts.shape != (len(obs),):
+                raise ValueError(f"episode_start must have {len(obs)} entries, got {starts.shape}")
+            steps[starts] = 0
         action = np.asarray(self.schedule(steps * self.dt), dtype=np.float64).reshape(len(obs), -1)
         return (action[0] if single else action), steps + 1

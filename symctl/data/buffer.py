@@ -6,18 +6,24 @@ episodes ``o_0 .. o_T``, ``u_0 .. u_{T-1}`` and are stored as the ``T`` transiti
 :math:`(o_t, u_t, o_{t+1})` with their episode id and step ``t``. No transition crosses an
 episode boundary, and within an episode the observation ending transition ``t`` is bit for bit
 the one starting ``t + 1`` (each episode's observations are kept once). ``save`` writes a
-plain ``.npz`` that ``load`` reads without pickle.
+plain, uncompressed ``.npz`` atomically (a temporary file renamed onto the name) that
+``load`` reads without pickle, checking every array's declared size against the archive
+before reading it.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import os
+import zipfile
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from symctl.artifacts import atomic_write
 
 __all__ = ["BufferFileError", "TransitionBuffer", "TransitionDataError", "WarmupFullError"]
 
@@ -372,8 +378,8 @@ class TransitionBuffer:
         wcap = -1 if self.warmup_capacity is None else self.warmup_capacity
         values = (FORMAT_VERSION, self.n_obs, self.n_actions, self.capacity, wcap, self._next_id)
         payload: dict[str, Any] = {k: np.int64(v) for k, v in zip(_SCALARS, values, strict=True)}
-        with open(path, "wb") as f:
-            np.savez(f, allow_pickle=False, **payload, **self._columns())
+        arrays = {**payload, **self._columns()}
+        atomic_write(path, lambda f: np.savez(f, allow_pickle=False, **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TransitionBuffer:
@@ -397,9 +403,10 @@ class TransitionBuffer:
             capacities, contiguous episodes, consecutive steps, finite values).
         """
         try:
+            _check_archive(path)
             with np.load(path, allow_pickle=False) as npz:
                 data = {k: npz[k] for k in npz.files}
-        except (ValueError, OSError) as err:  # object arrays, not an .npz, ...
+        except Exception as err:  # zipfile, zlib, numpy and OS errors of a damaged file
             raise BufferFileError(f"{os.fspath(path)!r} is not a saved buffer: {err}") from None
         keys = set(_SCALARS + _COLUMNS)
         if set(data) != keys:
@@ -454,3 +461,35 @@ class TransitionBuffer:
                     "be consecutive and next_observations[i] == observations[i + 1], warm-up "
                     "rows must come first and each part fit its capacity"
                 )
+
+
+def _check_archive(path: str | os.PathLike[str]) -> None:
+    """Refuse an archive whose arrays could not be read safely, before numpy reads any.
+
+    Each member must be stored uncompressed (as :meth:`TransitionBuffer.save` writes it),
+    fit in the file, and declare an ``.npy`` header whose array is no larger than the
+    member: so a damaged header cannot make numpy allocate more than the file holds.
+    """
+    size = os.path.getsize(path)
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            if info.compress_type != zipfile.ZIP_STORED:
+                raise ValueError(f"member {info.filename!r} is compressed")
+            if info.file_size > size:
+                raise ValueError(f"member {info.filename!r} is larger than the file")
+            with archive.open(info) as member:
+                version = np.lib.format.read_magic(member)
+                read = {
+                    (1, 0): np.lib.format.read_array_header_1_0,
+                    (2, 0): np.lib.format.read_array_header_2_0,
+                }.get(version)
+                if read is None:
+                    raise ValueError(f"member {info.filename!r} has .npy version {version}")
+                shape, _, dtype = read(member)
+                if dtype.hasobject:
+                    raise ValueError(f"member {info.filename!r} holds Python objects")
+                if math.prod(shape) * dtype.itemsize > info.file_size:
+                    raise ValueError(
+                        f"member {info.filename!r} declares {shape} {dtype} but holds only "
+                        f"{info.file_size} bytes"
+                    )

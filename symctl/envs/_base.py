@@ -125,14 +125,26 @@ class PDETask(abc.ABC):
             )
 
     def initial_state(self, value: Any) -> Array:
-        """Validate a user-given initial state; subclasses may accept more forms."""
-        state = np.asarray(value, dtype=np.float64)
+        """Validate a user-given initial state; subclasses may accept more forms.
+
+        Raises
+        ------
+        InitialStateError
+            If ``value`` is not numeric, not of shape ``state_shape``, not finite, or already
+            diverged (beyond ``divergence_bound``).
+        """
+        state = _as_float_array(value, InitialStateError, "initial_state", self.state_shape)
         if state.shape != self.state_shape:
             raise InitialStateError(
                 f"initial_state must have shape {self.state_shape}, got {state.shape}"
             )
         if not np.all(np.isfinite(state)):
             raise InitialStateError("initial_state must be finite")
+        if self.diverged(state[None])[0]:
+            raise InitialStateError(
+                f"initial_state is beyond the divergence bound {self.divergence_bound:g} "
+                f"(max |x| = {np.abs(state).max():.3g}): it would count as diverged"
+            )
         return state.copy()
 
 
@@ -158,6 +170,7 @@ class BatchedPDE:
         self.rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
         self.worst = np.full(num_envs, np.inf)  # the worst reward of each member's episode
         self._is_reset = np.zeros(num_envs, dtype=bool)
+        self.n_diverged = 0  # episodes ended by a divergence since construction
 
     def seed(self, seeds: Sequence[int | None]) -> None:
         """Give member ``i`` the generator of ``seeds[i]`` (Gymnasium's ``np_random``).
@@ -200,7 +213,7 @@ class BatchedPDE:
             self.task.initial_state(value)
             return False
         except InitialStateError:
-            if len(value) == self.num_envs and self.num_envs > 1:
+            if self.num_envs > 1 and _length(value) == self.num_envs:
                 return True
             raise
 
@@ -241,6 +254,7 @@ class BatchedPDE:
         self.worst[rows] = np.minimum(self.worst[rows], np.where(diverged, step_penalty, reward))
         self.states[rows] = after
         self.t[rows] = t + 1
+        self.n_diverged += int(diverged.sum())
         obs = self._noisy(task.observe(before if self.controlgym_compat else after), rows)
         truncated = (self.t[rows] >= task.episode_steps) & ~diverged
         self._is_reset[rows[diverged | truncated]] = False
@@ -254,16 +268,36 @@ class BatchedPDE:
         }
 
 
+def _as_float_array(
+    value: Any, error: type[ValueError], name: str, shape: tuple[int, ...]
+) -> Array:
+    """``value`` as a float64 array, or ``error`` if it is not real and numeric."""
+    try:
+        complex_ = np.iscomplexobj(value)
+        array = None if complex_ else np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise error(f"{name} must be numeric with shape {shape}: {err}") from None
+    if array is None:
+        raise error(f"{name} must be real with shape {shape}, got complex values")
+    return array
+
+
+def _length(value: Any) -> int | None:
+    """``len(value)`` of a sequence or an array, None for anything else (a scalar, say)."""
+    try:
+        return len(value)
+    except TypeError:
+        return None
+
+
 def as_action(action: Any, shape: tuple[int, ...]) -> Array:
     """``action`` as a finite float array of the given shape, or an :class:`ActionError`."""
-    try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise ActionError(f"action must be numeric with shape {shape}: {err}") from None
+    a = _as_float_array(action, ActionError, "action", shape)
     if a.shape != shape:
         raise ActionError(f"action must have shape {shape}, got {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ActionError(f"action must be finite, got {a.tolist()}")
+        bad = np.argwhere(~np.isfinite(a))[:5].tolist()
+        raise ActionError(f"action must be finite (shape {shape}); non-finite entries at {bad}")
     return a
 
 
@@ -290,6 +324,7 @@ class PDEEnv(gym.Env[NDArray[Any], NDArray[Any]]):
 
     ``info`` holds ``state`` (the full true state after the step), ``t`` (the step index) and,
     after a step, ``diverged``. ``reset(options={"initial_state": x0})`` starts from ``x0``.
+    :attr:`n_diverged` counts the episodes that ended in a divergence.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 (Gymnasium declares it so)
@@ -308,6 +343,11 @@ class PDEEnv(gym.Env[NDArray[Any], NDArray[Any]]):
     def state(self) -> Array:
         """The current full state, shape ``task.state_shape``."""
         return self._batch.states[0].copy()
+
+    @property
+    def n_diverged(self) -> int:
+        """Episodes ended by a divergence since the env was built."""
+        return self._batch.n_diverged
 
     def _info(self) -> dict[str, Any]:
         return {"state": self._batch.states[0].copy(), "t": int(self._batch.t[0])}
@@ -359,6 +399,11 @@ class VectorPDEEnv(gym.vector.VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._obs = np.zeros((num_envs, task.n_obs))
+
+    @property
+    def n_diverged(self) -> int:
+        """Episodes ended by a divergence since the env was built (all members)."""
+        return self._batch.n_diverged
 
     def _infos(self, **extra: Any) -> dict[str, Any]:
         """Batched infos with Gymnasium's ``_key`` masks (every member reports every key)."""

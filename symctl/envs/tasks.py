@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from symctl.envs import burgers as _burgers
-from symctl.envs._base import PDETask
+from symctl.envs._base import PDETask, _as_float_array
 from symctl.envs.navier_stokes import NavierStokesSolver, reference_flow
 from symctl.envs.rewards import (
     BURGERS_Q,
@@ -28,7 +28,7 @@ from symctl.envs.rewards import (
     navier_stokes_reward,
     observation_weight,
 )
-from symctl.errors import UnknownNameError
+from symctl.errors import InitialStateError, UnknownNameError
 
 __all__ = ["INITIAL_CONDITIONS", "BurgersTask", "NavierStokesTask"]
 
@@ -263,6 +263,14 @@ class NavierStokesTask(PDETask):
 
     def initial_state(self, value: Any) -> Array:
         """A field of shape ``(n, n, 3)`` or three constants ``(u, v, p)``."""
-        if isinstance(value, Sequence | np.ndarray) and np.shape(value) == (3,):
-            value = np.broadcast_to(np.asarray(value, dtype=np.float64), self.state_shape)
+        if isinstance(value, Sequence | np.ndarray) and not isinstance(value, str):
+            try:
+                constants = len(value) == 3 and np.shape(value) == (3,)
+            except ValueError:  # a ragged sequence: the base class reports it
+                constants = False
+            if constants:
+                value = np.broadcast_to(
+                    _as_float_array(value, InitialStateError, "initial_state", (3,)),
+                    self.state_shape,
+                )
         return super().initial_state(value)

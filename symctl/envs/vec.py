@@ -40,6 +40,15 @@ class PDEVecEnv(VecEnv):
         self._batch = BatchedPDE(task, num_envs, controlgym_compat)
         self._actions: np.ndarray | None = None
 
+    @property
+    def n_diverged(self) -> int:
+        """Episodes ended by a divergence since the env was built (all members).
+
+        Wrappers (``VecEnvWrapper``) forward the attribute, so a training loop can read it
+        through them and record it.
+        """
+        return self._batch.n_diverged
+
     def reset(self) -> np.ndarray:
         """Reset every member (with the seeds and options set by ``seed``/``set_options``)."""
         self._batch.seed(self._seeds)

@@ -8,12 +8,16 @@
   agent;
 - :func:`benchmark_run` runs every controller on the real PDE with the evaluation protocol
   and writes ``DIR/benchmark.json`` and ``DIR/benchmark.csv``.
+
+Each stage verifies the run against its manifest (all but its own outputs, which it
+rewrites), writes its files atomically and records them in the manifest as the ``analyze``
+or ``benchmark`` stage's (:func:`symctl.artifacts.recording_stage`).
 """
 
 from __future__ import annotations
 
 import csv
-import json
+import io
 import os
 import time
 import warnings
@@ -26,14 +30,33 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from symctl.artifacts import (
+    CorruptArtifactError,
+    atomic_write_json,
+    atomic_write_text,
+    read_json,
+    read_manifest,
+    recording_stage,
+)
 from symctl.control import LatentPlant, linearise
 from symctl.control.analysis import AnalysisResult, analyse, closed_loop_jacobian
 from symctl.control.equilibria import latent_region
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
-from symctl.runs import RunFileError, RunInfo, load_buffer, load_run, read_run
-from symctl.surrogate import AESINDyC, load_model
+from symctl.runs import (
+    ANALYSIS_FORMAT,
+    BENCHMARK_FORMAT,
+    MissingStageError,
+    RunFileError,
+    RunInfo,
+    load_buffer,
+    load_run,
+    read_run,
+    stage_file,
+    verify_run,
+)
+from symctl.surrogate import AESINDyC, SurrogateFileError, load_model
 from symctl.symbolic.latent_model import LatentModel
 
 __all__ = [
@@ -48,10 +71,6 @@ __all__ = [
 
 #: Every controller the benchmark knows, in the order of its table.
 CONTROLLERS = ("ppo", "nmpc", "lmpc", "lqr", "zero", "p", "constant", "open-loop", "baseline-ppo")
-
-
-class MissingStageError(RunFileError):
-    """A stage's input is missing: the message names the command that writes it."""
 
 
 class ControllerUnavailable(ValueError):
@@ -79,21 +98,32 @@ def run_plant(directory: str | os.PathLike[str]) -> RunPlant:
     Raises
     ------
     MissingStageError
-        If ``symctl equations`` has not run on the directory.
+        If ``symctl equations`` has not run (or not finished) on the directory.
     RunFileError
-        If the latent model does not belong to the surrogate it names.
+        If the run fails verification, or the latent model does not belong to the
+        surrogate it names.
     """
-    info = read_run(directory)
-    path = info.directory / "latent_model.json"
+    return _run_plant(directory)
+
+
+def _run_plant(directory: str | os.PathLike[str], stage: str | None = None) -> RunPlant:
+    """:func:`run_plant`, verifying everything but the outputs of ``stage``."""
+    verify_run(directory, skip_stages=() if stage is None else (stage,))
+    info = read_run(directory, verify=False)
     if info.config.method != "dyna":
         raise RunFileError(f"{info.directory} is a model-free run: it has no latent model")
-    if not path.is_file():
-        raise MissingStageError(
-            f"{info.directory} has no latent_model.json; run `symctl equations "
-            f"{info.directory}` first"
-        )
-    latent = LatentModel.from_json(path.read_text())
-    surrogate = load_model(info.directory / str(latent.provenance.get("surrogate", "surrogate")))
+    path = stage_file(info.directory, "latent_model.json", "equations")
+    try:
+        latent = LatentModel.from_json(path.read_bytes())
+    except ValueError as err:
+        raise CorruptArtifactError(f"{path}: {err}", path) from None
+    name = str(latent.provenance.get("surrogate", "surrogate"))
+    if f"{name}/surrogate.json" not in read_manifest(info.directory).files:
+        raise RunFileError(f"{path} names a surrogate {name!r} the run does not hold", path)
+    try:
+        surrogate = load_model(info.directory / name)
+    except SurrogateFileError as err:
+        raise CorruptArtifactError(str(err), info.directory / name) from None
     if not np.array_equal(LatentModel.from_model(surrogate).coefficients, latent.coefficients):
         raise RunFileError(
             f"{path} does not match the surrogate it names; rerun `symctl equations "
@@ -108,7 +138,7 @@ def run_plant(directory: str | os.PathLike[str]) -> RunPlant:
 
 def _region(rp: RunPlant, margin: float = 0.1) -> Any:
     """The box of the encoded observations of the run's buffer, widened by ``margin``."""
-    buffer = load_buffer(rp.info.directory)
+    buffer = load_buffer(rp.info.directory, verify=False)  # verified by run_plant
     obs = torch.tensor(np.array(buffer.observations), dtype=torch.float64)
     with torch.no_grad():
         z = rp.surrogate.encode(obs).numpy()
@@ -117,10 +147,10 @@ def _region(rp: RunPlant, margin: float = 0.1) -> Any:
 
 def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int = 0) -> dict:
     """Analyse the run's latent model and write ``DIR/analysis.json``; returns its content."""
-    rp = run_plant(directory)
+    rp = _run_plant(directory, "analyze")
     result: AnalysisResult = analyse(rp.plant, region=_region(rp), n_starts=n_starts, seed=seed)
     point = result.linearisation
-    controller = load_run(rp.info.directory).controller
+    controller = load_run(rp.info.directory, verify=False).controller
 
     def ppo(observation: np.ndarray) -> np.ndarray:
         return np.asarray(controller.predict(observation[None])[0][0], np.float64)
@@ -128,6 +158,8 @@ def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int
     # PPO's float32 network: the default step is the cube root of float32's epsilon
     ppo_loop = closed_loop_jacobian(rp.plant, ppo, point.z, step=5e-3)
     data = {
+        "format": ANALYSIS_FORMAT[0],
+        "format_version": ANALYSIS_FORMAT[1],
         "run": rp.info.directory.name,
         "preset": rp.info.config.name,
         "latent_model": {
@@ -137,8 +169,8 @@ def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int
         **result.to_dict(),
         "ppo_closed_loop": {"at": "linearisation point", **ppo_loop.to_dict()},
     }
-    text = json.dumps(data, indent=1, allow_nan=False)
-    (rp.info.directory / "analysis.json").write_text(text + "\n")
+    with recording_stage(rp.info.directory, "analyze", lambda: ["analysis.json"]):
+        atomic_write_json(rp.info.directory / "analysis.json", data)
     return data
 
 
@@ -178,7 +210,7 @@ def build_controller(
     from symctl.control.nmpc import LatentNMPC
 
     if name == "ppo":
-        return load_run(rp.info.directory).controller
+        return load_run(rp.info.directory, verify=False).controller  # run_plant verified it
     if name == "baseline-ppo":
         if baseline is None:
             raise ValueError("controller baseline-ppo needs --baseline DIR (a model-free run)")
@@ -201,14 +233,13 @@ def build_controller(
 
 def _linearisation_point(rp: RunPlant) -> dict[str, Any]:
     """The point of analysis.json (the nearest equilibrium, else the fallback)."""
-    path = rp.info.directory / "analysis.json"
-    if not path.is_file():
-        raise MissingStageError(
-            f"{rp.info.directory} has no analysis.json; run `symctl analyze "
-            f"{rp.info.directory}` first"
-        )
-    data = json.loads(path.read_text())
-    point = data["equilibria"][0] if data["equilibria"] else data["fallback"]
+    path = stage_file(rp.info.directory, "analysis.json", "analyze")
+    data = read_json(path, *ANALYSIS_FORMAT)
+    try:
+        point = data["equilibria"][0] if data["equilibria"] else data["fallback"]
+        point = {k: point[k] for k in ("z", "u", "residual")}
+    except (KeyError, IndexError, TypeError) as err:
+        raise CorruptArtifactError(f"{path} has no linearisation point: {err!r}", path) from None
     return {
         "z": np.asarray(point["z"], np.float64),
         "u": np.asarray(point["u"], np.float64),
@@ -237,7 +268,7 @@ def benchmark_run(
     Burgers runs are also scored on the out-of-distribution ``bell`` case. Returns the
     content of ``benchmark.json``.
     """
-    rp = run_plant(directory)
+    rp = _run_plant(directory, "benchmark")
     baseline_dir = None if baseline is None else Path(baseline)
     names = tuple(controllers) if controllers else default_controllers(rp, baseline_dir)
     for name in names:
@@ -270,7 +301,10 @@ def benchmark_run(
         entry["latency_ms"] = {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}
         table[name] = entry
     data = {
+        "format": BENCHMARK_FORMAT[0],
+        "format_version": BENCHMARK_FORMAT[1],
         "run": rp.info.directory.name,
+        "preset": rp.info.config.name,
         "env": rp.case,
         "protocol": protocol,
         "seeds": [int(s) for s in seeds],
@@ -289,8 +323,9 @@ def benchmark_run(
             "source": point["source"],
         }
     out = rp.info.directory
-    (out / "benchmark.json").write_text(json.dumps(_finite(data), indent=1, allow_nan=False))
-    _write_csv(out / "benchmark.csv", data)
+    with recording_stage(out, "benchmark", lambda: ["benchmark.json", "benchmark.csv"]):
+        atomic_write_json(out / "benchmark.json", _finite(data))
+        atomic_write_text(out / "benchmark.csv", _csv(data))
     return data
 
 
@@ -304,46 +339,45 @@ def _finite(data: Any) -> Any:
     return data
 
 
-def _write_csv(path: Path, data: dict[str, Any]) -> None:
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(
-            [
-                "controller",
-                "case",
-                "window",
-                "per_step_mean",
-                "per_step_std",
-                "sum_mean",
-                "sum_std",
-                "diverged",
-                "failures",
-                "latency_median_ms",
-                "latency_p95_ms",
-                "unavailable",
-            ]
-        )
-        for name, entry in data["controllers"].items():
-            if "unavailable" in entry:
+def _csv(data: dict[str, Any]) -> str:
+    handle = io.StringIO(newline="")
+    writer = csv.writer(handle)
+    writer.writerow(
+        [
+            "controller",
+            "case",
+            "window",
+            "per_step_mean",
+            "per_step_std",
+            "sum_mean",
+            "sum_std",
+            "diverged",
+            "failures",
+            "latency_median_ms",
+            "latency_p95_ms",
+            "unavailable",
+        ]
+    )
+    for name, entry in data["controllers"].items():
+        if "unavailable" in entry:
+            writer.writerow([name, "", "", "", "", "", "", "", "", "", "", entry["unavailable"]])
+            continue
+        for case, result in entry["cases"].items():
+            for window, w in result["windows"].items():
                 writer.writerow(
-                    [name, "", "", "", "", "", "", "", "", "", "", entry["unavailable"]]
+                    [
+                        name,
+                        case,
+                        window,
+                        w["per_step_mean"],
+                        w["per_step_std"],
+                        w["sum_mean"],
+                        w["sum_std"],
+                        result["diverged"],
+                        entry["failures"],
+                        entry["latency_ms"]["median"],
+                        entry["latency_ms"]["p95"],
+                        "",
+                    ]
                 )
-                continue
-            for case, result in entry["cases"].items():
-                for window, w in result["windows"].items():
-                    writer.writerow(
-                        [
-                            name,
-                            case,
-                            window,
-                            w["per_step_mean"],
-                            w["per_step_std"],
-                            w["sum_mean"],
-                            w["sum_std"],
-                            result["diverged"],
-                            entry["failures"],
-                            entry["latency_ms"]["median"],
-                            entry["latency_ms"]["p95"],
-                            "",
-                        ]
-                    )
+    return handle.getvalue()

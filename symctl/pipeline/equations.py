@@ -20,6 +20,11 @@ Three modes, and every output says which one it is:
   it, so later stages use the encoders that belong to it;
 - ``display`` (``display_only``): the deployed model, with terms below the threshold hidden
   from the printout only.
+
+Every file is written atomically and recorded in the run's ``MANIFEST.json`` as the
+``equations`` stage's (:func:`symctl.artifacts.recording_stage`): rerunning the stage
+replaces that record, and an interrupted run of it leaves its files unrecorded, which the
+later stages refuse.
 """
 
 from __future__ import annotations
@@ -31,8 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from symctl.artifacts import atomic_write_text, recording_stage
 from symctl.rl.train import make_surrogate
-from symctl.runs import RunFileError, RunInfo, load_buffer, load_surrogate, read_run
+from symctl.runs import RunFileError, RunInfo, load_buffer, load_surrogate, read_run, verify_run
 from symctl.surrogate import AESINDyC, ThresholdResult, save_model, threshold
 from symctl.symbolic.expressions import terms_table, to_latex, to_markdown, to_text
 from symctl.symbolic.latent_model import LatentModel
@@ -166,7 +172,8 @@ def export_equations(
         raise ValueError(f"threshold must be >= 0, got {threshold_value}")
     if display_only and threshold_value is None:
         raise ValueError("display_only needs a threshold to hide terms below")
-    info = read_run(directory)
+    verify_run(directory, skip_stages=("equations",))  # its own outputs are rewritten
+    info = read_run(directory, verify=False)
     if info.config.method != "dyna":
         raise RunFileError(
             f"{info.directory} is a model-free run ({info.config.name}): it has no latent model"
@@ -185,18 +192,18 @@ def export_equations(
         "rollout_error_sparse": record.get("rollout_error_after"),
         "rollout_error_dense": record.get("rollout_error_before"),
     }
+    refit_name = None
     if threshold_value is None or (threshold_value == run_threshold and not display_only):
         mode, shown = "deployed", run_threshold
-        model = load_surrogate(info.directory)
+        model = load_surrogate(info.directory, verify=False)
     elif display_only:
         mode, shown = "display", float(threshold_value)
-        model = load_surrogate(info.directory)
+        model = load_surrogate(info.directory, verify=False)
         provenance["display_threshold"] = shown
     else:
         mode, shown = "refit", float(threshold_value)
         model, result = rethreshold(info, shown)
-        name = f"surrogate-threshold-{shown:g}"
-        save_model(model, info.directory / name)
+        name = refit_name = f"surrogate-threshold-{shown:g}"
         provenance.update(
             threshold=shown,
             surrogate=name,
@@ -215,11 +222,15 @@ def export_equations(
     out = EquationsResult(latent, mode, shown, precision)
     files = [info.directory / "latent_model.json", info.directory / "equations.tex"]
     files.append(info.directory / "equations.md")
-    files[0].write_text(latent.to_json() + "\n")
-    files[1].write_text(out.render("latex") + "\n")
-    files[2].write_text(f"# Latent equations\n\n{out.render('markdown')}\n")
-    if c_code:
-        files.append(_generate_c(model, latent, info.directory / "c"))
+    names = [f.name for f in files] + [n for n in (refit_name,) if n] + (["c"] if c_code else [])
+    with recording_stage(info.directory, "equations", lambda: names):
+        if refit_name is not None:
+            save_model(model, info.directory / refit_name)
+        atomic_write_text(files[0], latent.to_json() + "\n")
+        atomic_write_text(files[1], out.render("latex") + "\n")
+        atomic_write_text(files[2], f"# Latent equations\n\n{out.render('markdown')}\n")
+        if c_code:
+            files.append(_generate_c(model, latent, info.directory / "c"))
     return EquationsResult(latent, mode, shown, precision, files)
 
 

@@ -11,14 +11,14 @@ stages and writes
     DIR/report/*.png         the figures
 
 Both documents are rendered from one list of :class:`Section` objects, so they cannot say
-different things.
+different things. Every file is written atomically; the report directory is derived from the
+run's artifacts and rewritten by every call, so the run's ``MANIFEST.json`` does not list it.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -27,11 +27,22 @@ from typing import Any
 
 import numpy as np
 
+from symctl.artifacts import atomic_path, atomic_write_text, read_json
 from symctl.config import PAPER_RESULTS
 from symctl.pipeline import figures
-from symctl.pipeline.control import MissingStageError, build_controller, run_plant
+from symctl.pipeline.control import build_controller, run_plant
 from symctl.rl.train import make_surrogate
-from symctl.runs import RunFileError, load_buffer, load_surrogate
+from symctl.runs import (
+    ANALYSIS_FORMAT,
+    BENCHMARK_FORMAT,
+    VERSIONS_FORMAT,
+    CorruptArtifactError,
+    RunFileError,
+    load_buffer,
+    load_surrogate,
+    read_run,
+    stage_file,
+)
 from symctl.symbolic.expressions import to_markdown, to_mathml
 from symctl.symbolic.latent_model import LatentModel
 from symctl.symbolic.plots import plot_coefficients, plot_threshold_sweep
@@ -88,11 +99,9 @@ class Section:
     blocks: list[Block] = field(default_factory=list)
 
 
-def _read(directory: Path, name: str, command: str) -> Any:
-    path = directory / name
-    if not path.is_file():
-        raise MissingStageError(f"{directory} has no {name}; run `symctl {command} {directory}`")
-    return json.loads(path.read_text())
+def _read(directory: Path, name: str, command: str, schema: tuple[str, int]) -> Any:
+    """A stage's JSON output, checked against the manifest and for its format version."""
+    return read_json(stage_file(directory, name, command), *schema)
 
 
 def _fmt(value: float | None, digits: int = 4) -> str:
@@ -102,7 +111,8 @@ def _fmt(value: float | None, digits: int = 4) -> str:
 def _save(fig: Any, out: Path, name: str) -> str:
     import matplotlib.pyplot as plt
 
-    fig.savefig(out / name, dpi=110)
+    with atomic_path(out / name) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return name
 
@@ -129,9 +139,11 @@ def write_report(
     matplotlib.use("Agg")  # files only; never a window
     rp = run_plant(directory)
     run = rp.info.directory
-    analysis = _read(run, "analysis.json", "analyze")
-    benchmark = _read(run, "benchmark.json", "benchmark")
-    versions = json.loads((run / "versions.json").read_text())
+    analysis = _read(run, "analysis.json", "analyze", ANALYSIS_FORMAT)
+    benchmark = _read(run, "benchmark.json", "benchmark", BENCHMARK_FORMAT)
+    versions = read_json(run / "versions.json", *VERSIONS_FORMAT).get("packages")
+    if not isinstance(versions, dict):
+        raise CorruptArtifactError(f"{run}/versions.json lists no packages", run / "versions.json")
     out = run / "report"
     out.mkdir(exist_ok=True)
     sections = [
@@ -144,8 +156,8 @@ def write_report(
         _autoencoder_section(rp, out),
     ]
     title = f"symctl report: {rp.info.config.name}, seed {rp.info.seed}"
-    (out / "report.md").write_text(to_markdown_document(title, sections))
-    (out / "index.html").write_text(to_html_document(title, sections, out))
+    atomic_write_text(out / "report.md", to_markdown_document(title, sections))
+    atomic_write_text(out / "index.html", to_html_document(title, sections, out))
     return out
 
 
@@ -193,10 +205,10 @@ def _sparsity_section(rp: Any, out: Path) -> Section:
         )
     )
     try:
-        dense = load_surrogate(rp.info.directory, dense=True)
+        dense = load_surrogate(rp.info.directory, dense=True, verify=False)  # run_plant did
     except RunFileError as err:
         return Section(SECTIONS[2], [*blocks, f"No threshold sweep: {err}"])
-    buffer = load_buffer(rp.info.directory)
+    buffer = load_buffer(rp.info.directory, verify=False)
     fits = rp.info.metrics["threshold"]["dense_fits"]
     surrogate = make_surrogate(rp.info.config, rp.info.seed).warm_start(dense, n_fits=fits)
     points = threshold_sweep(surrogate, buffer, SWEEP, refit=False)
@@ -229,7 +241,7 @@ def _finite_or_none(value: float | None) -> float | None:
 def _curve_section(rp: Any, baseline: Any, out: Path) -> Section:
     base = None
     if baseline is not None:
-        base = json.loads((Path(baseline) / "metrics.json").read_text())
+        base = read_run(baseline).metrics
     paper = {}
     if rp.info.config.name in PAPER_RESULTS:
         mean, _, steps = PAPER_RESULTS[rp.info.config.name]
@@ -346,7 +358,7 @@ def _task(rp: Any) -> Any:
 
 
 def _autoencoder_section(rp: Any, out: Path) -> Section:
-    buffer = load_buffer(rp.info.directory)
+    buffer = load_buffer(rp.info.directory, verify=False)
     model = rp.surrogate
     errors = figures.reconstruction_error(model, buffer)
     text = (

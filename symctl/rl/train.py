@@ -75,6 +75,7 @@ class TrainResult:
     buffer: TransitionBuffer | None = None
     fits: list[dict[str, Any]] = field(default_factory=list)
     threshold: dict[str, Any] | None = None
+    faults: dict[str, Any] = field(default_factory=dict)
 
     def metrics(self) -> dict[str, Any]:
         """The ``metrics.json`` of the run (the window schema of ``symctl evaluate``)."""
@@ -90,6 +91,7 @@ class TrainResult:
             "parameters": self.parameters,
             "surrogate_fits": self.fits,
             "threshold": self.threshold,
+            "faults": self.faults,
         }
 
 
@@ -125,6 +127,8 @@ class _Run:
         self.eval_seeds = SEEDS[:1] if fast else SEEDS
         self.real_envs: list[InteractionCounter] = []
         self.curve: list[dict[str, Any]] = []
+        self.surrogate_divergences: list[int] = []  # per Dyna collection
+        self.faults: dict[str, Any] = {}
         self.logger = None
         if log_dir is not None:
             formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
@@ -143,6 +147,8 @@ class _Run:
             "elapsed_s": time.perf_counter() - self.tic,
             "streams_spawned": self.streams.n_children_spawned,
             "counts": [env.count for env in self.real_envs],
+            "divergences": [_diverged(env) for env in self.real_envs],
+            "surrogate_divergences": self.surrogate_divergences,
             "curve": self.curve,
             "sb3": {
                 "num_timesteps": model.num_timesteps,
@@ -158,8 +164,12 @@ class _Run:
         self.streams = np.random.SeedSequence(
             self.seed, n_children_spawned=state["streams_spawned"]
         )
-        for counted, count in zip(self.real_envs, state["counts"], strict=True):
+        for counted, count, diverged in zip(
+            self.real_envs, state["counts"], state["divergences"], strict=True
+        ):
             counted.count = count
+            counted.venv._batch.n_diverged = diverged  # type: ignore[attr-defined]
+        self.surrogate_divergences = list(state["surrogate_divergences"])
         self.curve = list(state["curve"])
         model.policy.load_state_dict(saved.ppo["policy"])
         model.policy.optimizer.load_state_dict(saved.ppo["optimizer"])
@@ -277,6 +287,13 @@ class _Run:
         if not self.curve or self.curve[-1]["fom_interactions"] != self.interactions:
             self.record(model)
         final = {"windows": self.curve[-1]["windows"], "diverged": self.curve[-1]["diverged"]}
+        fits = extra.get("fits", [])
+        self.faults = {
+            "real_divergences": sum(_diverged(env) for env in self.real_envs),
+            "surrogate_divergences": self.surrogate_divergences,
+            "fit_divergences": [i for i, fit in enumerate(fits) if fit.get("diverged")],
+            "evaluation_divergences": sum(int(point["diverged"]) for point in self.curve),
+        }
         if self.bell:
             final["bell"] = self.evaluate(model, self.bell, self.bell_task)
         return TrainResult(
@@ -290,8 +307,14 @@ class _Run:
             curve=self.curve,
             final=final,
             parameters=parameter_counts(model),
+            faults=self.faults,
             **extra,
         )
+
+
+def _diverged(env: Any) -> int:
+    """Episodes of a wrapped ``PDEVecEnv`` that ended in a divergence."""
+    return int(env.venv.n_diverged)
 
 
 def _generators(env: InteractionCounter) -> list[np.random.Generator]:
@@ -419,6 +442,7 @@ def train_dyna(
             threshold(
                 surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
             )
+        run.surrogate_divergences.append(_diverged(env))  # episodes PPO saw blow up
         if (collection + 1) % config.eval_every == 0:
             run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
         run.checkpoint(collection + 1, buffer, surrogate, model, fits, collector, rng)

@@ -11,9 +11,17 @@ it keeps
 - the reward: the real task's pure reward function on the decoded observation
   (:meth:`~symctl.envs.PDETask.observation_reward`, weighted for partial observation and
   indexed by the step counter for Navier--Stokes);
-- the semantics: a latent state that is non-finite or leaves the bound ends the episode with
-  ``info["diverged"]``. The bound is ``bound_factor`` times the largest ``|z|`` of the encoded
-  initial observations (the latent region the data covers).
+- the semantics: a latent state that is non-finite or leaves the latent bound, or that
+  decodes to an observation that is non-finite or leaves the observation bound, ends the
+  episode with ``info["diverged"]`` and the env layer's divergence penalty (never a NaN
+  observation or reward). The latent bound is ``bound_factor`` times the largest ``|z|`` of
+  the encoded initial observations (the latent region the data covers), the observation
+  bound ``bound_factor`` times the largest ``|o|`` of the initial observations; the reward of
+  a diverged state, which enters the penalty, is taken at its decoded observation clipped to
+  the observation bound. So a model that blows up (a large Xi, a decoder that overflows)
+  never hands PPO a reward or an observation beyond the data's scale, which SB3's float32
+  buffers could not hold. The envs count these episodes (``n_diverged``), so a training loop
+  can record how often the model blew up.
 
 Episodes start from the encoded observations of a pool of real initial observations. The
 task encodes the pool and sets the bound with the model as it is when the task is built:
@@ -28,7 +36,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from symctl.envs._base import BatchedPDE, PDEEnv, PDETask
+from symctl.envs._base import BatchedPDE, PDEEnv, PDETask, _as_float_array
 from symctl.envs.vec import PDEVecEnv
 from symctl.errors import InitialStateError
 from symctl.surrogate.model import AESINDyC
@@ -72,7 +80,8 @@ class SurrogateTask(PDETask):
     initial_observations : array_like, shape (N, n_obs)
         Pool of real initial observations; episodes start from their encodings.
     bound_factor : float
-        Latent states beyond ``bound_factor * max |z_pool|`` count as diverged.
+        Latent states beyond ``bound_factor * max |z_pool|`` and decoded observations beyond
+        ``bound_factor * max |o_pool|`` (:attr:`observation_bound`) count as diverged.
     """
 
     def __init__(
@@ -95,11 +104,18 @@ class SurrogateTask(PDETask):
             )
         if not np.all(np.isfinite(pool)):
             raise ValueError("initial_observations must be finite")
+        if not (np.isfinite(bound_factor) and bound_factor > 0):
+            raise ValueError(f"bound_factor must be a positive finite number, got {bound_factor}")
         self.model, self.real_task = model, task
         self.solver = SurrogateSolver(model)
         with torch.no_grad():
             self.initial_latents = (
                 model.encode(torch.from_numpy(pool.astype(np.float32))).double().numpy()
+            )
+        if not np.all(np.isfinite(self.initial_latents)):
+            raise InitialStateError(
+                "the model encodes the initial observations to non-finite latent states; "
+                "its encoder is broken (refit it)"
             )
         self.state_shape = (arch.n_latent_state,)
         self.n_obs = task.n_obs
@@ -107,6 +123,26 @@ class SurrogateTask(PDETask):
         self.episode_steps = task.episode_steps
         self.observation_noise_std = 0.0
         self.divergence_bound = float(bound_factor * max(np.abs(self.initial_latents).max(), 1e-6))
+        self.observation_bound = float(bound_factor * max(np.abs(pool).max(), 1e-6))
+        if np.any(self.diverged(self.initial_latents)):
+            raise InitialStateError(
+                "the model decodes the encoded initial observations to non-finite values or "
+                f"beyond the observation bound {self.observation_bound:.3g}; its decoder is "
+                "broken (refit it)"
+            )
+
+    def diverged(self, state: Array) -> NDArray[np.bool_]:
+        """Which latent states ``(B, n_latent)`` have diverged.
+
+        Non-finite states, states beyond the latent bound and states that decode to
+        observations beyond :attr:`observation_bound` (or non-finite ones) count.
+        """
+        out = super().diverged(state)
+        if not out.all():
+            with np.errstate(invalid="ignore", over="ignore"):
+                decoded = self.observe(np.where(out[:, None], 0.0, state))
+                out |= ~(np.abs(decoded) <= self.observation_bound).all(axis=1)  # NaN: True
+        return out
 
     def observe(self, state: Array) -> Array:
         """Decoded observations ``(B, n_obs)`` of latent states ``(B, n_latent)``."""
@@ -114,8 +150,15 @@ class SurrogateTask(PDETask):
             return self.model.decode(torch.from_numpy(state.astype(np.float32))).double().numpy()
 
     def reward(self, state: Array, action: Array, t: NDArray[np.int64]) -> Array:
-        """The real task's observation reward on the decoded prediction."""
-        return self.real_task.observation_reward(self.observe(state), action, t)
+        """The real task's observation reward on the decoded prediction.
+
+        The decoded observation is clipped to :attr:`observation_bound`, which changes
+        nothing for states that have not diverged and keeps the reward of a diverged one
+        (part of the divergence penalty) on the data's scale.
+        """
+        with np.errstate(invalid="ignore", over="ignore"):
+            obs = np.clip(self.observe(state), -self.observation_bound, self.observation_bound)
+        return self.real_task.observation_reward(obs, action, t)
 
     def observation_reward(self, obs: Array, action: Array, t: NDArray[np.int64]) -> Array:
         """The real task's observation reward."""
@@ -127,18 +170,21 @@ class SurrogateTask(PDETask):
         (So ``reset(options={"initial_state": obs})`` takes an observation, as the real env's
         first observation, not a latent vector; the env then shows its reconstruction.)
         """
-        obs = np.asarray(value, dtype=np.float64)
+        obs = _as_float_array(value, InitialStateError, "initial_state", (self.n_obs,))
         if obs.shape != (self.n_obs,) or not np.all(np.isfinite(obs)):
             raise InitialStateError(
                 f"initial_state must be a finite observation of shape ({self.n_obs},), "
                 f"got {obs.shape}"
             )
         with torch.no_grad():
-            return (
-                self.model.encode(torch.from_numpy(obs[None].astype(np.float32)))[0]
-                .double()
-                .numpy()
+            z = self.model.encode(torch.from_numpy(obs[None].astype(np.float32))).double().numpy()
+        if self.diverged(z)[0]:
+            raise InitialStateError(
+                "initial_state encodes to a latent state beyond the surrogate's bound "
+                f"{self.divergence_bound:.3g}, or decodes beyond its observation bound "
+                f"{self.observation_bound:.3g}: it is outside the data"
             )
+        return z[0]
 
     def sample_initial_state(self, rng: np.random.Generator) -> Array:
         """The encoding of a random observation of the pool."""

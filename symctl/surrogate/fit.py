@@ -21,7 +21,13 @@ import numpy as np
 import torch
 
 from symctl.data.buffer import TransitionBuffer
-from symctl.errors import NotFittedError, UnknownNameError
+from symctl.errors import (
+    ActionError,
+    DataError,
+    NotFittedError,
+    ObservationError,
+    UnknownNameError,
+)
 from symctl.surrogate.init import INITIALISATIONS, init_predictive
 from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
 from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
@@ -54,7 +60,12 @@ class FitResult:
     n_train, n_validation : int
         Transitions in the two parts of the split.
     diverged : bool
-        Whether the loss became non-finite (the best finite weights were restored).
+        Whether the loss became non-finite (the training loss of a minibatch, or the
+        validation loss of an epoch); the fit then stopped and restored the weights of its
+        best finite epoch, or the weights it started from when no epoch ended finite
+        (``best_epoch == -1``).
+    diverged_epoch : int or None
+        The epoch (0-based, within this fit) in which the loss became non-finite.
     """
 
     epochs: int
@@ -68,16 +79,19 @@ class FitResult:
     n_train: int
     n_validation: int
     diverged: bool = False
+    diverged_epoch: int | None = None
 
 
 def normalised_error(target: torch.Tensor, prediction: torch.Tensor) -> float:
     """``sum |target - prediction|^2 / sum |target - mean(target)|^2`` over all but the last axis.
 
-    A non-finite prediction (a rollout that blew up) gives ``inf``.
+    A non-finite prediction (a rollout that blew up) gives ``inf``. The sums are taken in
+    float64, so data of a large scale do not overflow them.
     """
     if not torch.isfinite(prediction).all():
         return float("inf")
-    flat_t, flat_p = target.reshape(-1, target.shape[-1]), prediction.reshape(-1, target.shape[-1])
+    width = target.shape[-1]
+    flat_t, flat_p = target.reshape(-1, width).double(), prediction.reshape(-1, width).double()
     spread = ((flat_t - flat_t.mean(dim=0)) ** 2).sum()
     return float(((flat_t - flat_p) ** 2).sum() / spread.clamp_min(1e-30))
 
@@ -109,9 +123,24 @@ class _Data:
     """A buffer as float32 tensors; with ``surrogate``, also its split and sequence runs."""
 
     def __init__(self, buffer: TransitionBuffer, surrogate: Surrogate | None = None) -> None:
-        self.obs = torch.tensor(buffer.observations, dtype=torch.float32)
-        self.actions = torch.tensor(buffer.actions, dtype=torch.float32)
-        self.next_obs = torch.tensor(buffer.next_observations, dtype=torch.float32)
+        columns = {
+            "observations": buffer.observations,
+            "actions": buffer.actions,
+            "next_observations": buffer.next_observations,
+        }
+        tensors = {}
+        for name, column in columns.items():
+            tensor = torch.tensor(column, dtype=torch.float32)
+            if not torch.isfinite(tensor).all():
+                bad = torch.nonzero(~torch.isfinite(tensor))[0].tolist()
+                raise DataError(
+                    f"the buffer's {name} are not finite in float32 (first at index {bad}, "
+                    f"value {column[tuple(bad)]!r}); drop diverged or out-of-range data before "
+                    "fitting"
+                )
+            tensors[name] = tensor
+        self.obs, self.actions = tensors["observations"], tensors["actions"]
+        self.next_obs = tensors["next_observations"]
         if surrogate is None:
             return
         train, val = stable_split(buffer, surrogate.val_fraction, surrogate.seed)
@@ -122,7 +151,7 @@ class _Data:
             self.train_runs = buffer.sequences(horizon, train)
             self.val_runs = buffer.sequences(horizon, val)
             if len(self.train_runs) == 0 or len(self.val_runs) == 0:
-                raise ValueError(
+                raise DataError(
                     f"the multi-step loss needs runs of {horizon} transitions in both parts of "
                     "the split; collect longer episodes or lower LossWeights.horizon"
                 )
@@ -283,7 +312,7 @@ class Surrogate:
     def _check_widths(n_obs: int, n_actions: int, model: AESINDyC) -> None:
         arch = model.architecture
         if (n_obs, n_actions) != (arch.n_obs, arch.n_actions):
-            raise ValueError(
+            raise DataError(
                 f"got observations of width {n_obs} and actions of width {n_actions}; the "
                 f"architecture expects {arch.n_obs} and {arch.n_actions}"
             )
@@ -298,7 +327,10 @@ class Surrogate:
         model = self.model_ if self.is_fitted else self._new_model()
         self._check_widths(buffer.n_obs, buffer.n_actions, model)
         if len(buffer) < 2:
-            raise ValueError(f"need at least 2 transitions to fit, the buffer holds {len(buffer)}")
+            raise DataError(
+                f"need at least 2 transitions to fit, the buffer holds {len(buffer)}; collect "
+                "real data (a warm-up) first"
+            )
         data = _Data(buffer, self)
         if not self.is_fitted:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
@@ -322,7 +354,7 @@ class Surrogate:
             {},
             {},
         )
-        diverged = False
+        diverged_epoch: int | None = None
         epoch = -1
         for epoch in range(self.epochs):
             model.train()
@@ -332,7 +364,7 @@ class Surrogate:
                 rows = order[start : start + self.batch_size]
                 terms = self._loss(data, rows, data.train_runs, runs_rng)
                 if not torch.isfinite(terms.total):
-                    diverged = True
+                    diverged_epoch = epoch
                     break
                 optimiser.zero_grad(set_to_none=True)
                 terms.total.backward()
@@ -340,17 +372,16 @@ class Surrogate:
                 optimiser.step()
                 for key, value in terms.item().items():
                     sums[key] = sums.get(key, 0.0) + value * len(rows) / len(order)
-            if diverged:
-                logger.warning("the surrogate loss became non-finite in epoch %d", epoch)
+            if diverged_epoch is not None:
                 break
             model.eval()
             with torch.no_grad():
                 val_terms = self._loss(data, data.val, data.val_runs, None).item()
             entry = {"epoch": len(self.history_), "train": sums, "validation": val_terms}
             self.history_.append(entry)
-            if callback is not None:
-                callback(entry)
-            if np.isfinite(val_terms["total"]) and (best[1] < 0 or val_terms["total"] < best[0]):
+            if not np.isfinite(val_terms["total"]):
+                diverged_epoch = epoch
+            elif best[1] < 0 or val_terms["total"] < best[0]:
                 best = (
                     val_terms["total"],
                     epoch,
@@ -358,6 +389,16 @@ class Surrogate:
                     sums,
                     val_terms,
                 )
+            if callback is not None:  # after the copy: a callback cannot change what is kept
+                callback(entry)
+            if diverged_epoch is not None:
+                break
+        if diverged_epoch is not None:
+            logger.warning(
+                "the surrogate loss became non-finite in epoch %d; restored the weights of %s",
+                diverged_epoch,
+                f"epoch {best[1]}" if best[1] >= 0 else "the start of the fit",
+            )
         model.load_state_dict(best[2])
         model.eval()
         self._n_fits += 1
@@ -373,7 +414,8 @@ class Surrogate:
             wall_time_s=time.perf_counter() - tic,
             n_train=len(data.train),
             n_validation=len(data.val),
-            diverged=diverged,
+            diverged=diverged_epoch is not None,
+            diverged_epoch=diverged_epoch,
         )
         return self
 
@@ -451,5 +493,9 @@ class Surrogate:
                 f"need (B, n_obs) and (B, n_actions), got {tuple(x.shape)}, {tuple(u.shape)}"
             )
         self._check_widths(x.shape[1], u.shape[1], model)
+        if not torch.isfinite(x).all():
+            raise ObservationError("observations must be finite (in float32)")
+        if not torch.isfinite(u).all():
+            raise ActionError("actions must be finite (in float32)")
         with torch.no_grad():
             return model.predict(x, u).numpy().astype(np.float64)

@@ -20,9 +20,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["FORMAT", "LatentModel"]
+__all__ = ["FORMAT", "LatentModel", "LatentModelError"]
 
 FORMAT, FORMAT_VERSION = "symctl-latent-model", 1
+_KEYS = (
+    "format",
+    "format_version",
+    "n_state",
+    "n_control",
+    "exponents",
+    "coefficients",
+    "active_terms",
+    "provenance",
+)
+
+
+class LatentModelError(ValueError):
+    """A latent model's data (``latent_model.json``) is malformed or of another version."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,37 +126,61 @@ class LatentModel:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LatentModel:
-        """Rebuild from :meth:`to_dict`; unknown formats and keys are errors."""
+        """Rebuild from :meth:`to_dict`.
+
+        Raises
+        ------
+        LatentModelError
+            For another format or version, an unknown or missing key, or a value of the
+            wrong type, shape or range.
+        """
+        if not isinstance(data, dict):
+            raise LatentModelError(f"a latent model is a JSON object, got {type(data).__name__}")
         if data.get("format") != FORMAT or data.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"not a {FORMAT} of version {FORMAT_VERSION}")
-        known = {
-            "format",
-            "format_version",
-            "n_state",
-            "n_control",
-            "exponents",
-            "coefficients",
-            "active_terms",
-            "provenance",
-        }
-        unknown = set(data) - known
+            raise LatentModelError(f"not a {FORMAT} of version {FORMAT_VERSION}")
+        unknown = set(data) - set(_KEYS)
         if unknown:
-            raise ValueError(f"unknown keys in a latent model: {sorted(unknown)}")
-        model = cls(
-            exponents=np.array(data["exponents"], dtype=np.int64),
-            coefficients=np.array(data["coefficients"], dtype=np.float64),
-            n_state=int(data["n_state"]),
-            n_control=int(data["n_control"]),
-            provenance=dict(data.get("provenance", {})),
-        )
+            raise LatentModelError(f"unknown keys in a latent model: {sorted(unknown)}")
+        missing = [k for k in _KEYS[2:6] if k not in data]
+        if missing:
+            raise LatentModelError(f"a latent model needs the keys {missing}")
+        n_state, n_control = data["n_state"], data["n_control"]
+        for name, value, low in (("n_state", n_state, 1), ("n_control", n_control, 0)):
+            if type(value) is not int or value < low:
+                raise LatentModelError(f"{name} must be an integer >= {low}, got {value!r}")
+        provenance = data.get("provenance", {})
+        if not isinstance(provenance, dict):
+            raise LatentModelError("provenance must be a JSON object")
+        exponents = _table("exponents", data["exponents"], "iu")
+        coefficients = _table("coefficients", data["coefficients"], "iuf")
+        try:
+            model = cls(
+                exponents=exponents.astype(np.int64),
+                coefficients=coefficients.astype(np.float64),
+                n_state=n_state,
+                n_control=n_control,
+                provenance=dict(provenance),
+            )
+        except ValueError as err:
+            raise LatentModelError(str(err)) from None
         if "active_terms" in data and data["active_terms"] != model.active_terms:
-            raise ValueError("active_terms does not match the coefficients")
+            raise LatentModelError("active_terms does not match the coefficients")
         return model
 
     @classmethod
-    def from_json(cls, text: str) -> LatentModel:
-        """Read :meth:`to_json` output."""
-        return cls.from_dict(json.loads(text))
+    def from_json(cls, text: str | bytes) -> LatentModel:
+        """Read :meth:`to_json` output.
+
+        Raises
+        ------
+        LatentModelError
+            If ``text`` is not JSON (NaN and infinity are refused) or not a latent model.
+        """
+        try:
+            data = json.loads(text, parse_constant=_no_constant)
+        except (ValueError, RecursionError) as err:  # JSON and UTF-8 errors are ValueErrors
+            raise LatentModelError(f"not a JSON latent model: {err}") from None
+        return cls.from_dict(data)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, LatentModel):
@@ -155,3 +193,22 @@ class LatentModel:
         )
 
     __hash__ = None  # type: ignore[assignment]
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _table(name: str, value: Any, kinds: str) -> NDArray[Any]:
+    """``value`` as a 2-d numeric array whose dtype kind is one of ``kinds``, or raise."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError, OverflowError) as err:  # a ragged table, ...
+        raise LatentModelError(f"{name} must be a table of numbers: {err}") from None
+    if a.ndim != 2 and a.size:
+        raise LatentModelError(f"{name} must be a 2-d table, got shape {a.shape}")
+    if a.size and a.dtype.kind not in kinds:
+        raise LatentModelError(f"{name} must hold {'integers' if kinds == 'iu' else 'numbers'}")
+    if a.dtype.kind == "u" and a.size and a.max() > np.iinfo(np.int64).max:
+        raise LatentModelError(f"{name} holds a value beyond int64")
+    return a.reshape(len(a), -1) if a.size else a.reshape(0, 0)

@@ -118,7 +118,7 @@ def test_cli_rejects_a_model_free_run_and_bad_arguments(tmp_path, capsys, run_co
     assert "needs a threshold" in capsys.readouterr().err
     assert main(["equations", str(run_copy), "--threshold", "-1"]) == 2
     assert main(["equations", str(tmp_path / "missing")]) == 2
-    assert "not a readable run directory" in capsys.readouterr().err
+    assert "is not a run directory" in capsys.readouterr().err
     (run_copy / "surrogate-dense" / "surrogate.json").unlink()
     assert main(["equations", str(run_copy), "--threshold", "0.3"]) == 2
     assert "surrogate" in capsys.readouterr().err
