@@ -292,23 +292,9 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
 
 def format_benchmark(data: dict[str, Any]) -> str:
     """The benchmark as a table: one row per controller, case and window."""
-    head = ["controller", "case", "window", "per-step reward", "diverged", "failures", "latency"]
-    rows = []
-    for name, entry in data["controllers"].items():
-        latency = entry["latency_ms"]
-        for case, result in entry["cases"].items():
-            for window, w in result["windows"].items():
-                rows.append(
-                    [
-                        name,
-                        case,
-                        window,
-                        f"{w['per_step_mean']:.4g} ± {w['per_step_std']:.2g}",
-                        f"{result['diverged']}/{len(result['seeds'])}",
-                        str(entry["failures"]),
-                        f"{latency['median']:.3g} ms (p95 {latency['p95']:.3g})",
-                    ]
-                )
+    from symctl.pipeline.control import BENCHMARK_HEAD, benchmark_rows
+
+    head, rows = BENCHMARK_HEAD, benchmark_rows(data)
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=False)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
     return "\n".join(

@@ -60,10 +60,12 @@ from symctl.surrogate import AESINDyC, SurrogateFileError, load_model
 from symctl.symbolic.latent_model import LatentModel
 
 __all__ = [
+    "BENCHMARK_HEAD",
     "CONTROLLERS",
     "MissingStageError",
     "RunPlant",
     "analyze_run",
+    "benchmark_rows",
     "benchmark_run",
     "build_controller",
     "run_plant",
@@ -337,6 +339,45 @@ def _finite(data: Any) -> Any:
     if isinstance(data, float) and not np.isfinite(data):
         return None
     return data
+
+
+BENCHMARK_HEAD = [
+    "controller",
+    "case",
+    "window",
+    "per-step reward",
+    "diverged",
+    "solver failures",
+    "latency ms, median (p95)",
+]
+
+
+def benchmark_rows(data: dict[str, Any]) -> list[list[str]]:
+    """``benchmark.json`` as table rows under :data:`BENCHMARK_HEAD`.
+
+    One row per controller, case and window; an unavailable controller gets one row
+    saying why.
+    """
+    rows = []
+    for name, entry in data["controllers"].items():
+        if "unavailable" in entry:
+            rows.append([name, "", "", f"unavailable: {entry['unavailable']}", "", "", ""])
+            continue
+        latency = entry["latency_ms"]
+        for case, result in entry["cases"].items():
+            for window, w in result["windows"].items():
+                rows.append(
+                    [
+                        name,
+                        case,
+                        window,
+                        f"{w['per_step_mean']:.4g} ± {w['per_step_std']:.2g}",
+                        f"{result['diverged']}/{len(result['seeds'])}",
+                        str(entry["failures"]),
+                        f"{latency['median']:.3g} ({latency['p95']:.3g})",
+                    ]
+                )
+    return rows
 
 
 def _csv(data: dict[str, Any]) -> str:

@@ -30,7 +30,7 @@ import numpy as np
 from symctl.artifacts import atomic_path, atomic_write_text, read_json
 from symctl.config import PAPER_RESULTS
 from symctl.pipeline import figures
-from symctl.pipeline.control import build_controller, run_plant
+from symctl.pipeline.control import BENCHMARK_HEAD, benchmark_rows, build_controller, run_plant
 from symctl.rl.train import make_surrogate
 from symctl.runs import (
     ANALYSIS_FORMAT,
@@ -309,31 +309,12 @@ def _equilibrium_row(e: dict[str, Any], label: str) -> list[str]:
 
 
 def _benchmark_section(rp: Any, benchmark: dict[str, Any], out: Path) -> Section:
-    rows = []
-    for name, entry in benchmark["controllers"].items():
-        if "unavailable" in entry:
-            rows.append([name, "", "", f"unavailable: {entry['unavailable']}", "", "", ""])
-            continue
-        latency = entry["latency_ms"]
-        for case, result in entry["cases"].items():
-            for window, w in result["windows"].items():
-                rows.append(
-                    [
-                        name,
-                        case,
-                        window,
-                        f"{w['per_step_mean']:.4g} ± {w['per_step_std']:.2g}",
-                        f"{result['diverged']}/{len(result['seeds'])}",
-                        str(entry["failures"]),
-                        f"{latency['median']:.3g} ({latency['p95']:.3g})",
-                    ]
-                )
-    head = ["controller", "case", "window", "per-step reward", "diverged", "solver failures"]
+    rows = benchmark_rows(benchmark)
     blocks: list[Block] = [
         f"Every controller on the real PDE with the evaluation protocol (seeds "
         f"{', '.join(map(str, benchmark['seeds']))}; MPC horizon {benchmark['horizon']}); "
         "latency per control step in ms, median (p95).",
-        Table([*head, "latency"], rows),
+        Table(BENCHMARK_HEAD, rows),
     ]
     task = _task(rp)
     seed = benchmark["seeds"][0]

@@ -86,3 +86,26 @@ def test_navier_stokes_benchmark_has_its_baselines(tmp_path):
     for name in ("ppo", "constant", "open-loop"):
         assert set(data["controllers"][name]["cases"]) == {"nominal"}
         assert set(data["controllers"][name]["cases"]["nominal"]["windows"]) == {"episode"}
+
+
+def test_an_unavailable_controller_prints_and_reports_its_reason():
+    from symctl.cli import format_benchmark
+    from symctl.pipeline.control import benchmark_rows
+
+    window = {"per_step_mean": -1.0, "per_step_std": 0.1, "sum_mean": -20.0, "sum_std": 2.0}
+    data = {
+        "controllers": {
+            "lqr": {"unavailable": "lqr: no discrete LQR solution"},
+            "zero": {
+                "cases": {
+                    "nominal": {"windows": {"episode": window}, "diverged": 0, "seeds": [42]}
+                },
+                "failures": 0,
+                "latency_ms": {"median": 0.001, "p95": 0.002},
+            },
+        }
+    }
+    rows = benchmark_rows(data)
+    assert rows[0][3] == "unavailable: lqr: no discrete LQR solution" and len(rows) == 2
+    table = format_benchmark(data)
+    assert "unavailable: lqr" in table and "-1 ± 0.1" in table
