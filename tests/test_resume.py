@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from symctl.config import PRESETS
+from symctl.config import PRESETS, config_to_dict
 from symctl.rl import train
 from symctl.rl.checkpoint import CheckpointError, latest_checkpoint
 
@@ -86,3 +86,16 @@ def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path
     (tmp_path / "checkpoint-00002" / "state.json").unlink()  # interrupted while writing
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
         latest_checkpoint(Path(tmp_path), config.fast(), 1, True)
+
+
+def test_a_checkpoint_keeps_infinite_errors(tmp_path):
+    """A fit whose rollout diverged has an infinite rollout error; checkpoints keep it."""
+    from symctl.rl.checkpoint import write_checkpoint
+
+    config = PRESETS["burgers-po-baseline"].fast()
+    model = train(config, seed=0).model
+    state = {"config": config_to_dict(config), "seed": 0, "fast": True}
+    state["fits"] = [{"rollout_error": float("inf"), "one_step_error": 1.0}]
+    write_checkpoint(tmp_path, 3, state, model)
+    saved = latest_checkpoint(tmp_path, config, 0, True)
+    assert saved.state["fits"][0]["rollout_error"] == float("inf") and saved.state["done"] == 3

@@ -151,7 +151,7 @@ def write_checkpoint(
     payload = {"format": FORMAT, "format_version": FORMAT_VERSION, "done": done, **state}
     temporary = path / "state.json.tmp"
     with temporary.open("w") as handle:
-        json.dump(payload, handle, allow_nan=False)
+        json.dump(payload, handle)  # Infinity is valid here: a diverged rollout error is inf
         handle.flush()
         os.fsync(handle.fileno())
     os.replace(temporary, path / "state.json")  # the checkpoint is complete from here on
