@@ -146,14 +146,15 @@ def write_report(
         raise CorruptArtifactError(f"{run}/versions.json lists no packages", run / "versions.json")
     out = run / "report"
     out.mkdir(exist_ok=True)
+    buffer = load_buffer(run, verify=False)  # run_plant verified the run
     sections = [
         _run_section(rp, versions),
         _equations_section(rp.plant.latent),
-        _sparsity_section(rp, out),
+        _sparsity_section(rp, buffer, out),
         _curve_section(rp, baseline, out),
         _analysis_section(analysis, out),
         _benchmark_section(rp, benchmark, out),
-        _autoencoder_section(rp, out),
+        _autoencoder_section(rp, buffer, out),
     ]
     title = f"symctl report: {rp.info.config.name}, seed {rp.info.seed}"
     atomic_write_text(out / "report.md", to_markdown_document(title, sections))
@@ -195,7 +196,7 @@ def _equations_section(latent: LatentModel) -> Section:
     return Section(SECTIONS[1], [text, Equations(to_markdown(latent), to_mathml(latent))])
 
 
-def _sparsity_section(rp: Any, out: Path) -> Section:
+def _sparsity_section(rp: Any, buffer: Any, out: Path) -> Section:
     blocks: list[Block] = []
     blocks.append(
         Figure(
@@ -208,7 +209,6 @@ def _sparsity_section(rp: Any, out: Path) -> Section:
         dense = load_surrogate(rp.info.directory, dense=True, verify=False)  # run_plant did
     except RunFileError as err:
         return Section(SECTIONS[2], [*blocks, f"No threshold sweep: {err}"])
-    buffer = load_buffer(rp.info.directory, verify=False)
     fits = rp.info.metrics["threshold"]["dense_fits"]
     surrogate = make_surrogate(rp.info.config, rp.info.seed).warm_start(dense, n_fits=fits)
     points = threshold_sweep(surrogate, buffer, SWEEP, refit=False)
@@ -338,8 +338,7 @@ def _task(rp: Any) -> Any:
     return evaluation_task(rp.case, **rp.env_overrides)
 
 
-def _autoencoder_section(rp: Any, out: Path) -> Section:
-    buffer = load_buffer(rp.info.directory, verify=False)
+def _autoencoder_section(rp: Any, buffer: Any, out: Path) -> Section:
     model = rp.surrogate
     errors = figures.reconstruction_error(model, buffer)
     text = (

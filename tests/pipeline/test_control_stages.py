@@ -6,6 +6,7 @@ import csv
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from symctl.cli import BENCHMARK_CONTROLLERS, main
@@ -44,7 +45,10 @@ def test_analyze_then_benchmark_every_controller(runs, tmp_path, capsys):
     for e in analysis["equilibria"]:
         assert e["stable"] == (e["spectral_radius"] < 1)
         assert 0 <= e["ctrb_rank"] <= 2 and 0 <= e["obsv_rank"] <= 2
-    assert analysis["ppo_closed_loop"]["spectral_radius"] >= 0
+    loop = analysis["ppo_closed_loop"]
+    radius = max(np.hypot(re, im) for re, im in loop["eigenvalues"])
+    assert loop["spectral_radius"] == pytest.approx(radius)
+    assert loop["stable"] == (radius < 1)
     names = "ppo,nmpc,lmpc,lqr,zero,p,baseline-ppo"
     args = ["benchmark", str(run), "--controllers", names, "--seeds", "42,123", "--horizon", "5"]
     assert main([*args, "--baseline", str(runs / "baseline")]) == 0

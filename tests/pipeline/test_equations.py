@@ -104,7 +104,11 @@ def test_cli_prints_every_format(run_copy, capsys):
         out = capsys.readouterr().out
         if fmt == "json":
             table = json.loads(out)
-            assert table["mode"] == "deployed" and len(table["terms"]) >= 0
+            latent = LatentModel.from_json((run_copy / "latent_model.json").read_text())
+            assert table["mode"] == "deployed" and len(table["terms"]) == latent.active_terms
+            for term in table["terms"]:  # full-precision coefficients, 1-based equations
+                row = [list(e) for e in latent.exponents].index(term["exponents"])
+                assert term["coefficient"] == latent.coefficients[row, term["equation"] - 1]
         else:
             assert "z_{x,1}(t+1)" in out
 
