@@ -55,6 +55,11 @@ class PPOConfig:
     policy on the rescaled actions ``[-1, 1]``; the Burgers presets take ``log(0.1)``, so the
     first policy explores with a standard deviation of 1 in physical units, as the paper's
     (its actions were unbounded, unit-variance), instead of 10 (the ±10 bound).
+    ``projection = k > 0`` makes actor and critic see the projection of the observation onto
+    ``k`` persistent directions of the first real data (the warm-up; a model-free run
+    collects ``warmup_steps`` random-action steps for it, counted as training steps) instead
+    of the raw observation (:class:`~symctl.rl.policy.PersistentProjection`); 0, the paper's
+    choice, is the raw observation.
     """
 
     learning_rate: float = 3e-4
@@ -68,6 +73,7 @@ class PPOConfig:
     n_envs: int = 16
     hidden: int = 128
     log_std_init: float = 0.0
+    projection: int = 0
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
@@ -75,6 +81,7 @@ class PPOConfig:
         _check_range(self, "ppo", "gamma", above=0.0, most=1.0)
         _check_range(self, "ppo", "gae_lambda", least=0.0, most=1.0)
         _check_range(self, "ppo", "n_epochs", "n_envs", "hidden", least=1)
+        _check_range(self, "ppo", "projection", least=0)
         # SB3 normalises advantages over a minibatch: it needs two samples (an assert there)
         _check_range(self, "ppo", "batch_size", "n_samples", least=2)
         if self.n_samples % self.n_envs:
@@ -90,7 +97,12 @@ class PPOConfig:
 
 @dataclass(frozen=True)
 class SurrogateConfig:
-    """AE+SINDy-C settings: architecture preset, loss weights, fit and thresholding."""
+    """AE+SINDy-C settings: architecture preset, loss weights, fit and thresholding.
+
+    ``observation_noise`` makes the surrogate env add the real task's sensor noise to the
+    observations PPO sees (:class:`~symctl.surrogate.env.SurrogateTask`); the paper's runs
+    trained on the noise-free decoded prediction (off, the default).
+    """
 
     architecture: str = "burgers-fo"
     activation: str = "sigmoid"
@@ -108,6 +120,7 @@ class SurrogateConfig:
     buffer_capacity: int = 2400
     renormalise: bool = False
     init: str = "random"
+    observation_noise: bool = False
 
     def __post_init__(self) -> None:
         from symctl.surrogate.autoencoder import ACTIVATIONS
@@ -207,8 +220,9 @@ class TrainConfig:
                 f"eval_case {self.eval_case!r} runs another system than env {self.env!r}; "
                 "the policy could not act on it"
             )
-        if self.method == "dyna":  # collections are whole episodes
-            for name in ("warmup_steps", "steps_per_collection"):
+        if self.method == "dyna" or self.ppo.projection:  # collections are whole episodes
+            names = ("warmup_steps", "steps_per_collection")
+            for name in names if self.method == "dyna" else names[:1]:
                 steps = getattr(self, name)
                 if steps < 1 or steps % episode_steps:
                     raise ConfigError(
@@ -220,7 +234,8 @@ class TrainConfig:
     def real_step_budget(self) -> int:
         """Real env steps used for training (DESIGN.md's table)."""
         if self.method == "model-free":
-            return self.baseline_updates * self.ppo.n_samples
+            warmup = self.warmup_steps if self.ppo.projection else 0  # for the projection
+            return warmup + self.baseline_updates * self.ppo.n_samples
         return self.warmup_steps + self.n_collections * self.steps_per_collection
 
     def fast(self) -> TrainConfig:
@@ -364,7 +379,7 @@ def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) 
         env_overrides={} if nu is None else {"nu": nu},
         method=method,
         eval_case=env,
-        ppo=PPOConfig(log_std_init=BURGERS_LOG_STD),
+        ppo=PPOConfig(log_std_init=BURGERS_LOG_STD, projection=overrides.pop("projection", 0)),
         surrogate=overrides.pop("surrogate", SurrogateConfig(architecture=env)),
         **budget,
         **overrides,
@@ -429,13 +444,39 @@ PRESETS: dict[str, TrainConfig] = {
             )
             for env in ("burgers-fo", "burgers-po")
         ),
+        *(
+            _burgers(
+                f"{env}-k5-projected",
+                env,
+                "dyna",
+                5,
+                projection=2,
+                surrogate=SurrogateConfig(
+                    architecture=env,
+                    init="predictive",
+                    sparsity=0.01,
+                    consistency=0.0,
+                    observation_noise=True,
+                ),
+            )
+            for env in ("burgers-fo", "burgers-po")
+        ),
+        *(
+            _burgers(f"{env}-baseline-projected", env, "model-free", None, projection=2)
+            for env in ("burgers-fo", "burgers-po")
+        ),
     ]
 }
 """The paper's experiments (DESIGN.md's budget table), the harder nu = 0.01 cases, and the
 ``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
 started from the linear least-squares model of the warm-up data (``init="predictive"``),
 a sparsity weight of 0.01 and no consistency term, with which the fitted model keeps its
-actuators (reports/control-benchmark.md)."""
+actuators (reports/control-benchmark.md); the ``*-k5-projected`` presets add to these a
+policy on the projection of the observation onto the two persistent directions of the
+warm-up (``[ppo] projection = 2``) and a surrogate env that adds the real sensor noise to
+what the policy sees (``[surrogate] observation_noise``), and the
+``*-baseline-projected`` presets are the model-free baseline with the same policy (and a
+200-step random warm-up for its projection)."""
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:

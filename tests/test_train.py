@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from symctl.cli import main
 from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
@@ -13,6 +14,7 @@ from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import evaluate, evaluation_task
 from symctl.rl import PAPER_PARAMETER_COUNTS, RescaleActions, make_ppo, parameter_counts, train
+from symctl.rl.policy import PersistentProjection, persistent_projection, set_projection
 from symctl.runs import RunFileError, load_run, save_run
 
 
@@ -24,7 +26,10 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 15
+    assert len(PRESETS) == 19
+    projected = PRESETS["burgers-fo-baseline-projected"]
+    assert projected.real_step_budget == 200 + 15_360  # the warm-up for the projection
+    assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
@@ -60,6 +65,45 @@ def test_interaction_count_equals_the_real_steps_taken():
     assert result.model.num_timesteps == ppo_steps
     baseline = train(PRESETS["burgers-po-baseline"], seed=0, fast=True)
     assert baseline.fom_interactions == 2 * 32 == baseline.model.num_timesteps
+
+
+def test_a_projected_policy_sees_the_persistent_directions_of_its_warmup(tmp_path):
+    result = train(PRESETS["burgers-po-baseline-projected"], seed=0, fast=True)
+    config = PRESETS["burgers-po-baseline-projected"].fast()
+    assert result.fom_interactions == config.warmup_steps + 2 * 32  # warm-up counted
+    assert result.model.num_timesteps == 2 * 32  # PPO itself trained on the rest
+    extractor = result.model.policy.features_extractor
+    assert isinstance(extractor, PersistentProjection) and extractor.features_dim == 2
+    v = extractor.directions.double().numpy()
+    np.testing.assert_allclose(v @ v.T, np.eye(2), atol=1e-6)  # filled: orthonormal rows
+    obs = np.random.default_rng(0).standard_normal((5, 48)).astype(np.float32)
+    expected = ((obs - extractor.mean.numpy()) / extractor.scale.numpy()) @ v.T
+    features = extractor(torch.as_tensor(obs)).double().numpy()
+    np.testing.assert_allclose(features, expected, rtol=1e-5, atol=1e-6)
+    # 2 features instead of 48 observations into each hidden layer
+    counts = parameter_counts(result.model)
+    assert counts["without_log_std"] == PAPER_PARAMETER_COUNTS["burgers-po"] - 2 * 46 * 128
+    save_run(result, tmp_path / "run")  # the projection is saved with the policy's weights
+    run = load_run(tmp_path / "run")
+    task = evaluation_task("burgers-po")
+    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
+    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
+    np.testing.assert_array_equal(again.rewards, original.rewards)
+
+
+def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_input():
+    # a conserved mean moved by the actions, seen by 64 sensors with noise 0.5
+    rng = np.random.default_rng(1)
+    mean = np.cumsum(0.05 * rng.uniform(-1, 1, 2001))
+    obs = mean[:, None] + 0.5 * rng.standard_normal((2001, 64))
+    directions, _, _ = persistent_projection(obs[:-1], obs[1:], 1)
+    assert abs(directions[0] @ np.ones(64) / 8) > 0.95
+    with pytest.raises(ValueError, match="1 <= k <= n_obs"):
+        persistent_projection(obs[:-1], obs[1:], 65)
+    config = PRESETS["burgers-po-k5"].ppo  # no projection
+    env = RescaleActions(PDEVecEnv(make_task("burgers-po")[0], config.n_envs))
+    with pytest.raises(TypeError, match="no PersistentProjection"):
+        set_projection(make_ppo(config, env, seed=0), directions, 0.0, 1.0)
 
 
 def test_two_seeded_fast_runs_give_identical_metrics():

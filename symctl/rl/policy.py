@@ -1,4 +1,13 @@
-"""PPO as the paper configured it, and a trained policy behind the controller protocol."""
+"""PPO as the paper configured it, and a trained policy behind the controller protocol.
+
+With ``PPOConfig(projection=k)`` the actor and the critic do not see the raw observation but
+its projection onto ``k`` persistent directions of real data (:class:`PersistentProjection`,
+filled by :func:`set_projection` from :func:`persistent_projection`): a fixed, linear
+denoising of the sensors. On Burgers, where 256 sensors with noise 0.5 observe a spatial
+mean of about 0.04, PPO on the raw observation has to learn to average the noise away from
+a weak reward signal, and its weights on the noise directions wander; on the two persistent
+directions it learns a usable feedback within a few updates.
+"""
 
 from __future__ import annotations
 
@@ -6,17 +15,88 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from numpy.typing import NDArray
 from stable_baselines3 import PPO
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnv
 
 from symctl.config import PPOConfig
 from symctl.rl.wrappers import to_physical
+from symctl.surrogate.init import persistent_directions
 
-__all__ = ["PAPER_PARAMETER_COUNTS", "PolicyController", "make_ppo", "parameter_counts"]
+__all__ = [
+    "PAPER_PARAMETER_COUNTS",
+    "PersistentProjection",
+    "PolicyController",
+    "make_ppo",
+    "parameter_counts",
+    "persistent_projection",
+    "set_projection",
+]
 
 PAPER_PARAMETER_COUNTS = {"burgers-po": 13_705, "burgers-fo": 66_953, "ns": 226_306}
 """Trainable parameters of the paper's PPO (RLlib), actor and critic, without the log-std."""
+
+
+class PersistentProjection(BaseFeaturesExtractor):
+    """Policy features: the normalised observation projected onto ``k`` fixed directions.
+
+    ``features = ((obs - mean) / scale) @ directions.T``. The directions, mean and scale are
+    buffers, not parameters: PPO does not train them, the policy's ``state_dict`` saves
+    them, and they start as zeros (no features) until :func:`set_projection` fills them.
+    """
+
+    directions: torch.Tensor
+    mean: torch.Tensor
+    scale: torch.Tensor
+
+    def __init__(self, observation_space: spaces.Box, n_directions: int) -> None:
+        super().__init__(observation_space, features_dim=n_directions)
+        n_obs = int(np.prod(observation_space.shape))
+        self.register_buffer("directions", torch.zeros(n_directions, n_obs))
+        self.register_buffer("mean", torch.zeros(n_obs))
+        self.register_buffer("scale", torch.ones(n_obs))
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """The features ``(B, k)`` of a batch of observations."""
+        return ((observations.flatten(1) - self.mean) / self.scale) @ self.directions.T
+
+
+def persistent_projection(
+    observations: Any, next_observations: Any, k: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Directions ``(k, n_obs)``, mean and scale of a projection estimated from transitions.
+
+    The observations are standardised with their mean and standard deviation, and the
+    directions are the ``k`` leading persistent directions of the standardised transitions
+    (:func:`~symctl.surrogate.init.persistent_directions`, in which sensor noise cancels).
+    """
+    x = np.asarray(observations, dtype=np.float64)
+    x_next = np.asarray(next_observations, dtype=np.float64)
+    if x.ndim != 2 or x.shape != x_next.shape or len(x) < 2 or not 1 <= k <= x.shape[1]:
+        raise ValueError(
+            f"need two arrays (N >= 2, n_obs) of the same shape and 1 <= k <= n_obs, got "
+            f"{x.shape}, {x_next.shape} and k = {k}"
+        )
+    mean, std = x.mean(0), x.std(0)
+    scale = np.maximum(std, 1e-3 * std.mean() if std.mean() > 0 else 1.0)
+    directions = persistent_directions((x - mean) / scale, (x_next - mean) / scale, k)
+    return directions, mean, scale
+
+
+@torch.no_grad()
+def set_projection(model: PPO, directions: Any, mean: Any, scale: Any) -> None:
+    """Fill the :class:`PersistentProjection` of a PPO model built with ``projection = k``."""
+    extractor = model.policy.features_extractor
+    if not isinstance(extractor, PersistentProjection):
+        raise TypeError("the policy has no PersistentProjection (PPOConfig.projection = 0)")
+    for name, value in (("directions", directions), ("mean", mean), ("scale", scale)):
+        buffer = getattr(extractor, name)
+        tensor = torch.as_tensor(np.asarray(value), dtype=buffer.dtype)
+        if tensor.shape != buffer.shape:
+            raise ValueError(f"{name} must have shape {tuple(buffer.shape)}, got {tensor.shape}")
+        buffer.copy_(tensor)
 
 
 def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0) -> PPO:
@@ -24,10 +104,20 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
 
     ``env`` must present actions in ``[-1, 1]`` (:class:`~symctl.rl.wrappers.RescaleActions`)
     and have ``config.n_envs`` members. A ``seed`` seeds the policy and, as SB3 does, the
-    global RNGs and ``env``; None leaves them alone (for rebuilding a saved policy).
+    global RNGs and ``env``; None leaves them alone (for rebuilding a saved policy). With
+    ``config.projection = k`` actor and critic share a :class:`PersistentProjection` of ``k``
+    features, to be filled with :func:`set_projection` before training.
     """
     if env.num_envs != config.n_envs:
         raise ValueError(f"PPO is configured for {config.n_envs} envs, the env has {env.num_envs}")
+    policy_kwargs: dict[str, Any] = {
+        "net_arch": {"pi": [config.hidden], "vf": [config.hidden]},
+        "activation_fn": torch.nn.Tanh,
+        "log_std_init": config.log_std_init,
+    }
+    if config.projection:
+        policy_kwargs["features_extractor_class"] = PersistentProjection
+        policy_kwargs["features_extractor_kwargs"] = {"n_directions": config.projection}
     return PPO(
         "MlpPolicy",
         env,
@@ -39,11 +129,7 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
         gae_lambda=config.gae_lambda,
         clip_range=config.clip_range,
         max_grad_norm=config.max_grad_norm,
-        policy_kwargs={
-            "net_arch": {"pi": [config.hidden], "vf": [config.hidden]},
-            "activation_fn": torch.nn.Tanh,
-            "log_std_init": config.log_std_init,
-        },
+        policy_kwargs=policy_kwargs,
         seed=seed,
         device="cpu",
         verbose=verbose,

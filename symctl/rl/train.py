@@ -38,7 +38,13 @@ from symctl.rl.checkpoint import (
     set_global_rng_states,
     write_checkpoint,
 )
-from symctl.rl.policy import PolicyController, make_ppo, parameter_counts
+from symctl.rl.policy import (
+    PolicyController,
+    make_ppo,
+    parameter_counts,
+    persistent_projection,
+    set_projection,
+)
 from symctl.rl.wrappers import InteractionCounter, RescaleActions
 from symctl.surrogate import (
     ARCHITECTURES,
@@ -336,7 +342,7 @@ def _collect(
     steps_per_env: int,
     act: Callable,
     buffer: TransitionBuffer,
-    warmup: bool,
+    warmup: bool = True,
 ) -> None:
     """Run every member of ``env`` for ``steps_per_env`` steps and store whole episodes."""
     obs = np.asarray(env.reset())
@@ -356,6 +362,20 @@ def _collect(
     for observations, actions in episodes:
         if actions:
             buffer.add_episode(np.array(observations), np.array(actions), warmup=warmup)
+
+
+def _random_actions(config: TrainConfig, n_actions: int, rng: np.random.Generator) -> Callable:
+    """The warm-up's actions: uniform on ``[warmup_low, warmup_high]`` per actuator."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return rng.uniform(config.warmup_low, config.warmup_high, (len(obs), n_actions))
+
+    return act
+
+
+def _set_projection(model: PPO, buffer: TransitionBuffer, k: int) -> None:
+    """Fill the policy's projection from the persistent directions of the buffer's data."""
+    set_projection(model, *persistent_projection(buffer.observations, buffer.next_observations, k))
 
 
 def _members(steps: int, episode_steps: int) -> tuple[int, int]:
@@ -405,24 +425,27 @@ def train_dyna(
     buffer = TransitionBuffer(task.n_obs, task.n_actions, config.surrogate.buffer_capacity)
     pool = initial_observations(task, 256, seed=run.next_seed())  # fresh real initial states
 
-    def random_actions(obs: np.ndarray) -> np.ndarray:
-        return rng.uniform(config.warmup_low, config.warmup_high, (len(obs), task.n_actions))
+    noise = task.observation_noise_std if config.surrogate.observation_noise else 0.0
 
     def surrogate_env(surrogate: Surrogate) -> RescaleActions:
         """A fresh surrogate env of the (re)fitted model, its encoder as it is now."""
-        return RescaleActions(surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs))
+        return RescaleActions(
+            surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs, observation_noise_std=noise)
+        )
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
     warmup = run.real_env(n)
     saved = run.latest_checkpoint() if resume else None
     if saved is None:
-        _collect(warmup, steps, random_actions, buffer, warmup=True)
+        _collect(warmup, steps, _random_actions(config, task.n_actions, rng), buffer)
         surrogate = make_surrogate(config, seed).fit(buffer)
         fits = [asdict(surrogate.result_)]
     else:  # the buffer and surrogate of the last completed collection
         buffer, surrogate, fits = _restored_data(saved, config, seed)
     env = surrogate_env(surrogate)
     model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
+    if ppo.projection and saved is None:  # (a resumed policy has its projection)
+        _set_projection(model, buffer, ppo.projection)
     if run.logger is not None:
         model.set_logger(run.logger)
     policy = run.controller(model)
@@ -480,6 +503,14 @@ def train_model_free(
     env.seed(run.next_seed())  # PPO's constructor seeded it with `seed`; keep it apart
     if run.logger is not None:
         model.set_logger(run.logger)
+    if ppo.projection:  # random-action steps for the projection, counted as training steps
+        n, steps = _members(config.warmup_steps, run.task.episode_steps)
+        warmup = run.real_env(n)
+        if not resume:  # (a resumed policy has its projection)
+            buffer = TransitionBuffer(run.task.n_obs, run.task.n_actions, config.warmup_steps)
+            act = _random_actions(config, run.task.n_actions, np.random.default_rng(seed))
+            _collect(warmup, steps, act, buffer)
+            _set_projection(model, buffer, ppo.projection)
     done = 0 if not resume else run.restore_model_free(run.latest_checkpoint(), model, env)
     while done < config.baseline_updates:
         chunk = min(config.eval_every, config.baseline_updates - done)

@@ -23,6 +23,16 @@ it keeps
   buffers could not hold. The envs count these episodes (``n_diverged``), so a training loop
   can record how often the model blew up.
 
+By default the decoded observation is what the policy sees: the model's prediction of the
+*mean* observation, without the real sensors' noise. With ``observation_noise_std`` (the
+Dyna loop passes the real task's own ``observation_noise_std`` when the config's
+``[surrogate] observation_noise`` is on) the env adds Gaussian noise of that size to every
+observation, as the real env does, so a policy trained on the surrogate learns how much to
+trust one noisy observation: without it, PPO on the noise-free surrogate learns gains that
+on the real, noisy sensors amplify the noise (Burgers: sensor noise 0.5 against a spatial
+mean of about 0.04). The reward stays on the decoded prediction (the real reward is on the
+true state, not on what the sensors report).
+
 Episodes start from the encoded observations of a pool of real initial observations. The
 task encodes the pool and sets the bound with the model as it is when the task is built:
 after a refit moves the encoder, build a new one (the Dyna loop does, after every refit).
@@ -82,6 +92,9 @@ class SurrogateTask(PDETask):
     bound_factor : float
         Latent states beyond ``bound_factor * max |z_pool|`` and decoded observations beyond
         ``bound_factor * max |o_pool|`` (:attr:`observation_bound`) count as diverged.
+    observation_noise_std : float
+        Standard deviation of the Gaussian sensor noise added to every observation the env
+        returns (0: the decoded prediction itself).
     """
 
     def __init__(
@@ -90,6 +103,7 @@ class SurrogateTask(PDETask):
         task: PDETask,
         initial_observations: Any,
         bound_factor: float = 10.0,
+        observation_noise_std: float = 0.0,
     ) -> None:
         arch = model.architecture
         if (arch.n_obs, arch.n_actions) != (task.n_obs, task.n_actions):
@@ -106,6 +120,10 @@ class SurrogateTask(PDETask):
             raise ValueError("initial_observations must be finite")
         if not (np.isfinite(bound_factor) and bound_factor > 0):
             raise ValueError(f"bound_factor must be a positive finite number, got {bound_factor}")
+        if not (np.isfinite(observation_noise_std) and observation_noise_std >= 0):
+            raise ValueError(
+                f"observation_noise_std must be a finite number >= 0, got {observation_noise_std}"
+            )
         self.model, self.real_task = model, task
         self.solver = SurrogateSolver(model)
         with torch.no_grad():
@@ -121,7 +139,7 @@ class SurrogateTask(PDETask):
         self.n_obs = task.n_obs
         self.action_low, self.action_high = task.action_low, task.action_high
         self.episode_steps = task.episode_steps
-        self.observation_noise_std = 0.0
+        self.observation_noise_std = float(observation_noise_std)
         self.divergence_bound = float(bound_factor * max(np.abs(self.initial_latents).max(), 1e-6))
         self.observation_bound = float(bound_factor * max(np.abs(pool).max(), 1e-6))
         if np.any(self.diverged(self.initial_latents)):

@@ -194,12 +194,12 @@ class Surrogate:
         cannot reach.
     init : {"random", "predictive"}
         How the first ``fit`` initialises the model: PyTorch's random weights (with the
-        identity on the linear state terms of Xi), or the linear least-squares model of the
-        training data (:func:`~symctl.surrogate.init.init_predictive`: the persistent
-        directions of the observations, the action directions that move them, and the
-        least-squares Xi), which keeps a fit on noisy data from starting in the basin where
-        the latent state is noise and the model ignores the actuators. Refits warm-start
-        either way.
+        identity on the linear state terms of Xi), or the linear model of the training data
+        (:func:`~symctl.surrogate.init.init_predictive`: the persistent directions of the
+        observations, the action directions that move them, and Xi by instrumental
+        variables, which sensor noise does not bias), which keeps a fit on noisy data from
+        starting in the basin where the latent state is noise and the model ignores the
+        actuators. Refits warm-start either way.
 
     Notes
     -----
@@ -335,9 +335,7 @@ class Surrogate:
         if not self.is_fitted:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
             if self.init == "predictive":
-                init_predictive(
-                    model, data.obs[data.train], data.actions[data.train], data.next_obs[data.train]
-                )
+                init_predictive(model, buffer, data.train.numpy())
             self.model_, self.history_ = model, []
         elif self.renormalise:
             model.state_ae.renormalise(data.obs[data.train])

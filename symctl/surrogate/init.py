@@ -3,23 +3,33 @@ r"""Data-driven initialisation of an AE+SINDy-C model (``Surrogate(init="predict
 With heavy sensor noise the default random initialisation lands in a basin where the latent
 state follows the largest-variance directions of the observations (noise, or the white
 initial condition) and the latent model ignores the actuators. This starts the fit instead
-from the linear model that a few least-squares steps estimate from the training data:
+from a linear model estimated from the training data in a way that sensor noise does not
+bias:
 
 1. the state directions: the top eigenvectors of the symmetrised one-step cross-covariance
    :math:`\tfrac12(C_{01} + C_{01}^\top)` of the normalised observations,
    :math:`C_{01} = \operatorname{cov}(\hat x_t, \hat x_{t+1})`. Sensor noise is independent
    from one step to the next, so it drops out of :math:`C_{01}` in expectation and the
    leading directions are the ones that persist (on Burgers with nu = 1: the spatial mean),
-   where plain PCA of 200 noisy 256-dim observations returns noise directions;
+   where plain PCA of 200 noisy 256-dim observations returns noise directions. (On ten
+   20-step Burgers episodes the leading two span the mean mode to an overlap of about 0.81;
+   pooling the cross-covariances of lags 1 to 10 was tried and gives the same);
 2. the state autoencoder is set to (approximately) the orthogonal projection onto them,
    ``z = V x_hat`` and ``x_hat = V^T z``, with the sigmoid units in their linear range;
-3. the control directions: the left singular vectors of the least-squares control matrix
-   :math:`B` of :math:`z_{t+1} \approx A z_t + B \hat u_t + c` (the action directions that
-   move the latent state), completed with principal directions of the actions when the
+3. the linear latent model :math:`z_{t+1} \approx A z_t + B \hat u_t` is estimated by
+   instrumental variables (two-stage least squares) with the previous step's
+   :math:`z_{t-1}, \hat u_{t-1}` and :math:`\hat u_t` as instruments. Plain least squares
+   is biased by the noise in its regressor :math:`z_t` (errors in variables): on Burgers it
+   makes the conserved mean decay by about half per step, a model in which doing nothing
+   looks nearly optimal. The noise of :math:`z_{t-1}` is independent of that of
+   :math:`z_t` and :math:`z_{t+1}`, so the instrumental estimate is consistent. (Without
+   transitions that follow one another the estimate falls back to least squares.)
+4. the control directions: the left singular vectors of :math:`B` (the action directions
+   that move the latent state), completed with principal directions of the actions when the
    latent control has more dimensions than :math:`B` has rank; the control autoencoder is
    set to the projection onto them;
-4. :math:`\Xi`: the least-squares linear map :math:`z_{t+1} \approx A z_t + B' z_u` on the
-   encoded data in the linear state and control terms, zero elsewhere.
+5. :math:`\Xi`: the same instrumental fit on the encoded data in the linear state and
+   control terms, zero elsewhere.
 
 Everything is in the autoencoders' normalised units, so the latent coordinates have the
 scale of the data's leading directions (which keeps the threshold on :math:`|\Xi|`
@@ -33,10 +43,17 @@ from typing import cast
 import numpy as np
 import torch
 
+from symctl.data import TransitionBuffer
 from symctl.surrogate.autoencoder import Autoencoder
 from symctl.surrogate.model import AESINDyC
 
-__all__ = ["INITIALISATIONS", "init_linear", "init_predictive", "persistent_directions"]
+__all__ = [
+    "INITIALISATIONS",
+    "init_linear",
+    "init_predictive",
+    "instrumental_fit",
+    "persistent_directions",
+]
 
 INITIALISATIONS = ("random", "predictive")
 """Values of ``Surrogate(init=...)``."""
@@ -86,34 +103,71 @@ def persistent_directions(x: np.ndarray, x_next: np.ndarray, k: int) -> np.ndarr
     return v[:, np.argsort(-w)[:k]].T
 
 
+def instrumental_fit(
+    regressors: np.ndarray, targets: np.ndarray, instruments: np.ndarray
+) -> np.ndarray:
+    """Two-stage least squares: ``targets ~ regressors @ coef`` with ``instruments``.
+
+    The regressors are first replaced by their least-squares projection onto the
+    instruments (variables correlated with the regressors, not with their noise); the
+    coefficients ``(n_regressors, n_targets)`` are then the least squares on the
+    projection. With the regressors as their own instruments this is ordinary least squares.
+    """
+    projected = instruments @ np.linalg.lstsq(instruments, regressors, rcond=None)[0]
+    return np.linalg.lstsq(projected, targets, rcond=None)[0]
+
+
 def _principal(x: np.ndarray, k: int) -> np.ndarray:
     return np.linalg.svd(x - x.mean(0), full_matrices=False)[2][:k]
 
 
 @torch.no_grad()
-def init_predictive(
-    model: AESINDyC, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor
-) -> None:
-    """Initialise ``model`` (its normalisation already set) from training transitions."""
+def init_predictive(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarray) -> None:
+    """Initialise ``model`` (its normalisation already set) from transitions ``train``."""
     arch = model.architecture
     kx, ku = arch.n_latent_state, arch.n_latent_control
     sx, su = model.state_ae, model.control_ae
-    x = ((obs - sx.mean) / sx.scale).double().numpy()
-    xn = ((next_obs - sx.mean) / sx.scale).double().numpy()
-    u = ((actions - su.mean) / su.scale).double().numpy()
-    vx = persistent_directions(x, xn, kx)
+    mean, scale = sx.mean.double().numpy(), sx.scale.double().numpy()
+    u_mean, u_scale = su.mean.double().numpy(), su.scale.double().numpy()
+    train = np.asarray(train, dtype=np.int64)
+    x, x_next = buffer.observations[train], buffer.next_observations[train]
+    vx = persistent_directions((x - mean) / scale, (x_next - mean) / scale, kx)
     init_linear(sx, vx)
-    z, zn = x @ vx.T, xn @ vx.T
-    features = np.c_[z, u, np.ones(len(z))]
-    b = np.linalg.lstsq(features, zn, rcond=None)[0][kx : kx + u.shape[1]]  # (n_u, kx)
+    # consecutive transitions (t - 1, t) for the instruments; one transition each without
+    runs = buffer.sequences(2, train)
+    prev, rows = (runs[:, 0], runs[:, 1]) if len(runs) else (train, train)
+    obs, actions, next_obs = (
+        buffer.observations[rows],
+        buffer.actions[rows],
+        buffer.next_observations[rows],
+    )
+
+    def state(o: np.ndarray) -> np.ndarray:
+        return ((o - mean) / scale) @ vx.T
+
+    def control(a: np.ndarray) -> np.ndarray:
+        return (a - u_mean) / u_scale
+
+    z, u, zn = state(obs), control(actions), state(next_obs)
+    ones = np.ones((len(rows), 1))
+    instruments = np.c_[state(buffer.observations[prev]), control(buffer.actions[prev]), u, ones]
+    b = instrumental_fit(np.c_[z, u, ones], zn, instruments)[kx : kx + u.shape[1]]  # (n_u, kx)
     left, s, _ = np.linalg.svd(b, full_matrices=False)
     vu = left[:, : min(ku, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
     if len(vu) < ku:
-        rest = u - u @ vu.T @ vu
-        vu = np.r_[vu, _principal(rest, ku - len(vu))]
+        every = control(buffer.actions[train])
+        vu = np.r_[vu, _principal(every - every @ vu.T @ vu, ku - len(vu))]
     init_linear(su, vu)
-    zx, zu, zxn = model.encode(obs), model.encode_control(actions), model.encode(next_obs)
-    coef = torch.linalg.lstsq(torch.cat([zx, zu], 1).double(), zxn.double()).solution.float()
+
+    def encoded(o: np.ndarray, a: np.ndarray) -> np.ndarray:
+        zx = model.encode(torch.as_tensor(o, dtype=torch.float32))
+        zu = model.encode_control(torch.as_tensor(a, dtype=torch.float32))
+        return torch.cat([zx, zu], 1).double().numpy()
+
+    now, before = encoded(obs, actions), encoded(buffer.observations[prev], buffer.actions[prev])
+    zxn = model.encode(torch.as_tensor(next_obs, dtype=torch.float32)).double().numpy()
+    instruments = np.c_[before, now[:, kx:]]
+    coef = torch.as_tensor(instrumental_fit(now, zxn, instruments), dtype=torch.float32)
     # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
     linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}
     model.xi.zero_()

@@ -82,6 +82,24 @@ def test_a_perfect_model_earns_the_real_rewards():
     assert trunc2  # the same episode length
 
 
+def test_the_surrogate_adds_the_sensor_noise_it_is_given_and_not_to_the_reward():
+    task = LinearTask(episode_steps=2000)
+    pool = np.random.default_rng(0).uniform(-1, 1, (8, 3))
+    x0 = np.array([0.5, -0.3, 0.8])
+    envs = [surrogate_env(perfect_model(), task, pool, observation_noise_std=s) for s in (0, 0.3)]
+    for env in envs:
+        env.reset(seed=0, options={"initial_state": x0})
+    errors = []
+    for a in np.random.default_rng(1).uniform(-2, 2, (2000, 1)):
+        (clean, r_clean, *_), (noisy, r_noisy, *_) = (env.step(a) for env in envs)
+        assert r_noisy == r_clean  # the same latent state and the same reward
+        errors.append(noisy - clean)
+    errors = np.array(errors)
+    assert np.abs(errors.mean(0)).max() < 0.03 and np.abs(errors.std(0) - 0.3).max() < 0.02
+    with pytest.raises(ValueError, match="observation_noise_std"):
+        SurrogateTask(perfect_model(), task, pool, observation_noise_std=-1.0)
+
+
 def test_spaces_and_episode_length_are_the_real_envs(burgers_po_model):
     model, task = burgers_po_model
     pool = initial_observations(task, 16, seed=0)

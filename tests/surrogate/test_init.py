@@ -9,7 +9,11 @@ import torch
 from symctl.data import TransitionBuffer
 from symctl.errors import UnknownNameError
 from symctl.surrogate import Architecture, Autoencoder, LossWeights, Surrogate
-from symctl.surrogate.init import init_linear, persistent_directions
+from symctl.surrogate.init import (
+    init_linear,
+    instrumental_fit,
+    persistent_directions,
+)
 
 N_OBS, N_U = 256, 8
 ARCH = Architecture(N_OBS, N_U, 2, 2, hidden_state=8, hidden_control=4)
@@ -54,6 +58,20 @@ def test_the_persistent_directions_find_the_mean_where_pca_finds_noise():
     top_pc = np.linalg.svd(x - x.mean(0), full_matrices=False)[2][0]
     assert abs(persistent_directions(x, xn, 1)[0] @ mean_mode) > 0.6
     assert abs(top_pc @ mean_mode) < 0.4
+
+
+def test_the_instrumental_fit_is_not_biased_by_sensor_noise():
+    # a random walk s(t+1) = s(t) + 0.3 u(t) seen through noise of its own size
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-1, 1, 20_001)
+    s = np.concatenate([[0.0], np.cumsum(0.3 * u[:-1])])
+    s -= np.convolve(s, np.ones(50) / 50, mode="same")  # keep its variance bounded
+    z = s + s.std() * rng.standard_normal(len(s))
+    regressors, targets = np.c_[z[1:-1], u[1:-1]], z[2:, None]
+    least_squares = instrumental_fit(regressors, targets, regressors)[0, 0]
+    instrumental = instrumental_fit(regressors, targets, np.c_[z[:-2], u[:-2], u[1:-1]])[0, 0]
+    assert least_squares < 0.7  # attenuated towards 0 (errors in variables)
+    assert abs(instrumental - 1.0) < 0.1
 
 
 def test_the_predictive_initialisation_sees_the_actuators_and_survives_thresholding():
