@@ -453,7 +453,7 @@ PRESETS: dict[str, TrainConfig] = {
                 projection=2,
                 surrogate=SurrogateConfig(
                     architecture=env,
-                    init="predictive",
+                    init="instrumental",
                     sparsity=0.01,
                     consistency=0.0,
                     observation_noise=True,
@@ -471,12 +471,13 @@ PRESETS: dict[str, TrainConfig] = {
 ``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
 started from the linear least-squares model of the warm-up data (``init="predictive"``),
 a sparsity weight of 0.01 and no consistency term, with which the fitted model keeps its
-actuators (reports/control-benchmark.md); the ``*-k5-projected`` presets add to these a
-policy on the projection of the observation onto the two persistent directions of the
-warm-up (``[ppo] projection = 2``) and a surrogate env that adds the real sensor noise to
-what the policy sees (``[surrogate] observation_noise``), and the
-``*-baseline-projected`` presets are the model-free baseline with the same policy (and a
-200-step random warm-up for its projection)."""
+actuators (reports/control-benchmark.md). The ``*-k5-projected`` presets estimate that
+linear model by instrumental variables (``init="instrumental"``), give the policy the
+projection of the observation onto the two persistent directions of the warm-up
+(``[ppo] projection = 2``) and make the surrogate env add the real sensor noise to what the
+policy sees (``[surrogate] observation_noise``); the ``*-baseline-projected`` presets are
+the model-free baseline with the same policy (and a 200-step random warm-up for its
+projection)."""
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:

@@ -28,7 +28,7 @@ from symctl.errors import (
     ObservationError,
     UnknownNameError,
 )
-from symctl.surrogate.init import INITIALISATIONS, init_predictive
+from symctl.surrogate.init import INITIALISATIONS, init_instrumental, init_predictive
 from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
 from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
 
@@ -192,14 +192,15 @@ class Surrogate:
         normalisation of the first fit is kept, and data that leave its range (a policy
         that drives the state far from the warm-up data) arrive in units the networks
         cannot reach.
-    init : {"random", "predictive"}
+    init : {"random", "predictive", "instrumental"}
         How the first ``fit`` initialises the model: PyTorch's random weights (with the
         identity on the linear state terms of Xi), or the linear model of the training data
-        (:func:`~symctl.surrogate.init.init_predictive`: the persistent directions of the
-        observations, the action directions that move them, and Xi by instrumental
-        variables, which sensor noise does not bias), which keeps a fit on noisy data from
-        starting in the basin where the latent state is noise and the model ignores the
-        actuators. Refits warm-start either way.
+        (:mod:`symctl.surrogate.init`: the persistent directions of the observations, the
+        action directions that move them, and the linear Xi, by least squares for
+        ``predictive`` and by instrumental variables, which sensor noise does not bias, for
+        ``instrumental``), which keeps a fit on noisy data from starting in the basin where
+        the latent state is noise and the model ignores the actuators. Refits warm-start
+        either way.
 
     Notes
     -----
@@ -335,7 +336,11 @@ class Surrogate:
         if not self.is_fitted:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
             if self.init == "predictive":
-                init_predictive(model, buffer, data.train.numpy())
+                init_predictive(
+                    model, data.obs[data.train], data.actions[data.train], data.next_obs[data.train]
+                )
+            elif self.init == "instrumental":
+                init_instrumental(model, buffer, data.train.numpy())
             self.model_, self.history_ = model, []
         elif self.renormalise:
             model.state_ae.renormalise(data.obs[data.train])

@@ -1,10 +1,12 @@
-r"""Data-driven initialisation of an AE+SINDy-C model (``Surrogate(init="predictive")``).
+r"""Data-driven initialisations of an AE+SINDy-C model (``Surrogate(init=...)``).
 
 With heavy sensor noise the default random initialisation lands in a basin where the latent
 state follows the largest-variance directions of the observations (noise, or the white
 initial condition) and the latent model ignores the actuators. This starts the fit instead
-from a linear model estimated from the training data in a way that sensor noise does not
-bias:
+from a linear model estimated from the training data. ``init="instrumental"``
+(:func:`init_instrumental`) estimates it in a way that sensor noise does not bias;
+``init="predictive"`` (:func:`init_predictive`) is the same with plain least squares in
+step 3 and 5:
 
 1. the state directions: the top eigenvectors of the symmetrised one-step cross-covariance
    :math:`\tfrac12(C_{01} + C_{01}^\top)` of the normalised observations,
@@ -49,13 +51,14 @@ from symctl.surrogate.model import AESINDyC
 
 __all__ = [
     "INITIALISATIONS",
+    "init_instrumental",
     "init_linear",
     "init_predictive",
     "instrumental_fit",
     "persistent_directions",
 ]
 
-INITIALISATIONS = ("random", "predictive")
+INITIALISATIONS = ("random", "predictive", "instrumental")
 """Values of ``Surrogate(init=...)``."""
 
 
@@ -122,8 +125,44 @@ def _principal(x: np.ndarray, k: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def init_predictive(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarray) -> None:
-    """Initialise ``model`` (its normalisation already set) from transitions ``train``."""
+def init_predictive(
+    model: AESINDyC, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor
+) -> None:
+    """Initialise ``model`` (its normalisation set) from training transitions, least squares.
+
+    Steps 1, 2, 4 and 5 of the module docstring with plain least squares in place of the
+    instrumental estimate: the ``predictive`` initialisation, kept as it was measured.
+    """
+    arch = model.architecture
+    kx, ku = arch.n_latent_state, arch.n_latent_control
+    sx, su = model.state_ae, model.control_ae
+    x = ((obs - sx.mean) / sx.scale).double().numpy()
+    xn = ((next_obs - sx.mean) / sx.scale).double().numpy()
+    u = ((actions - su.mean) / su.scale).double().numpy()
+    vx = persistent_directions(x, xn, kx)
+    init_linear(sx, vx)
+    z, zn = x @ vx.T, xn @ vx.T
+    features = np.c_[z, u, np.ones(len(z))]
+    b = np.linalg.lstsq(features, zn, rcond=None)[0][kx : kx + u.shape[1]]  # (n_u, kx)
+    left, s, _ = np.linalg.svd(b, full_matrices=False)
+    vu = left[:, : min(ku, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
+    if len(vu) < ku:
+        rest = u - u @ vu.T @ vu
+        vu = np.r_[vu, _principal(rest, ku - len(vu))]
+    init_linear(su, vu)
+    zx, zu, zxn = model.encode(obs), model.encode_control(actions), model.encode(next_obs)
+    coef = torch.linalg.lstsq(torch.cat([zx, zu], 1).double(), zxn.double()).solution.float()
+    # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
+    linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}
+    model.xi.zero_()
+    for j in range(kx + ku):
+        model.xi[linear[j]] = coef[j]
+    model.xi.mul_(model.mask)
+
+
+@torch.no_grad()
+def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarray) -> None:
+    """Initialise ``model`` (normalisation set) from transitions ``train``, by 2SLS (step 3)."""
     arch = model.architecture
     kx, ku = arch.n_latent_state, arch.n_latent_control
     sx, su = model.state_ae, model.control_ae

@@ -95,3 +95,18 @@ def test_the_predictive_initialisation_sees_the_actuators_and_survives_threshold
 def test_an_unknown_initialisation_is_refused():
     with pytest.raises(UnknownNameError):
         Surrogate(ARCH, init="pca")
+
+
+def test_the_instrumental_initialisation_keeps_the_conserved_mean():
+    buffer = noisy_mean_buffer(40)
+    ratio = {}
+    for init in ("predictive", "instrumental"):
+        model = Surrogate(ARCH, LossWeights(sparsity=1e-2), epochs=1, seed=0, init=init)
+        model = model.fit(buffer).model_
+        x = torch.stack([torch.zeros(N_OBS), torch.full((N_OBS,), 0.1)])
+        with torch.no_grad():
+            z = model.encode(x)
+            z_next = model.latent_step(z, model.encode_control(torch.zeros(2, N_U)))
+        ratio[init] = float((z_next[1] - z_next[0]).norm() / (z[1] - z[0]).norm())
+    assert abs(ratio["instrumental"] - 1) < 0.15  # the mean is conserved
+    assert ratio["predictive"] < ratio["instrumental"]  # least squares: attenuated
