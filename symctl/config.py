@@ -101,7 +101,10 @@ class SurrogateConfig:
 
     ``observation_noise`` makes the surrogate env add the real task's sensor noise to the
     observations PPO sees (:class:`~symctl.surrogate.env.SurrogateTask`); the paper's runs
-    trained on the noise-free decoded prediction (off, the default).
+    trained on the noise-free decoded prediction (off, the default). ``warm_start = false``
+    starts every refit from the initialisation on the whole buffer instead of from the last
+    model, and ``epochs = 0`` (with a data-driven ``init``) keeps the initialisation itself
+    as the model, without gradient steps.
     """
 
     architecture: str = "burgers-fo"
@@ -121,6 +124,7 @@ class SurrogateConfig:
     renormalise: bool = False
     init: str = "random"
     observation_noise: bool = False
+    warm_start: bool = True
 
     def __post_init__(self) -> None:
         from symctl.surrogate.autoencoder import ACTIVATIONS
@@ -137,9 +141,13 @@ class SurrogateConfig:
         weights = ("reconstruction", "sparsity", "consistency", "multistep", "threshold")
         _check_range(self, "surrogate", *weights, least=0.0)
         _check_range(self, "surrogate", "lr", above=0.0)
-        _check_range(
-            self, "surrogate", "epochs", "batch_size", "horizon", "threshold_rounds", least=1
-        )
+        _check_range(self, "surrogate", "batch_size", "horizon", "threshold_rounds", least=1)
+        _check_range(self, "surrogate", "epochs", least=0)
+        if self.epochs == 0 and self.init == "random":
+            raise ConfigError(
+                "[surrogate] epochs = 0 keeps the initialisation as the model: it needs a "
+                "data-driven init (predictive or instrumental), not random"
+            )
         _check_range(self, "surrogate", "buffer_capacity", least=0)
 
 
@@ -250,7 +258,9 @@ class TrainConfig:
             baseline_updates=min(self.baseline_updates, 2),
             eval_every=1,
             ppo=replace(self.ppo, n_samples=32, n_envs=4, batch_size=16, n_epochs=2),
-            surrogate=replace(self.surrogate, epochs=2, threshold_rounds=1),
+            surrogate=replace(
+                self.surrogate, epochs=min(self.surrogate.epochs, 2), threshold_rounds=1
+            ),
         )
 
 
@@ -446,7 +456,7 @@ PRESETS: dict[str, TrainConfig] = {
         ),
         *(
             _burgers(
-                f"{env}-k5-projected",
+                f"{env}-{nu}k5-projected",
                 env,
                 "dyna",
                 5,
@@ -454,16 +464,28 @@ PRESETS: dict[str, TrainConfig] = {
                 surrogate=SurrogateConfig(
                     architecture=env,
                     init="instrumental",
+                    epochs=0,
+                    warm_start=False,
                     sparsity=0.01,
                     consistency=0.0,
                     observation_noise=True,
                 ),
+                **({"nu": 0.01} if nu else {}),
             )
             for env in ("burgers-fo", "burgers-po")
+            for nu in ("", "nu001-")
         ),
         *(
-            _burgers(f"{env}-baseline-projected", env, "model-free", None, projection=2)
+            _burgers(
+                f"{env}-{nu}baseline-projected",
+                env,
+                "model-free",
+                None,
+                projection=2,
+                **({"nu": 0.01} if nu else {}),
+            )
             for env in ("burgers-fo", "burgers-po")
+            for nu in ("", "nu001-")
         ),
     ]
 }
@@ -471,8 +493,11 @@ PRESETS: dict[str, TrainConfig] = {
 ``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
 started from the linear least-squares model of the warm-up data (``init="predictive"``),
 a sparsity weight of 0.01 and no consistency term, with which the fitted model keeps its
-actuators (reports/control-benchmark.md). The ``*-k5-projected`` presets estimate that
-linear model by instrumental variables (``init="instrumental"``), give the policy the
+actuators (reports/control-benchmark.md). The ``*-k5-projected`` presets (also at
+nu = 0.01) take as the latent model the linear model that instrumental variables estimate
+from the data (``init="instrumental"``, ``epochs = 0``: no gradient steps, which on noisy
+data pull the conserved mean's coefficient back towards the attenuated least-squares value)
+re-estimated on the whole buffer at every refit (``warm_start = false``), give the policy the
 projection of the observation onto the two persistent directions of the warm-up
 (``[ppo] projection = 2``) and make the surrogate env add the real sensor noise to what the
 policy sees (``[surrogate] observation_noise``); the ``*-baseline-projected`` presets are

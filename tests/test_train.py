@@ -26,7 +26,7 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 19
+    assert len(PRESETS) == 23
     projected = PRESETS["burgers-fo-baseline-projected"]
     assert projected.real_step_budget == 200 + 15_360  # the warm-up for the projection
     assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
@@ -104,6 +104,10 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
     env = RescaleActions(PDEVecEnv(make_task("burgers-po")[0], config.n_envs))
     with pytest.raises(TypeError, match="no PersistentProjection"):
         set_projection(make_ppo(config, env, seed=0), directions, 0.0, 1.0)
+    with pytest.raises(ValueError, match=r"warmup_steps \(30\) must be a positive multiple"):
+        config_from_dict({"preset": "burgers-fo-baseline-projected", "warmup_steps": 30})
+    with pytest.raises(ValueError, match="projection must be >= 0"):
+        config_from_dict({"preset": "burgers-fo-baseline", "ppo": {"projection": -1}})
 
 
 def test_two_seeded_fast_runs_give_identical_metrics():

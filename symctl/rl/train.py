@@ -403,6 +403,7 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
         seed=seed,
         renormalise=s.renormalise,
         init=s.init,
+        warm_start_refits=s.warm_start,
     )
 
 

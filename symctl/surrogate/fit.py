@@ -173,7 +173,9 @@ class Surrogate:
     weights : LossWeights
         Loss weights (default: the paper's loss).
     lr, batch_size, epochs, grad_clip : float, int, int, float
-        Adam learning rate, minibatch size, epochs per ``fit``, gradient-norm clip.
+        Adam learning rate, minibatch size, epochs per ``fit``, gradient-norm clip. With a
+        data-driven ``init``, ``epochs = 0`` keeps the initialisation itself (the linear
+        model of the data, no gradient steps).
     val_fraction : float
         Fraction of episodes held out for validation and the reported errors.
     rollout_horizon : int
@@ -236,13 +238,16 @@ class Surrogate:
         num_threads: int | None = 1,
         renormalise: bool = False,
         init: str = "random",
+        warm_start_refits: bool = True,
     ) -> None:
-        if batch_size < 1 or epochs < 1 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
+        if batch_size < 1 or epochs < 0 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
             raise ValueError(
-                "need batch_size >= 1, epochs >= 1, lr > 0, grad_clip > 0 and "
+                "need batch_size >= 1, epochs >= 0, lr > 0, grad_clip > 0 and "
                 f"rollout_horizon >= 1; got {batch_size}, {epochs}, {lr}, {grad_clip}, "
                 f"{rollout_horizon}"
             )
+        if epochs == 0 and init == "random":
+            raise ValueError("epochs = 0 keeps the initialisation: it needs a data-driven init")
         if isinstance(architecture, str):
             if architecture not in ARCHITECTURES:
                 raise UnknownNameError("architecture", architecture, ARCHITECTURES)
@@ -256,6 +261,7 @@ class Surrogate:
         if init not in INITIALISATIONS:
             raise UnknownNameError("surrogate initialisation", init, INITIALISATIONS)
         self.init = init
+        self.warm_start_refits = warm_start_refits
         self._n_fits = 0
 
     @property
@@ -325,7 +331,8 @@ class Surrogate:
 
     def _fit(self, buffer: TransitionBuffer, callback: Callback | None) -> Surrogate:
         tic = time.perf_counter()
-        model = self.model_ if self.is_fitted else self._new_model()
+        fresh = not self.is_fitted or not self.warm_start_refits
+        model = self._new_model() if fresh else self.model_
         self._check_widths(buffer.n_obs, buffer.n_actions, model)
         if len(buffer) < 2:
             raise DataError(
@@ -333,7 +340,7 @@ class Surrogate:
                 "real data (a warm-up) first"
             )
         data = _Data(buffer, self)
-        if not self.is_fitted:
+        if fresh:
             model.set_normalisation(data.obs[data.train], data.actions[data.train])
             if self.init == "predictive":
                 init_predictive(
@@ -404,6 +411,9 @@ class Surrogate:
             )
         model.load_state_dict(best[2])
         model.eval()
+        if self.epochs == 0:  # the initialisation is the model: its validation terms
+            with torch.no_grad():
+                best = (*best[:3], {}, self._loss(data, data.val, data.val_runs, None).item())
         self._n_fits += 1
         one_step, rollout = self._errors(data)
         self.result_ = FitResult(

@@ -134,7 +134,11 @@ def threshold(
         with torch.no_grad():
             model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
             model.xi.mul_(model.mask)
-        surrogate.fit(buffer, callback=callback)
+        warm, surrogate.warm_start_refits = surrogate.warm_start_refits, True  # keep the mask
+        try:
+            surrogate.fit(buffer, callback=callback)
+        finally:
+            surrogate.warm_start_refits = warm
         active.append(int(mask.sum()))
         done += 1
     after = surrogate.held_out_errors(buffer)

@@ -110,3 +110,24 @@ def test_the_instrumental_initialisation_keeps_the_conserved_mean():
         ratio[init] = float((z_next[1] - z_next[0]).norm() / (z[1] - z[0]).norm())
     assert abs(ratio["instrumental"] - 1) < 0.15  # the mean is conserved
     assert ratio["predictive"] < ratio["instrumental"]  # least squares: attenuated
+
+
+def test_without_gradient_steps_each_refit_re_estimates_the_model_on_the_whole_buffer():
+    from symctl.surrogate import threshold
+
+    def surrogate() -> Surrogate:
+        return Surrogate(ARCH, epochs=0, seed=0, init="instrumental", warm_start_refits=False)
+
+    small, grown = noisy_mean_buffer(10), noisy_mean_buffer(20)  # the same first 10 episodes
+    s = surrogate().fit(small)
+    assert s.result_.epochs == 0 and np.isfinite(s.result_.validation["total"])
+    first = s.model_.xi.detach().clone()
+    s.fit(grown)
+    refit = s.model_.xi.detach()
+    assert not torch.equal(refit, first)  # re-estimated on more data ...
+    assert torch.equal(refit, surrogate().fit(grown).model_.xi.detach())  # ... from scratch
+    result = threshold(s, grown, 0.15, rounds=2)  # the threshold's refits keep the mask
+    assert not result.mask.all()
+    assert np.all(s.model_.coefficients.detach().numpy()[~result.mask] == 0)
+    with pytest.raises(ValueError, match="data-driven init"):
+        Surrogate(ARCH, epochs=0)
