@@ -40,7 +40,15 @@ def _comparable(data):
     return data
 
 
-@pytest.mark.parametrize("preset", ["burgers-po-k5", "burgers-po-baseline"])
+@pytest.mark.parametrize(
+    "preset",
+    [
+        "burgers-po-k5",
+        "burgers-po-baseline",
+        "burgers-po-k5-projected",
+        "burgers-po-baseline-projected",
+    ],
+)
 def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
     args = ["train", preset, "--fast", "--seed", "5"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"

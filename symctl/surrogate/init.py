@@ -24,8 +24,14 @@ step 3 and 5:
    is biased by the noise in its regressor :math:`z_t` (errors in variables): on Burgers it
    makes the conserved mean decay by about half per step, a model in which doing nothing
    looks nearly optimal. The noise of :math:`z_{t-1}` is independent of that of
-   :math:`z_t` and :math:`z_{t+1}`, so the instrumental estimate is consistent. (Without
-   transitions that follow one another the estimate falls back to least squares.)
+   :math:`z_t` and :math:`z_{t+1}`, so the instrumental estimate is consistent. On the
+   data a policy collected (closed loop) the action :math:`\hat u_t` is a function of the
+   noisy observation and cannot instrument itself: there only the previous step does, and
+   the random warm-up's actions, which are exogenous, identify :math:`B`. For the same
+   reason the state directions come from the warm-up alone (in closed loop the action
+   carries the sensor noise of one step into the next, and into :math:`C_{01}`). (Without
+   transitions that follow one another the estimate falls back to least squares; a buffer
+   that marks no warm-up is taken as open-loop data throughout.)
 4. the control directions: the left singular vectors of :math:`B` (the action directions
    that move the latent state), completed with principal directions of the actions when the
    latent control has more dimensions than :math:`B` has rank; the control autoencoder is
@@ -169,7 +175,11 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
     mean, scale = sx.mean.double().numpy(), sx.scale.double().numpy()
     u_mean, u_scale = su.mean.double().numpy(), su.scale.double().numpy()
     train = np.asarray(train, dtype=np.int64)
-    x, x_next = buffer.observations[train], buffer.next_observations[train]
+    # the random warm-up's actions are exogenous; a policy's depend on the noisy observation
+    # (a buffer that marks no warm-up is taken as open-loop data throughout)
+    exogenous = buffer.is_warmup if buffer.is_warmup[train].any() else np.ones(len(buffer), bool)
+    basis = train[exogenous[train]] if exogenous[train].sum() >= 2 else train
+    x, x_next = buffer.observations[basis], buffer.next_observations[basis]
     vx = persistent_directions((x - mean) / scale, (x_next - mean) / scale, kx)
     init_linear(sx, vx)
     # consecutive transitions (t - 1, t) for the instruments; one transition each without
@@ -180,6 +190,7 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
         buffer.actions[rows],
         buffer.next_observations[rows],
     )
+    open_loop = exogenous[rows][:, None]  # u_t instruments itself only where it is exogenous
 
     def state(o: np.ndarray) -> np.ndarray:
         return ((o - mean) / scale) @ vx.T
@@ -189,7 +200,8 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
 
     z, u, zn = state(obs), control(actions), state(next_obs)
     ones = np.ones((len(rows), 1))
-    instruments = np.c_[state(buffer.observations[prev]), control(buffer.actions[prev]), u, ones]
+    previous = np.c_[state(buffer.observations[prev]), control(buffer.actions[prev])]
+    instruments = np.c_[previous, u * open_loop, ones]
     b = instrumental_fit(np.c_[z, u, ones], zn, instruments)[kx : kx + u.shape[1]]  # (n_u, kx)
     left, s, _ = np.linalg.svd(b, full_matrices=False)
     vu = left[:, : min(ku, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
@@ -205,7 +217,7 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
 
     now, before = encoded(obs, actions), encoded(buffer.observations[prev], buffer.actions[prev])
     zxn = model.encode(torch.as_tensor(next_obs, dtype=torch.float32)).double().numpy()
-    instruments = np.c_[before, now[:, kx:]]
+    instruments = np.c_[before, now[:, kx:] * open_loop]
     coef = torch.as_tensor(instrumental_fit(now, zxn, instruments), dtype=torch.float32)
     # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
     linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}

@@ -131,3 +131,43 @@ def test_without_gradient_steps_each_refit_re_estimates_the_model_on_the_whole_b
     assert np.all(s.model_.coefficients.detach().numpy()[~result.mask] == 0)
     with pytest.raises(ValueError, match="data-driven init"):
         Surrogate(ARCH, epochs=0)
+
+
+def closed_loop_buffer(n_warmup: int, n_policy: int, gain: float = 10.0) -> TransitionBuffer:
+    """``n_warmup`` random-action episodes, then ``n_policy`` of ``u = -gain (noisy mean)``."""
+    rng = np.random.default_rng(2)
+    random_episodes = noisy_mean_buffer(n_warmup, seed=2)
+    buffer = TransitionBuffer(N_OBS, N_U, capacity=10_000)
+    for start in range(0, len(random_episodes), 20):
+        rows = slice(start, start + 20)
+        obs = random_episodes.observations[rows]
+        last = random_episodes.next_observations[rows][-1:]
+        buffer.add_episode(np.r_[obs, last], random_episodes.actions[rows], warmup=True)
+    for _ in range(n_policy):
+        mean, observations, actions = rng.uniform(-1, 1, N_OBS).mean(), [], []
+        for _ in range(20):
+            observations.append(mean + 0.5 * rng.standard_normal(N_OBS))
+            actions.append(np.full(N_U, -gain * observations[-1].mean()))
+            mean += 0.05 * actions[-1].mean()
+        observations.append(mean + 0.5 * rng.standard_normal(N_OBS))
+        buffer.add_episode(np.array(observations), np.array(actions))
+    return buffer
+
+
+def test_the_instrumental_initialisation_holds_on_closed_loop_data():
+    # on a policy's data the action depends on the noisy observation: it is no instrument
+    buffer = closed_loop_buffer(40, 60)
+    kept, response = {}, {}
+    for init in ("predictive", "instrumental"):
+        model = Surrogate(ARCH, epochs=0, seed=0, init=init).fit(buffer).model_
+        x = torch.stack([torch.zeros(N_OBS), torch.full((N_OBS,), 0.1)])
+        with torch.no_grad():
+            z = model.encode(x)
+            u = model.encode_control(torch.stack([torch.zeros(N_U), torch.ones(N_U)]))
+            z_next = model.latent_step(z, u[:1].expand(2, -1))
+            moved = model.latent_step(z[:1], u[1:]) - model.latent_step(z[:1], u[:1])
+            response[init] = float(model.decode(z[:1] + moved).mean() - model.decode(z[:1]).mean())
+        kept[init] = float((z_next[1] - z_next[0]).norm() / (z[1] - z[0]).norm())
+    assert abs(kept["instrumental"] - 1) < 0.05  # the mean is conserved
+    assert kept["predictive"] < 0.8  # least squares: attenuated
+    assert 0.015 < response["instrumental"] < 0.08  # the real response to u = 1 is 0.05
