@@ -424,7 +424,9 @@ def train_dyna(
     task, ppo = run.task, config.ppo
     rng = np.random.default_rng(seed)
     buffer = TransitionBuffer(task.n_obs, task.n_actions, config.surrogate.buffer_capacity)
-    pool = initial_observations(task, 256, seed=run.next_seed())  # fresh real initial states
+    # fresh real initial states; noise-free where the surrogate env adds the noise itself
+    noisy = not config.surrogate.observation_noise
+    pool = initial_observations(task, 256, seed=run.next_seed(), noisy=noisy)
 
     noise = task.observation_noise_std if config.surrogate.observation_noise else 0.0
 

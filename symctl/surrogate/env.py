@@ -209,15 +209,21 @@ class SurrogateTask(PDETask):
         return self.initial_latents[rng.integers(len(self.initial_latents))].copy()
 
 
-def initial_observations(task: PDETask, n: int, seed: int | None = None) -> Array:
+def initial_observations(
+    task: PDETask, n: int, seed: int | None = None, noisy: bool = True
+) -> Array:
     """``n`` observations of initial states drawn from the real task's distribution.
 
-    Each is the (noisy, as the real env returns it) first observation of an episode; the
-    pool a :class:`SurrogateTask` starts its episodes from.
+    Each is the first observation of an episode, noisy as the real env returns it, or with
+    ``noisy=False`` the noise-free observation of the same initial state (for a surrogate
+    env that adds the sensor noise itself, whose episodes should start from the states, not
+    from states displaced by one draw of the noise); the pool a :class:`SurrogateTask`
+    starts its episodes from.
     """
     batch = BatchedPDE(task, n)
     batch.seed([None if seed is None else seed + i for i in range(n)])
-    return batch.reset()
+    first = batch.reset()
+    return first if noisy else task.observe(batch.states)
 
 
 def surrogate_vec_env(

@@ -96,6 +96,10 @@ def test_the_surrogate_adds_the_sensor_noise_it_is_given_and_not_to_the_reward()
         errors.append(noisy - clean)
     errors = np.array(errors)
     assert np.abs(errors.mean(0)).max() < 0.03 and np.abs(errors.std(0) - 0.3).max() < 0.02
+    burgers = make_task("burgers-fo")[0]
+    clean = initial_observations(burgers, 4, seed=0, noisy=False)
+    noisy = initial_observations(burgers, 4, seed=0)
+    assert np.all(np.abs(clean) <= 1) and 0.45 < (noisy - clean).std() < 0.55  # same states
     with pytest.raises(ValueError, match="observation_noise_std"):
         SurrogateTask(perfect_model(), task, pool, observation_noise_std=-1.0)
 
