@@ -148,6 +148,16 @@ class SurrogateConfig:
                 "[surrogate] epochs = 0 keeps the initialisation as the model: it needs a "
                 "data-driven init (predictive or instrumental), not random"
             )
+        if self.epochs == 0 and self.warm_start:
+            raise ConfigError(
+                "[surrogate] epochs = 0 with warm_start = true never changes the model after "
+                "the first fit: set warm_start = false so that refits re-estimate it"
+            )
+        if self.threshold_every_refit and not self.warm_start:
+            raise ConfigError(
+                "[surrogate] threshold_every_refit needs warm_start = true (a refit from the "
+                "initialisation would bring back the terms the threshold removed)"
+            )
         _check_range(self, "surrogate", "buffer_capacity", least=0)
 
 
@@ -228,15 +238,17 @@ class TrainConfig:
                 f"eval_case {self.eval_case!r} runs another system than env {self.env!r}; "
                 "the policy could not act on it"
             )
-        if self.method == "dyna" or self.ppo.projection:  # collections are whole episodes
-            names = ("warmup_steps", "steps_per_collection")
-            for name in names if self.method == "dyna" else names[:1]:
-                steps = getattr(self, name)
-                if steps < 1 or steps % episode_steps:
-                    raise ConfigError(
-                        f"{name} ({steps}) must be a positive multiple of the episode length "
-                        f"({episode_steps} steps): the Dyna loop collects whole episodes"
-                    )
+        whole_episodes = ["warmup_steps"] if self.method == "dyna" or self.ppo.projection else []
+        if self.method == "dyna":
+            whole_episodes.append("steps_per_collection")
+        for name in whole_episodes:  # the warm-up and the collections are whole episodes
+            steps = getattr(self, name)
+            if steps < 1 or steps % episode_steps:
+                raise ConfigError(
+                    f"{name} ({steps}) must be a positive multiple of the episode length "
+                    f"({episode_steps} steps): the warm-up and the Dyna collections are whole "
+                    "episodes"
+                )
 
     @property
     def real_step_budget(self) -> int:

@@ -108,6 +108,16 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
         config_from_dict({"preset": "burgers-fo-baseline-projected", "warmup_steps": 30})
     with pytest.raises(ValueError, match="projection must be >= 0"):
         config_from_dict({"preset": "burgers-fo-baseline", "ppo": {"projection": -1}})
+    wide = config_from_dict({"preset": "burgers-po-baseline-projected", "ppo": {"projection": 49}})
+    with pytest.raises(ValueError, match=r"projection \(49\) must not exceed .* \(48\)"):
+        train(wide, seed=0, fast=True)  # refused before any real step is taken
+    for surrogate, message in (
+        ({"epochs": 0, "warm_start": True}, "never changes the model"),
+        ({"epochs": 0, "init": "random", "warm_start": False}, "data-driven init"),
+        ({"threshold_every_refit": True}, "needs warm_start = true"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            config_from_dict({"preset": "burgers-fo-k5-projected", "surrogate": surrogate})
 
 
 def test_two_seeded_fast_runs_give_identical_metrics():

@@ -3,10 +3,11 @@
 :func:`train_dyna` reads as the paper's algorithm: random-action real steps warm up the
 buffer and the surrogate is fitted; then, per collection, PPO updates ``k_dyn - 1`` times on
 the batched surrogate env, the current deterministic policy collects real data, and the
-surrogate is refit (warm start). PPO only ever trains on the surrogate ``VecEnv``; real data
-comes through ``policy.predict``. :func:`train_model_free` trains the same PPO on the real
-env alone. Every real env-step taken for training is counted (a batched step of B members
-counts B) and is the x-axis of the learning curve; evaluation runs on separate envs.
+surrogate is refit (by default from the last model, a warm start). PPO only ever trains on
+the surrogate ``VecEnv``; real data comes through ``policy.predict``.
+:func:`train_model_free` trains the same PPO on the real env alone. Every real env-step
+taken for training is counted (a batched step of B members counts B) and is the x-axis of
+the learning curve; evaluation runs on separate envs.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from symctl.config import TrainConfig, config_to_dict
 from symctl.data import TransitionBuffer
 from symctl.envs import PDETask, make_task
 from symctl.envs.vec import PDEVecEnv
+from symctl.errors import ConfigError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
 from symctl.rl.checkpoint import (
     Checkpoint,
@@ -342,7 +344,7 @@ def _collect(
     steps_per_env: int,
     act: Callable,
     buffer: TransitionBuffer,
-    warmup: bool = True,
+    warmup: bool,
 ) -> None:
     """Run every member of ``env`` for ``steps_per_env`` steps and store whole episodes."""
     obs = np.asarray(env.reset())
@@ -371,6 +373,14 @@ def _random_actions(config: TrainConfig, n_actions: int, rng: np.random.Generato
         return rng.uniform(config.warmup_low, config.warmup_high, (len(obs), n_actions))
 
     return act
+
+
+def _check_projection(config: TrainConfig, task: PDETask) -> None:
+    if config.ppo.projection > task.n_obs:
+        raise ConfigError(
+            f"[ppo] projection ({config.ppo.projection}) must not exceed the observation "
+            f"width of env {config.env!r} ({task.n_obs})"
+        )
 
 
 def _set_projection(model: PPO, buffer: TransitionBuffer, k: int) -> None:
@@ -422,6 +432,7 @@ def train_dyna(
     """
     run = _Run(config, seed, fast, log_dir, progress, resume)
     task, ppo = run.task, config.ppo
+    _check_projection(config, task)
     rng = np.random.default_rng(seed)
     buffer = TransitionBuffer(task.n_obs, task.n_actions, config.surrogate.buffer_capacity)
     # fresh real initial states; noise-free where the surrogate env adds the noise itself
@@ -440,7 +451,7 @@ def train_dyna(
     warmup = run.real_env(n)
     saved = run.latest_checkpoint() if resume else None
     if saved is None:
-        _collect(warmup, steps, _random_actions(config, task.n_actions, rng), buffer)
+        _collect(warmup, steps, _random_actions(config, task.n_actions, rng), buffer, warmup=True)
         surrogate = make_surrogate(config, seed).fit(buffer)
         fits = [asdict(surrogate.result_)]
     else:  # the buffer and surrogate of the last completed collection
@@ -501,6 +512,7 @@ def train_model_free(
     """
     run = _Run(config, seed, fast, log_dir, progress, resume)
     ppo = config.ppo
+    _check_projection(config, run.task)
     env = run.real_env(ppo.n_envs)
     model = make_ppo(ppo, RescaleActions(env), seed)
     env.seed(run.next_seed())  # PPO's constructor seeded it with `seed`; keep it apart
@@ -508,11 +520,11 @@ def train_model_free(
         model.set_logger(run.logger)
     if ppo.projection:  # random-action steps for the projection, counted as training steps
         n, steps = _members(config.warmup_steps, run.task.episode_steps)
-        warmup = run.real_env(n)
+        warmup = run.real_env(n)  # built on resume too: the checkpoint restores its count
         if not resume:  # (a resumed policy has its projection)
-            buffer = TransitionBuffer(run.task.n_obs, run.task.n_actions, config.warmup_steps)
+            buffer = TransitionBuffer(run.task.n_obs, run.task.n_actions, capacity=0)
             act = _random_actions(config, run.task.n_actions, np.random.default_rng(seed))
-            _collect(warmup, steps, act, buffer)
+            _collect(warmup, steps, act, buffer, warmup=True)
             _set_projection(model, buffer, ppo.projection)
     done = 0 if not resume else run.restore_model_free(run.latest_checkpoint(), model, env)
     while done < config.baseline_updates:

@@ -63,7 +63,7 @@ class FitResult:
         Whether the loss became non-finite (the training loss of a minibatch, or the
         validation loss of an epoch); the fit then stopped and restored the weights of its
         best finite epoch, or the weights it started from when no epoch ended finite
-        (``best_epoch == -1``).
+        (``best_epoch == -1``, as for a fit of ``epochs = 0``, which keeps its start).
     diverged_epoch : int or None
         The epoch (0-based, within this fit) in which the loss became non-finite.
     """
@@ -201,8 +201,12 @@ class Surrogate:
         action directions that move them, and the linear Xi, by least squares for
         ``predictive`` and by instrumental variables, which sensor noise does not bias, for
         ``instrumental``), which keeps a fit on noisy data from starting in the basin where
-        the latent state is noise and the model ignores the actuators. Refits warm-start
-        either way.
+        the latent state is noise and the model ignores the actuators.
+    warm_start_refits : bool
+        Whether a refit continues from the current model (the paper's warm start) or starts
+        again from the initialisation on the whole buffer (``False``; with ``epochs = 0``
+        and a data-driven ``init`` this re-estimates the linear model on all the data
+        every time). Thresholding always refits from the current model, its mask kept.
 
     Notes
     -----
@@ -248,6 +252,11 @@ class Surrogate:
             )
         if epochs == 0 and init == "random":
             raise ValueError("epochs = 0 keeps the initialisation: it needs a data-driven init")
+        if epochs == 0 and warm_start_refits:
+            raise ValueError(
+                "epochs = 0 with warm-started refits never changes the model: set "
+                "warm_start_refits=False so that refits re-estimate it"
+            )
         if isinstance(architecture, str):
             if architecture not in ARCHITECTURES:
                 raise UnknownNameError("architecture", architecture, ARCHITECTURES)
@@ -277,7 +286,8 @@ class Surrogate:
     def warm_start(self, model: AESINDyC, n_fits: int = 0) -> Surrogate:
         """Continue from a fitted ``model`` (one loaded from a run, say); returns ``self``.
 
-        The next :meth:`fit` warm-starts from it. ``n_fits`` is the number of fits the model
+        The next warm-started :meth:`fit` (every fit, unless ``warm_start_refits`` is off;
+        then only thresholding's) continues from it. ``n_fits`` is the number of fits the model
         has had (:attr:`n_fits_` when it was saved): the next fit then draws the same random
         stream as it would have in the original surrogate, so refitting a saved model
         repeats the original refit exactly.
@@ -292,8 +302,13 @@ class Surrogate:
             raise NotFittedError("this Surrogate is not fitted yet; call fit(buffer) first")
         return self.model_
 
-    def fit(self, buffer: TransitionBuffer, callback: Callback | None = None) -> Surrogate:
-        """Fit (or, when fitted, warm-start and refit) the surrogate on ``buffer``.
+    def fit(
+        self,
+        buffer: TransitionBuffer,
+        callback: Callback | None = None,
+        warm: bool | None = None,
+    ) -> Surrogate:
+        """Fit (or, when fitted, refit) the surrogate on ``buffer``.
 
         Parameters
         ----------
@@ -301,6 +316,10 @@ class Surrogate:
             Real transitions; its widths must match the architecture.
         callback : callable, optional
             Called after every epoch with that epoch's entry of :attr:`history_`.
+        warm : bool, optional
+            Whether a refit continues from the current model (its mask kept) or starts from
+            the initialisation; default ``warm_start_refits``. A first fit always starts
+            from the initialisation.
 
         Returns
         -------
@@ -311,7 +330,7 @@ class Surrogate:
         if self.num_threads is not None:
             torch.set_num_threads(self.num_threads)
         try:
-            return self._fit(buffer, callback)
+            return self._fit(buffer, callback, self.warm_start_refits if warm is None else warm)
         finally:
             torch.set_num_threads(threads)
 
@@ -329,9 +348,9 @@ class Surrogate:
             torch.manual_seed(self.seed)
             return AESINDyC(self.architecture)
 
-    def _fit(self, buffer: TransitionBuffer, callback: Callback | None) -> Surrogate:
+    def _fit(self, buffer: TransitionBuffer, callback: Callback | None, warm: bool) -> Surrogate:
         tic = time.perf_counter()
-        fresh = not self.is_fitted or not self.warm_start_refits
+        fresh = not self.is_fitted or not warm
         model = self._new_model() if fresh else self.model_
         self._check_widths(buffer.n_obs, buffer.n_actions, model)
         if len(buffer) < 2:

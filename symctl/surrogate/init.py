@@ -30,8 +30,8 @@ step 3 and 5:
    the random warm-up's actions, which are exogenous, identify :math:`B`. For the same
    reason the state directions come from the warm-up alone (in closed loop the action
    carries the sensor noise of one step into the next, and into :math:`C_{01}`). (Without
-   transitions that follow one another the estimate falls back to least squares; a buffer
-   that marks no warm-up is taken as open-loop data throughout.)
+   transitions that follow one another the estimate falls back to least squares; training
+   transitions of which none is marked warm-up are taken as open-loop data throughout.)
 4. the control directions: the left singular vectors of :math:`B` (the action directions
    that move the latent state), completed with principal directions of the actions when the
    latent control has more dimensions than :math:`B` has rank; the control autoencoder is
@@ -130,6 +130,30 @@ def _principal(x: np.ndarray, k: int) -> np.ndarray:
     return np.linalg.svd(x - x.mean(0), full_matrices=False)[2][:k]
 
 
+def _control_directions(b: np.ndarray, u: np.ndarray, k: int) -> np.ndarray:
+    """``k`` action directions (rows) of the control matrix ``b`` (n_u, n_x).
+
+    The left singular vectors of ``b``, then, where ``b`` has lower rank than ``k``, the
+    principal directions of the actions ``u`` outside them.
+    """
+    left, s, _ = np.linalg.svd(b, full_matrices=False)
+    vu = left[:, : min(k, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
+    if len(vu) < k:
+        rest = u - u @ vu.T @ vu
+        vu = np.r_[vu, _principal(rest, k - len(vu))]
+    return vu
+
+
+def _set_linear_xi(model: AESINDyC, coef: torch.Tensor) -> None:
+    """Xi with ``coef`` (n_x + n_u, n_x) in the linear terms and zero elsewhere (masked)."""
+    # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
+    linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}
+    model.xi.zero_()
+    for j in range(len(coef)):
+        model.xi[linear[j]] = coef[j]
+    model.xi.mul_(model.mask)
+
+
 @torch.no_grad()
 def init_predictive(
     model: AESINDyC, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor
@@ -150,20 +174,10 @@ def init_predictive(
     z, zn = x @ vx.T, xn @ vx.T
     features = np.c_[z, u, np.ones(len(z))]
     b = np.linalg.lstsq(features, zn, rcond=None)[0][kx : kx + u.shape[1]]  # (n_u, kx)
-    left, s, _ = np.linalg.svd(b, full_matrices=False)
-    vu = left[:, : min(ku, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
-    if len(vu) < ku:
-        rest = u - u @ vu.T @ vu
-        vu = np.r_[vu, _principal(rest, ku - len(vu))]
-    init_linear(su, vu)
+    init_linear(su, _control_directions(b, u, ku))
     zx, zu, zxn = model.encode(obs), model.encode_control(actions), model.encode(next_obs)
     coef = torch.linalg.lstsq(torch.cat([zx, zu], 1).double(), zxn.double()).solution.float()
-    # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
-    linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}
-    model.xi.zero_()
-    for j in range(kx + ku):
-        model.xi[linear[j]] = coef[j]
-    model.xi.mul_(model.mask)
+    _set_linear_xi(model, coef)
 
 
 @torch.no_grad()
@@ -176,13 +190,14 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
     u_mean, u_scale = su.mean.double().numpy(), su.scale.double().numpy()
     train = np.asarray(train, dtype=np.int64)
     # the random warm-up's actions are exogenous; a policy's depend on the noisy observation
-    # (a buffer that marks no warm-up is taken as open-loop data throughout)
+    # (training transitions of which none is marked warm-up are taken as open-loop data)
     exogenous = buffer.is_warmup if buffer.is_warmup[train].any() else np.ones(len(buffer), bool)
     basis = train[exogenous[train]] if exogenous[train].sum() >= 2 else train
     x, x_next = buffer.observations[basis], buffer.next_observations[basis]
     vx = persistent_directions((x - mean) / scale, (x_next - mean) / scale, kx)
     init_linear(sx, vx)
-    # consecutive transitions (t - 1, t) for the instruments; one transition each without
+    # pairs of consecutive transitions (t - 1, t): t - 1 instruments t (without any pairs,
+    # every transition is its own instrument, which is least squares)
     runs = buffer.sequences(2, train)
     prev, rows = (runs[:, 0], runs[:, 1]) if len(runs) else (train, train)
     obs, actions, next_obs = (
@@ -203,12 +218,7 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
     previous = np.c_[state(buffer.observations[prev]), control(buffer.actions[prev])]
     instruments = np.c_[previous, u * open_loop, ones]
     b = instrumental_fit(np.c_[z, u, ones], zn, instruments)[kx : kx + u.shape[1]]  # (n_u, kx)
-    left, s, _ = np.linalg.svd(b, full_matrices=False)
-    vu = left[:, : min(ku, int((s > 1e-12 * max(s.max(), 1e-300)).sum()))].T
-    if len(vu) < ku:
-        every = control(buffer.actions[train])
-        vu = np.r_[vu, _principal(every - every @ vu.T @ vu, ku - len(vu))]
-    init_linear(su, vu)
+    init_linear(su, _control_directions(b, control(buffer.actions[train]), ku))
 
     def encoded(o: np.ndarray, a: np.ndarray) -> np.ndarray:
         zx = model.encode(torch.as_tensor(o, dtype=torch.float32))
@@ -218,10 +228,6 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
     now, before = encoded(obs, actions), encoded(buffer.observations[prev], buffer.actions[prev])
     zxn = model.encode(torch.as_tensor(next_obs, dtype=torch.float32)).double().numpy()
     instruments = np.c_[before, now[:, kx:] * open_loop]
-    coef = torch.as_tensor(instrumental_fit(now, zxn, instruments), dtype=torch.float32)
-    # the rows of the linear terms z_j and u_j: input j (state variables first) to power one
-    linear = {int(np.argmax(e)): i for i, e in enumerate(model.library.exponents) if e.sum() == 1}
-    model.xi.zero_()
-    for j in range(kx + ku):
-        model.xi[linear[j]] = coef[j]
-    model.xi.mul_(model.mask)
+    _set_linear_xi(
+        model, torch.as_tensor(instrumental_fit(now, zxn, instruments), dtype=torch.float32)
+    )

@@ -6,7 +6,11 @@ model is refit with the mask fixed, and the two steps repeat for a few rounds (o
 mask no longer changes), as in sequentially thresholded least squares. The result is the
 model that drives the surrogate env, the MPC and the analysis from then on. Terms removed
 stay removed: thresholding again at a lower value keeps the current mask (re-thresholding a
-finished run from its dense model is the job of the run directory).
+finished run from its dense model is the job of the run directory). A surrogate of
+``epochs = 0`` (a data-driven initialisation kept as the model) has no gradient steps to
+refit with: its thresholding is one cut of the coefficients, the remaining ones as they
+were estimated on all terms. With ``warm_start_refits`` off, a later refit starts from the
+initialisation again, with every term (the Dyna loop thresholds after its last refit).
 """
 
 from __future__ import annotations
@@ -134,11 +138,7 @@ def threshold(
         with torch.no_grad():
             model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
             model.xi.mul_(model.mask)
-        warm, surrogate.warm_start_refits = surrogate.warm_start_refits, True  # keep the mask
-        try:
-            surrogate.fit(buffer, callback=callback)
-        finally:
-            surrogate.warm_start_refits = warm
+        surrogate.fit(buffer, callback=callback, warm=True)  # from the masked model
         active.append(int(mask.sum()))
         done += 1
     after = surrogate.held_out_errors(buffer)

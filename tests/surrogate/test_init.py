@@ -130,7 +130,9 @@ def test_without_gradient_steps_each_refit_re_estimates_the_model_on_the_whole_b
     assert not result.mask.all()
     assert np.all(s.model_.coefficients.detach().numpy()[~result.mask] == 0)
     with pytest.raises(ValueError, match="data-driven init"):
-        Surrogate(ARCH, epochs=0)
+        Surrogate(ARCH, epochs=0, warm_start_refits=False)
+    with pytest.raises(ValueError, match="never changes the model"):
+        Surrogate(ARCH, epochs=0, init="instrumental")
 
 
 def closed_loop_buffer(n_warmup: int, n_policy: int, gain: float = 10.0) -> TransitionBuffer:
@@ -159,7 +161,8 @@ def test_the_instrumental_initialisation_holds_on_closed_loop_data():
     buffer = closed_loop_buffer(40, 60)
     kept, response = {}, {}
     for init in ("predictive", "instrumental"):
-        model = Surrogate(ARCH, epochs=0, seed=0, init=init).fit(buffer).model_
+        model = Surrogate(ARCH, epochs=0, seed=0, init=init, warm_start_refits=False)
+        model = model.fit(buffer).model_
         x = torch.stack([torch.zeros(N_OBS), torch.full((N_OBS,), 0.1)])
         with torch.no_grad():
             z = model.encode(x)
