@@ -79,6 +79,8 @@ def persistent_projection(
             f"need two arrays (N >= 2, n_obs) of the same shape and 1 <= k <= n_obs, got "
             f"{x.shape}, {x_next.shape} and k = {k}"
         )
+    # the floor of Autoencoder.set_normalisation, in float64 numpy (whose sums the projected
+    # presets' measured runs used; torch's differ in the last bits, and PPO amplifies them)
     mean, std = x.mean(0), x.std(0)
     scale = np.maximum(std, 1e-3 * std.mean() if std.mean() > 0 else 1.0)
     directions = persistent_directions((x - mean) / scale, (x_next - mean) / scale, k)
