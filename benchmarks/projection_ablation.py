@@ -1,16 +1,20 @@
-r"""Which ingredient of the ``burgers-fo-k5-projected`` preset does what (run on demand).
+r"""Which ingredient of the ``burgers-fo-k5-projected`` and ``-observed`` presets does what.
 
-Run (three training seeds per variant, two at a time, one thread each; finished runs are
-skipped, so it can be restarted)::
+Run on demand (three training seeds per variant, two at a time, one thread each; finished
+runs are skipped, so it can be restarted)::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py \\
         --out runs/ablation --markdown reports/projection-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants observed \\
+        --out runs/ablation --markdown reports/observer-ablation.md
 
-The variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected`` and the TOML
-files in ``benchmarks/ablations/``, each one change away from one of the two presets. Every
-point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table gives
-the final ``train``-window per-step reward, mean ± std (ddof 0, as ``symctl aggregate``)
-over the training seeds, and every seed's value.
+The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
+and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
+presets; the ``observed`` variants are ``burgers-fo-k5-observed`` and the TOML files one
+change away from it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed
+S`` writes; the table gives the final ``train``-window per-step reward, mean ± std (ddof 0,
+as ``symctl aggregate``) over the training seeds, and every seed's value, and the same for
+the ``extrapolation`` window.
 """
 
 from __future__ import annotations
@@ -25,39 +29,74 @@ from paper_experiments import run
 from symctl.config import load_config
 
 HERE = Path(__file__).parent
-VARIANTS = [  # (config, what it changes)
-    ("burgers-fo-k5-predictive", "the surrogate from least squares, gradient fit, raw observation"),
-    (
-        str(HERE / "ablations/fo-k5-predictive-noise.toml"),
-        "… plus the sensor noise in the surrogate",
-    ),
-    ("burgers-fo-k5-projected", "the preset: instrumental model, projection, sensor noise"),
-    (str(HERE / "ablations/fo-k5-projected-no-noise.toml"), "the preset without the sensor noise"),
-    (
-        str(HERE / "ablations/fo-k5-projected-raw-observation.toml"),
-        "the preset with the policy on the raw observation",
-    ),
-    (
-        str(HERE / "ablations/fo-k5-projected-gradient.toml"),
-        "the preset with the paper's gradient fit (100 epochs, warm starts)",
-    ),
-]
+VARIANTS = {  # (config, what it changes)
+    "projected": [
+        (
+            "burgers-fo-k5-predictive",
+            "the surrogate from least squares, gradient fit, raw observation",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-predictive-noise.toml"),
+            "… plus the sensor noise in the surrogate",
+        ),
+        ("burgers-fo-k5-projected", "the preset: instrumental model, projection, sensor noise"),
+        (
+            str(HERE / "ablations/fo-k5-projected-no-noise.toml"),
+            "the preset without the sensor noise",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-projected-raw-observation.toml"),
+            "the preset with the policy on the raw observation",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-projected-gradient.toml"),
+            "the preset with the paper's gradient fit (100 epochs, warm starts)",
+        ),
+    ],
+    "observed": [
+        (
+            "burgers-fo-k5-observed",
+            "the preset: Kalman filter, 1000 warm-up steps, PPO on 1024 samples at 1e-4",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-observed-no-observer.toml"),
+            "the preset without the filter (the policy on the projection)",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-observed-warmup200.toml"),
+            "the paper's split of the 2400 steps: 200 warm-up, 11 collections",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-observed-paper-ppo.toml"),
+            "the paper's PPO updates: 256 samples at 3e-4",
+        ),
+        (str(HERE / "ablations/fo-k5-observed-s2048.toml"), "2048 samples at 3e-4"),
+        (str(HERE / "ablations/fo-k5-observed-s2048-lr1e4.toml"), "2048 samples at 1e-4"),
+        (str(HERE / "ablations/fo-k5-observed-s4096-lr1e4.toml"), "4096 samples at 1e-4"),
+    ],
+}
 
 
-def table(out: Path) -> list[str]:
+def _cells(runs: list[dict], window: str) -> tuple[str, str]:
+    values = [r["final"]["windows"][window]["per_step_mean"] for r in runs]
+    mean, std = np.mean(values), np.std(values)  # ddof 0, as symctl aggregate
+    return f"{mean:.1f} ± {std:.1f}", ", ".join(f"{v:.1f}" for v in values)
+
+
+def table(out: Path, variants: str) -> list[str]:
     lines = [
-        "| variant | what it changes | train-window reward per step | per seed |",
-        "|---|---|---|---|",
+        "| variant | what it changes | train-window reward per step | per seed "
+        "| extrapolation | per seed |",
+        "|---|---|---|---|---|---|",
     ]
-    for config, change in VARIANTS:
+    for config, change in VARIANTS[variants]:
         name = load_config(config).name
         runs = [json.loads(p.read_text()) for p in sorted((out / name).glob("seed-*/metrics.json"))]
-        values = [r["final"]["windows"]["train"]["per_step_mean"] for r in runs if not r["fast"]]
-        if not values:
+        runs = [r for r in runs if not r["fast"]]
+        if not runs:
             continue
-        per_seed = ", ".join(f"{v:.1f}" for v in values)
-        mean, std = np.mean(values), np.std(values)  # ddof 0, as symctl aggregate
-        lines.append(f"| `{name}` | {change} | {mean:.1f} ± {std:.1f} | {per_seed} |")
+        cells = [*_cells(runs, "train"), *_cells(runs, "extrapolation")]
+        lines.append(f"| `{name}` | {change} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -66,12 +105,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/ablation"))
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--variants", choices=sorted(VARIANTS), default="projected")
     parser.add_argument("--table-only", action="store_true")
     args = parser.parse_args()
     if not args.table_only:
         seeds = [int(s) for s in args.seeds.split(",")]
-        run(args.out, [config for config, _ in VARIANTS], seeds, max_parallel=2)
-    lines = table(args.out)
+        run(args.out, [config for config, _ in VARIANTS[args.variants]], seeds, max_parallel=2)
+    lines = table(args.out, args.variants)
     print("\n".join(lines))
     if args.markdown:
         args.markdown.write_text("\n".join(lines) + "\n")

@@ -59,7 +59,10 @@ class PPOConfig:
     ``k`` persistent directions of the first real data (the warm-up; a model-free run
     collects ``warmup_steps`` random-action steps for it, counted as training steps) instead
     of the raw observation (:class:`~symctl.rl.policy.PersistentProjection`); 0, the paper's
-    choice, is the raw observation.
+    choice, is the raw observation. ``observer = true`` (Dyna runs, with ``projection = k``)
+    gives them instead the Kalman-filter estimate of the projection under a linear model
+    fitted to the buffer (:mod:`symctl.rl.observer`): memory of the past observations and
+    actions.
     """
 
     learning_rate: float = 3e-4
@@ -74,6 +77,7 @@ class PPOConfig:
     hidden: int = 128
     log_std_init: float = 0.0
     projection: int = 0
+    observer: bool = False
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
@@ -87,6 +91,10 @@ class PPOConfig:
         if self.n_samples % self.n_envs:
             raise ConfigError(
                 f"[ppo] n_samples ({self.n_samples}) must be a multiple of n_envs ({self.n_envs})"
+            )
+        if self.observer and not self.projection:
+            raise ConfigError(
+                "[ppo] observer = true filters the projection: it needs projection = k >= 1"
             )
 
     @property
@@ -237,6 +245,10 @@ class TrainConfig:
             raise ConfigError(
                 f"eval_case {self.eval_case!r} runs another system than env {self.env!r}; "
                 "the policy could not act on it"
+            )
+        if self.ppo.observer and self.method != "dyna":
+            raise ConfigError(
+                "[ppo] observer = true is for Dyna runs (its model is refitted with the buffer)"
             )
         whole_episodes = ["warmup_steps"] if self.method == "dyna" or self.ppo.projection else []
         if self.method == "dyna":
@@ -395,16 +407,30 @@ def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) 
         budget = {"ppo_updates_per_collection": 4, "n_collections": 11}
     elif k == 10:
         budget = {"ppo_updates_per_collection": 9, "n_collections": 5}
+    budget.update({key: overrides.pop(key) for key in ("n_collections",) if key in overrides})
     return TrainConfig(
         name=name,
         env=env,
         env_overrides={} if nu is None else {"nu": nu},
         method=method,
         eval_case=env,
-        ppo=PPOConfig(log_std_init=BURGERS_LOG_STD, projection=overrides.pop("projection", 0)),
+        ppo=PPOConfig(log_std_init=BURGERS_LOG_STD, **overrides.pop("ppo", {})),
         surrogate=overrides.pop("surrogate", SurrogateConfig(architecture=env)),
         **budget,
         **overrides,
+    )
+
+
+def _instrumental(env: str) -> SurrogateConfig:
+    """The surrogate of the ``*-projected`` and ``*-observed`` presets (see PRESETS)."""
+    return SurrogateConfig(
+        architecture=env,
+        init="instrumental",
+        epochs=0,
+        warm_start=False,
+        sparsity=0.01,
+        consistency=0.0,
+        observation_noise=True,
     )
 
 
@@ -472,16 +498,8 @@ PRESETS: dict[str, TrainConfig] = {
                 env,
                 "dyna",
                 5,
-                projection=2,
-                surrogate=SurrogateConfig(
-                    architecture=env,
-                    init="instrumental",
-                    epochs=0,
-                    warm_start=False,
-                    sparsity=0.01,
-                    consistency=0.0,
-                    observation_noise=True,
-                ),
+                ppo={"projection": 2},
+                surrogate=_instrumental(env),
                 **({"nu": 0.01} if nu else {}),
             )
             for env in ("burgers-fo", "burgers-po")
@@ -489,11 +507,26 @@ PRESETS: dict[str, TrainConfig] = {
         ),
         *(
             _burgers(
+                f"{env}-k5-observed",
+                env,
+                "dyna",
+                5,
+                # surrogate samples are cheap: four times the paper's batch per PPO update,
+                # at a third of its learning rate (reports/paper-experiments.md)
+                ppo={"projection": 2, "observer": True, "n_samples": 1024, "learning_rate": 1e-4},
+                surrogate=_instrumental(env),
+                warmup_steps=1000,
+                n_collections=7,  # 1000 + 7 x 200: the k5 budget of 2400 real steps
+            )
+            for env in ("burgers-fo", "burgers-po")
+        ),
+        *(
+            _burgers(
                 f"{env}-{nu}baseline-projected",
                 env,
                 "model-free",
                 None,
-                projection=2,
+                ppo={"projection": 2},
                 **({"nu": 0.01} if nu else {}),
             )
             for env in ("burgers-fo", "burgers-po")
@@ -514,7 +547,12 @@ projection of the observation onto the two persistent directions of the warm-up
 (``[ppo] projection = 2``) and make the surrogate env add the real sensor noise to what the
 policy sees (``[surrogate] observation_noise``); the ``*-baseline-projected`` presets are
 the model-free baseline with the same policy (and a 200-step random warm-up for its
-projection)."""
+projection). The ``*-k5-observed`` presets are the projected ones with a Kalman filter
+between the sensors and the policy (``[ppo] observer = true``), at the same 2400 real steps
+split differently: a random warm-up of 1000 steps (the data that identify the filter's
+actuator gain; closed-loop data barely do) and 7 collections of 200, and with PPO updates of
+1024 surrogate samples at a learning rate of 1e-4 (the paper's 256 at 3e-4 leave the policy's
+gains noisy)."""
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:

@@ -20,6 +20,8 @@ is an unfinished run. Each later stage updates it for the files it writes.
     policy.pt               torch    the PPO policy's state_dict      save_run
                                      (tensors; versioned by
                                      policy.json)
+    observer.npz            npz      the LinearObserver's arrays      save_run ([ppo]
+                                     (versioned by policy.json)       observer)
     buffer.npz              npz      format_version 1 (an int64       TransitionBuffer.save
                                      scalar in the file)
     surrogate/              dir      symctl-aesindyc 1 (surrogate.    save_model
@@ -80,6 +82,7 @@ from symctl.config import TrainConfig, config_from_dict, config_to_dict
 from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
+from symctl.rl.observer import LinearObserver, ObservedController, ObserverVecEnv
 from symctl.rl.policy import PolicyController, make_ppo
 from symctl.rl.train import TrainResult
 from symctl.rl.wrappers import RescaleActions
@@ -145,6 +148,7 @@ _TRAIN_FILES = (
     "surrogate",
     "surrogate-dense",
     "policy.pt",
+    "observer.npz",
     "policy.json",
     "metrics.json",
 )
@@ -191,6 +195,8 @@ def save_run(result: TrainResult, directory: str | os.PathLike[str]) -> Path:
         save_model(result.dense_model, path / "surrogate-dense")
     state = result.model.policy.state_dict()
     atomic_write(path / "policy.pt", lambda handle: torch.save(state, handle))
+    if result.observer is not None:
+        result.observer.save(path / "observer.npz")
     space = result.model.observation_space
     fmt, fmt_version = POLICY_FORMAT
     _write_json(
@@ -369,7 +375,7 @@ class LoadedRun:
     seed: int
     fast: bool
     metrics: dict[str, Any]
-    controller: PolicyController
+    controller: PolicyController | ObservedController
     surrogate: AESINDyC | None
 
 
@@ -469,6 +475,16 @@ def load_buffer(directory: str | os.PathLike[str], verify: bool = True) -> Trans
     return TransitionBuffer.load(path)
 
 
+def _load_observer(path: Path) -> LinearObserver:
+    file = path / "observer.npz"
+    if not file.is_file():
+        raise MissingArtifactError(f"{path} has no observer.npz, which its config needs", file)
+    try:
+        return LinearObserver.load(file)
+    except Exception as err:  # numpy raises several types for a file that is not an npz
+        raise CorruptArtifactError(f"{file} is not an observer: {err}", file) from None
+
+
 def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRun:
     """Read a run written by :func:`save_run` without retraining anything.
 
@@ -494,7 +510,9 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
             path / "policy.json",
         )
     task, _ = make_task(config.env, **config.env_overrides)
-    env = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
+    rescaled = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
+    observer = _load_observer(path) if config.ppo.observer else None
+    env = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
     shapes = [list(env.observation_space.shape or ()), list(env.action_space.shape or ())]
     if [description.get("observation_shape"), description.get("action_shape")] != shapes:
         raise CorruptArtifactError(
@@ -510,5 +528,8 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
             f"{path}/policy.pt does not fit the config's policy: {err}", path / "policy.pt"
         ) from None
     surrogate = _load_model(path / "surrogate") if (path / "surrogate").is_dir() else None
+    controller: PolicyController | ObservedController
     controller = PolicyController(model, task.action_low, task.action_high)
+    if observer is not None:
+        controller = ObservedController(controller, observer)
     return LoadedRun(config, info.seed, info.fast, info.metrics, controller, surrogate)

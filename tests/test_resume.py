@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -47,6 +48,7 @@ def _comparable(data):
         "burgers-po-baseline",
         "burgers-po-k5-projected",
         "burgers-po-baseline-projected",
+        "burgers-po-k5-observed",
     ],
 )
 def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
@@ -74,6 +76,9 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
     names = ["policy.pt"]
     if PRESETS[preset].method == "dyna":
         names += ["surrogate/surrogate.pt", "surrogate-dense/surrogate.pt"]
+    if PRESETS[preset].ppo.observer:
+        with np.load(whole / "observer.npz") as x, np.load(killed / "observer.npz") as y:
+            assert x.files == y.files and all(np.array_equal(x[k], y[k]) for k in x.files)
     for name in names:
         x = torch.load(whole / name, weights_only=True)
         y = torch.load(killed / name, weights_only=True)

@@ -26,10 +26,12 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 23
+    assert len(PRESETS) == 25
     projected = PRESETS["burgers-fo-baseline-projected"]
     assert projected.real_step_budget == 200 + 15_360  # the warm-up for the projection
     assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
+    observed = PRESETS["burgers-fo-k5-observed"]  # the k5 budget, a longer random warm-up
+    assert observed.real_step_budget == 1000 + 7 * 200 == 2_400
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

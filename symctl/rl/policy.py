@@ -108,7 +108,9 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
     and have ``config.n_envs`` members. A ``seed`` seeds the policy and, as SB3 does, the
     global RNGs and ``env``; None leaves them alone (for rebuilding a saved policy). With
     ``config.projection = k`` actor and critic share a :class:`PersistentProjection` of ``k``
-    features, to be filled with :func:`set_projection` before training.
+    features, to be filled with :func:`set_projection` before training (with
+    ``config.observer`` the env's observations are already the ``k`` filtered estimates:
+    :class:`~symctl.rl.observer.ObserverVecEnv`).
     """
     if env.num_envs != config.n_envs:
         raise ValueError(f"PPO is configured for {config.n_envs} envs, the env has {env.num_envs}")
@@ -117,7 +119,7 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
         "activation_fn": torch.nn.Tanh,
         "log_std_init": config.log_std_init,
     }
-    if config.projection:
+    if config.projection and not config.observer:
         policy_kwargs["features_extractor_class"] = PersistentProjection
         policy_kwargs["features_extractor_kwargs"] = {"n_directions": config.projection}
     return PPO(

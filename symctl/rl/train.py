@@ -40,6 +40,7 @@ from symctl.rl.checkpoint import (
     set_global_rng_states,
     write_checkpoint,
 )
+from symctl.rl.observer import LinearObserver, ObservedController, ObserverVecEnv, fit_observer
 from symctl.rl.policy import (
     PolicyController,
     make_ppo,
@@ -72,7 +73,7 @@ class TrainResult:
     seed: int
     fast: bool
     model: PPO
-    controller: PolicyController
+    controller: PolicyController | ObservedController
     fom_interactions: int
     wall_time_s: float
     curve: list[dict[str, Any]]
@@ -84,6 +85,7 @@ class TrainResult:
     fits: list[dict[str, Any]] = field(default_factory=list)
     threshold: dict[str, Any] | None = None
     faults: dict[str, Any] = field(default_factory=dict)
+    observer: LinearObserver | None = None  # the filter the policy acts through, if any
 
     def metrics(self) -> dict[str, Any]:
         """The ``metrics.json`` of the run (the window schema of ``symctl evaluate``)."""
@@ -137,6 +139,7 @@ class _Run:
         self.curve: list[dict[str, Any]] = []
         self.surrogate_divergences: list[int] = []  # per Dyna collection
         self.faults: dict[str, Any] = {}
+        self.observer: LinearObserver | None = None  # with [ppo] observer, once fitted
         self.logger = None
         if log_dir is not None:
             formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
@@ -265,8 +268,10 @@ class _Run:
         self.real_envs.append(env)
         return env
 
-    def controller(self, model: PPO) -> PolicyController:
-        return PolicyController(model, self.task.action_low, self.task.action_high)
+    def controller(self, model: PPO) -> PolicyController | ObservedController:
+        """The policy in physical units, behind the observer when the run has one."""
+        policy = PolicyController(model, self.task.action_low, self.task.action_high)
+        return policy if self.observer is None else ObservedController(policy, self.observer)
 
     def evaluate(self, model: PPO, case: str | None = None, task: PDETask | None = None) -> dict:
         case, task = (case, task) if case else (self.config.eval_case, self.eval_task)
@@ -316,6 +321,7 @@ class _Run:
             final=final,
             parameters=parameter_counts(model),
             faults=self.faults,
+            observer=self.observer,
             **extra,
         )
 
@@ -346,13 +352,18 @@ def _collect(
     buffer: TransitionBuffer,
     warmup: bool,
 ) -> None:
-    """Run every member of ``env`` for ``steps_per_env`` steps and store whole episodes."""
+    """Run every member of ``env`` for ``steps_per_env`` steps and store whole episodes.
+
+    ``act(obs, starts)`` answers the actions; ``starts`` marks the members whose episode
+    begins with ``obs``.
+    """
     obs = np.asarray(env.reset())
     episodes: list[tuple[list, list]] = [([o], []) for o in obs]
+    starts = np.ones(len(obs), dtype=bool)
     for _ in range(steps_per_env):
-        action = act(obs)
+        action = act(obs, starts)
         next_obs, _, dones, infos = env.step(action)
-        obs = np.asarray(next_obs)
+        obs, starts = np.asarray(next_obs), np.asarray(dones, dtype=bool)
         for i, (observations, actions) in enumerate(episodes):
             if not infos[i]["diverged"]:  # a diverged step has no finite next state to keep
                 actions.append(action[i])
@@ -369,8 +380,20 @@ def _collect(
 def _random_actions(config: TrainConfig, n_actions: int, rng: np.random.Generator) -> Callable:
     """The warm-up's actions: uniform on ``[warmup_low, warmup_high]`` per actuator."""
 
-    def act(obs: np.ndarray) -> np.ndarray:
+    def act(obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
         return rng.uniform(config.warmup_low, config.warmup_high, (len(obs), n_actions))
+
+    return act
+
+
+def _acting(controller: PolicyController | ObservedController) -> Callable:
+    """``act(obs, starts)`` of a controller, its ``predict`` state carried between steps."""
+    state: Any = None
+
+    def act(obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        nonlocal state
+        action, state = controller.predict(obs, state, starts)
+        return np.asarray(action)
 
     return act
 
@@ -441,11 +464,17 @@ def train_dyna(
 
     noise = task.observation_noise_std if config.surrogate.observation_noise else 0.0
 
-    def surrogate_env(surrogate: Surrogate) -> RescaleActions:
-        """A fresh surrogate env of the (re)fitted model, its encoder as it is now."""
-        return RescaleActions(
+    def surrogate_env(surrogate: Surrogate) -> RescaleActions | ObserverVecEnv:
+        """A fresh surrogate env of the (re)fitted model (and observer), as they are now."""
+        env = RescaleActions(
             surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs, observation_noise_std=noise)
         )
+        return env if run.observer is None else ObserverVecEnv(env, run.observer)
+
+    def fit_filter() -> None:
+        """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""
+        if ppo.observer:
+            run.observer = fit_observer(buffer, ppo.projection, task.observation_noise_std)
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
     warmup = run.real_env(n)
@@ -456,13 +485,13 @@ def train_dyna(
         fits = [asdict(surrogate.result_)]
     else:  # the buffer and surrogate of the last completed collection
         buffer, surrogate, fits = _restored_data(saved, config, seed)
+    fit_filter()
     env = surrogate_env(surrogate)
     model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
-    if ppo.projection and saved is None:  # (a resumed policy has its projection)
+    if ppo.projection and not ppo.observer and saved is None:  # (resumed: it has its own)
         _set_projection(model, buffer, ppo.projection)
     if run.logger is not None:
         model.set_logger(run.logger)
-    policy = run.controller(model)
     n, steps = _members(config.steps_per_collection, task.episode_steps)
     collector = run.real_env(n)
     start = 0 if saved is None else run.restore(saved, model, collector, rng)
@@ -472,8 +501,9 @@ def train_dyna(
             model.set_env(env)
         env.seed(run.next_seed())  # its own stream (PPO's constructor seeded it with `seed`)
         model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
-        _collect(collector, steps, lambda obs: policy.predict(obs)[0], buffer, warmup=False)
+        _collect(collector, steps, _acting(run.controller(model)), buffer, warmup=False)
         surrogate.fit(buffer)
+        fit_filter()
         fits.append(asdict(surrogate.result_))
         if config.surrogate.threshold_every_refit:
             threshold(

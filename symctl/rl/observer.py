@@ -1,0 +1,292 @@
+r"""A Kalman filter on the persistent directions: memory for a memoryless policy.
+
+A policy that maps the current noisy observation to an action cannot average the sensor
+noise over time, and on Burgers with nu = 1 that caps it near the proportional controller
+(the mean mode is seen through sensor noise of about its own size, every step anew). With
+``[ppo] observer = true`` the actor and the critic see instead the estimate of a linear
+observer (:class:`LinearObserver`): the state ``y`` is the projection of the standardised
+observation onto the ``k`` persistent directions of the warm-up (as ``[ppo] projection =
+k``), its model ``y' = A y + B u + c`` (``u`` in physical units) is estimated from the data
+by instrumental variables (:func:`~symctl.surrogate.init.instrumental_fit`: the previous step
+instruments the current one, and the action instruments itself only where it was random),
+and the estimate is the time-varying Kalman filter of that model:
+
+.. math::
+
+    \hat y^-_t = A \hat y_{t-1} + B u_{t-1} + c, \quad P^-_t = A P_{t-1} A^\top + Q, \quad
+    K_t = P^-_t (P^-_t + R)^{-1}, \quad \hat y_t = \hat y^-_t + K_t (y_t - \hat y^-_t),
+
+started at every episode from the mean and covariance of the data's first observations.
+``R`` is the sensor noise seen through the projection (known: the task's noise standard
+deviation), ``Q`` the model's residual covariance with the noise's share removed (the
+one-step residual of noisy data has covariance ``Q + R + A R A^T``).
+
+The observer is a filter of the observations and actions only, so the same object serves
+the surrogate env PPO trains on (:class:`ObserverVecEnv`), the real data collection and the
+evaluation (:class:`ObservedController`, its filter state in ``predict``'s state).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+
+from symctl.artifacts import atomic_write
+from symctl.data import TransitionBuffer
+from symctl.rl.wrappers import RescaleActions, to_physical
+from symctl.surrogate.init import instrumental_fit, persistent_directions
+
+__all__ = ["LinearObserver", "ObservedController", "ObserverVecEnv", "fit_observer"]
+
+Array = NDArray[np.float64]
+FilterState = tuple[Array, Array]  # the estimates (B, k) and their covariances (B, k, k)
+
+
+@dataclass(frozen=True)
+class LinearObserver:
+    """Projection, linear model and noise covariances of the filter (module docstring).
+
+    Attributes
+    ----------
+    directions : ndarray, shape (k, n_obs)
+        Orthonormal directions of the standardised observation.
+    mean, scale : ndarray, shape (n_obs,)
+        The standardisation ``(obs - mean) / scale``.
+    a, b, c : ndarray, shapes (k, k), (k, n_actions), (k,)
+        The model ``y' = a y + b u + c``.
+    r, q : ndarray, shape (k, k)
+        Covariances of the measurement noise and of the model's residual.
+    y0, p0 : ndarray, shapes (k,) and (k, k)
+        Mean and covariance of the state at the start of an episode.
+    """
+
+    directions: Array
+    mean: Array
+    scale: Array
+    a: Array
+    b: Array
+    c: Array
+    r: Array
+    q: Array
+    y0: Array
+    p0: Array
+
+    def __post_init__(self) -> None:
+        k, n_obs = np.shape(self.directions)
+        n_actions = np.shape(self.b)[-1]
+        shapes = {
+            "directions": (k, n_obs),
+            "mean": (n_obs,),
+            "scale": (n_obs,),
+            "a": (k, k),
+            "b": (k, n_actions),
+            "c": (k,),
+            "r": (k, k),
+            "q": (k, k),
+            "y0": (k,),
+            "p0": (k, k),
+        }
+        for name, shape in shapes.items():
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != shape or not np.all(np.isfinite(value)):
+                raise ValueError(f"{name} must be finite with shape {shape}, got {value.shape}")
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_states(self) -> int:
+        """The filter's dimension ``k``."""
+        return len(self.directions)
+
+    def measure(self, observations: Any) -> Array:
+        """The projections ``y`` (B, k) of observations (B, n_obs)."""
+        return _project(observations, self.directions, self.mean, self.scale)
+
+    def _correct(self, prior: Array, p_prior: Array, observations: Any) -> FilterState:
+        gain = np.linalg.solve(p_prior + self.r, p_prior).transpose(0, 2, 1)  # P (P + R)^-1
+        innovation = self.measure(observations) - prior
+        estimate = prior + np.einsum("bij,bj->bi", gain, innovation)
+        covariance = p_prior - gain @ p_prior
+        return estimate, (covariance + covariance.transpose(0, 2, 1)) / 2
+
+    def start(self, observations: Any) -> FilterState:
+        """The filter state after the first observations (B, n_obs) of episodes."""
+        n = len(observations)
+        return self._correct(np.tile(self.y0, (n, 1)), np.tile(self.p0, (n, 1, 1)), observations)
+
+    def advance(self, state: FilterState, actions: Any, observations: Any) -> FilterState:
+        """The filter state after ``actions`` (B, n_actions, physical) and the next observations."""
+        estimate, covariance = state
+        prior = estimate @ self.a.T + np.asarray(actions, np.float64) @ self.b.T + self.c
+        p_prior = self.a @ covariance @ self.a.T + self.q
+        return self._correct(prior, p_prior, observations)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the observer as an ``.npz`` of float64 arrays (read back without pickle)."""
+        arrays = {f.name: getattr(self, f.name) for f in fields(self)}
+        atomic_write(Path(path), lambda handle: np.savez(handle, **arrays))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> LinearObserver:
+        """Read an observer written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as data:
+            missing = {f.name for f in fields(cls)} - set(data.files)
+            if missing:
+                raise ValueError(f"{path} is not an observer: it lacks {sorted(missing)}")
+            return cls(**{f.name: data[f.name] for f in fields(cls)})
+
+
+def _psd(matrix: Array, floor: float) -> Array:
+    """The symmetric part of ``matrix`` with its eigenvalues raised to at least ``floor``."""
+    w, v = np.linalg.eigh((matrix + matrix.T) / 2)
+    return (v * np.maximum(w, floor)) @ v.T
+
+
+def fit_observer(
+    buffer: TransitionBuffer,
+    k: int,
+    noise_std: float,
+    projection: LinearObserver | None = None,
+) -> LinearObserver:
+    """Estimate a :class:`LinearObserver` of dimension ``k`` from a buffer's transitions.
+
+    The directions are the persistent directions of the warm-up (all data when none is
+    marked warm-up), or those of ``projection`` (so that a refit keeps the coordinates a
+    policy was trained on). ``noise_std`` is the sensor noise standard deviation.
+    """
+    exogenous = buffer.is_warmup if buffer.is_warmup.any() else np.ones(len(buffer), bool)
+    if projection is None:
+        x, x_next = buffer.observations[exogenous], buffer.next_observations[exogenous]
+        if len(x) < 2 or not 1 <= k <= buffer.n_obs:
+            raise ValueError(
+                f"need 2 or more transitions and 1 <= k <= {buffer.n_obs}, got {len(x)} and {k}"
+            )
+        # standardised with the floor of Autoencoder.set_normalisation
+        mean, std = x.mean(0), x.std(0)
+        scale = np.maximum(std, 1e-3 * std.mean() if std.mean() > 0 else 1.0)
+        directions = persistent_directions((x - mean) / scale, (x_next - mean) / scale, k)
+    else:
+        directions, mean, scale = projection.directions, projection.mean, projection.scale
+
+    def measure(observations: Array) -> Array:
+        return _project(observations, directions, mean, scale)
+
+    pairs = buffer.sequences(2)
+    if len(pairs) < 2:
+        raise ValueError("need two or more pairs of consecutive transitions to fit the model")
+    prev, rows = pairs[:, 0], pairs[:, 1]
+    y, u = measure(buffer.observations[rows]), buffer.actions[rows]
+    y_next = measure(buffer.next_observations[rows])
+    ones = np.ones((len(rows), 1))
+    instruments = np.c_[
+        measure(buffer.observations[prev]),
+        buffer.actions[prev],
+        u * exogenous[rows][:, None],  # a policy's action carries the observation's noise
+        ones,
+    ]
+    coef = instrumental_fit(np.c_[y, u, ones], y_next, instruments)
+    a, b, c = coef[:k].T, coef[k:-1].T, coef[-1]
+    r = (directions / scale**2) @ directions.T * noise_std**2
+    floor = 1e-3 * np.trace(r) / k if noise_std > 0 else 1e-9
+    residual = y_next - (y @ a.T + u @ b.T + c)
+    q = _psd(np.cov(residual.T).reshape(k, k) - r - a @ r @ a.T, floor)
+    first = measure(buffer.observations[buffer.steps == 0])
+    if len(first) < 2:
+        raise ValueError("need the first observations of two or more episodes")
+    p0 = _psd(np.cov(first.T).reshape(k, k) - r, floor)
+    return LinearObserver(directions, mean, scale, a, b, c, r, q, first.mean(0), p0)
+
+
+def _project(observations: Any, directions: Array, mean: Array, scale: Array) -> Array:
+    return ((np.asarray(observations, np.float64) - mean) / scale) @ directions.T
+
+
+class ObserverVecEnv(VecEnvWrapper):
+    """Present a ``[-1, 1]``-action ``VecEnv``'s observations as the observer's estimates.
+
+    Parameters
+    ----------
+    venv : RescaleActions
+        The env; the observer takes its actions in physical units.
+    observer : LinearObserver
+    """
+
+    def __init__(self, venv: RescaleActions, observer: LinearObserver) -> None:
+        if not isinstance(venv, RescaleActions):
+            raise TypeError(f"ObserverVecEnv wraps a RescaleActions env, got {type(venv)}")
+        space = spaces.Box(-np.inf, np.inf, (observer.n_states,), dtype=np.float32)
+        super().__init__(venv, observation_space=space)
+        self.observer, self.low, self.high = observer, venv.low, venv.high
+        self.state: FilterState | None = None
+        self.actions = np.zeros((venv.num_envs, len(venv.low)))
+
+    def reset(self) -> VecEnvObs:
+        """Reset the env and start every member's filter."""
+        self.state = self.observer.start(np.asarray(self.venv.reset()))
+        return self.state[0].astype(np.float32)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Forward the actions, keeping them in physical units for the filter."""
+        self.actions = to_physical(np.asarray(actions, np.float64), self.low, self.high)
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step and filter; a finished member's terminal estimate goes to its ``info``."""
+        assert self.state is not None, "reset the env before stepping it"
+        obs, rewards, dones, infos = self.venv.step_wait()
+        seen = np.array(obs, dtype=np.float64)
+        ended = np.flatnonzero(dones)
+        for i in ended:  # the step's own outcome, before the autoreset's first observation
+            seen[i] = infos[i]["terminal_observation"]
+        estimate, covariance = self.observer.advance(self.state, self.actions, seen)
+        for i in ended:
+            infos[i]["terminal_observation"] = estimate[i].astype(np.float32)
+        if len(ended):
+            restart = self.observer.start(np.asarray(obs)[ended])
+            estimate[ended], covariance[ended] = restart
+        self.state = (estimate, covariance)
+        return estimate.astype(np.float32), rewards, dones, infos
+
+
+class ObservedController:
+    """A controller answering on the observer's estimate (the filter state in ``predict``).
+
+    Parameters
+    ----------
+    policy : controller
+        Acts on estimates ``(B, k)`` and answers in physical units
+        (:class:`~symctl.rl.policy.PolicyController` of a policy trained on them).
+    observer : LinearObserver
+    """
+
+    def __init__(self, policy: Any, observer: LinearObserver) -> None:
+        self.policy, self.observer = policy, observer
+
+    def predict(
+        self,
+        observation: Array,
+        state: tuple[FilterState, Array] | None = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, tuple[FilterState, Array]]:
+        """The policy's action on the filtered estimate; the state is the filter and action."""
+        obs = np.atleast_2d(np.asarray(observation, dtype=np.float64))
+        if state is None:
+            filtered = self.observer.start(obs)
+        else:
+            previous, actions = state
+            estimate, covariance = self.observer.advance(previous, actions, obs)
+            if episode_start is not None and np.any(episode_start):
+                starts = np.flatnonzero(episode_start)
+                estimate[starts], covariance[starts] = self.observer.start(obs[starts])
+            filtered = (estimate, covariance)
+        action, _ = self.policy.predict(filtered[0], None, None, deterministic)
+        action = np.asarray(action, dtype=np.float64).reshape(len(obs), -1)
+        return action, (filtered, action)

@@ -1,0 +1,205 @@
+"""The Kalman-filter observer between the sensors and the policy (``[ppo] observer``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from symctl.config import PRESETS, ConfigError, config_from_dict
+from symctl.controllers import ProportionalController
+from symctl.data import TransitionBuffer
+from symctl.envs import make_task
+from symctl.envs.vec import PDEVecEnv
+from symctl.evaluation import evaluate, evaluation_task
+from symctl.rl import RescaleActions, train
+from symctl.rl.observer import LinearObserver, ObservedController, ObserverVecEnv, fit_observer
+from symctl.runs import RunFileError, load_run, save_run
+
+
+def _scalar_observer(**changes):
+    """A random walk ``y' = y + 0.05 u`` seen through one sensor of noise variance 0.25."""
+    arrays = {
+        "directions": [[1.0]],
+        "mean": [0.0],
+        "scale": [1.0],
+        "a": [[1.0]],
+        "b": [[0.05]],
+        "c": [0.0],
+        "r": [[0.25]],
+        "q": [[1e-4]],
+        "y0": [0.1],
+        "p0": [[0.5]],
+    }
+    return LinearObserver(**{**arrays, **changes})
+
+
+def test_the_filter_is_the_textbook_kalman_recursion():
+    observer = _scalar_observer()
+    rng = np.random.default_rng(0)
+    ys, us = rng.normal(size=(12, 3, 1)), rng.normal(size=(11, 3, 1))
+    state = observer.start(ys[0])
+    m, p = np.full(3, 0.1), 0.5  # the same recursion written out for one state
+    gain = p / (p + 0.25)
+    m, p = m + gain * (ys[0, :, 0] - m), (1 - gain) * p
+    np.testing.assert_allclose(state[0][:, 0], m, rtol=0, atol=1e-15)
+    for u, y in zip(us, ys[1:], strict=True):
+        state = observer.advance(state, u, y)
+        m, p = m + 0.05 * u[:, 0], p + 1e-4
+        gain = p / (p + 0.25)
+        m, p = m + gain * (y[:, 0] - m), (1 - gain) * p
+        np.testing.assert_allclose(state[0][:, 0], m, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(state[1][:, 0, 0], p, rtol=0, atol=1e-15)
+
+
+def _synthetic_buffer(closed_loop_gain=None, noise=0.5, episodes=150, seed=0):
+    """Episodes of ``s' = diag(1, 0.6) s + B u`` seen through 16 sensors with white noise.
+
+    The first 50 episodes take random actions (warm-up); the rest random ones too or, with
+    ``closed_loop_gain``, ``u = -gain * (the first sensor mode of the noisy observation)``.
+    """
+    rng = np.random.default_rng(seed)
+    modes = np.linalg.qr(rng.normal(size=(16, 2)))[0].T * 4  # (2, 16), rows of norm 4
+    a, b = np.diag([1.0, 0.6]), rng.normal(size=(2, 3)) * 0.2
+    buffer = TransitionBuffer(16, 3, capacity=episodes * 20)
+    for episode in range(episodes):
+        s = rng.normal(size=2) * 0.5
+        observations, actions = [], []
+        for _ in range(21):
+            observations.append(s @ modes + noise * rng.normal(size=16))
+            if closed_loop_gain is None or episode < 50:
+                u = rng.uniform(-1, 1, 3)
+            else:
+                u = -closed_loop_gain * (observations[-1] @ modes[0] / 16) * np.ones(3)
+            actions.append(u)
+            s = a @ s + b @ u
+        buffer.add_episode(np.array(observations), np.array(actions[:-1]), warmup=episode < 50)
+    return buffer
+
+
+def test_the_fit_recovers_a_noisy_linear_system_where_least_squares_does_not():
+    buffer = _synthetic_buffer()
+    observer = fit_observer(buffer, 2, noise_std=0.5)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(observer.a).real), [0.6, 1.0], atol=0.05)
+    # the same regression without instruments attenuates the persistent mode
+    y = observer.measure(buffer.observations)
+    features = np.c_[y, buffer.actions, np.ones(len(y))]
+    plain = np.linalg.lstsq(features, observer.measure(buffer.next_observations), rcond=None)[0]
+    slow_and_fast = np.sort(np.linalg.eigvals(plain[:2].T).real)
+    assert slow_and_fast[0] < 0.5 and slow_and_fast[1] < 0.95  # (the truth: 0.6 and 1)
+    # the measurement noise is the sensors' seen through the standardised projection
+    expected = (observer.directions / observer.scale**2) @ observer.directions.T * 0.25
+    np.testing.assert_allclose(observer.r, expected, rtol=1e-12)
+    for covariance in (observer.q, observer.p0):
+        assert np.all(np.linalg.eigvalsh(covariance) > 0)
+
+
+def test_closed_loop_actions_do_not_instrument_themselves():
+    # a policy's action carries the sensor noise; taken as exogenous it biases the model
+    buffer = _synthetic_buffer(closed_loop_gain=3.0)
+    observer = fit_observer(buffer, 2, noise_std=0.5)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(observer.a).real), [0.6, 1.0], atol=0.05)
+
+
+def test_bad_observers_and_files_are_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"q must be finite with shape \(1, 1\)"):
+        _scalar_observer(q=[[np.nan]])
+    with pytest.raises(ValueError, match="b must be finite"):
+        _scalar_observer(b=[[0.05, 1.0], [0.0, 0.0]])
+    observer = _scalar_observer()
+    observer.save(tmp_path / "observer.npz")
+    again = LinearObserver.load(tmp_path / "observer.npz")
+    for name in ("directions", "a", "b", "q", "p0"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(observer, name))
+    np.savez(tmp_path / "other.npz", a=np.eye(1))
+    with pytest.raises(ValueError, match="is not an observer: it lacks"):
+        LinearObserver.load(tmp_path / "other.npz")
+    with pytest.raises(ValueError, match="need 2 or more transitions"):
+        fit_observer(TransitionBuffer(16, 3), 2, 0.5)
+    with pytest.raises(ConfigError, match="observer = true filters the projection"):
+        config_from_dict({"preset": "burgers-fo-k5", "ppo": {"observer": True}})
+    with pytest.raises(ConfigError, match="observer = true is for Dyna runs"):
+        config_from_dict({"preset": "burgers-fo-baseline-projected", "ppo": {"observer": True}})
+
+
+def test_the_env_wrapper_filters_and_restarts_at_episode_ends():
+    task, _ = make_task("burgers-po", episode_steps=3)
+    observer = fit_observer(_real_warmup(task, 400), 2, task.observation_noise_std)
+    env = ObserverVecEnv(RescaleActions(PDEVecEnv(task, 2)), observer)
+    raw = PDEVecEnv(task, 2)  # the same members, stepped without the wrapper
+    env.seed(7)
+    raw.seed(7)
+    obs = env.reset()
+    state = observer.start(raw.reset())
+    assert obs.shape == (2, 2) and obs.dtype == np.float32
+    actions = np.array([[0.5] * 8, [-0.25] * 8])  # in [-1, 1]: physical 5 and -2.5
+    for step in range(4):
+        np.testing.assert_allclose(obs, state[0], rtol=1e-6)
+        obs, _, dones, infos = env.step(actions)
+        seen, _, raw_dones, raw_infos = raw.step(actions * 10)
+        assert dones.tolist() == raw_dones.tolist() == [step == 2] * 2
+        if step == 2:  # the terminal estimate: the filter of the terminal observation
+            terminal = np.array([info["terminal_observation"] for info in raw_infos])
+            final = observer.advance(state, actions * 10, terminal)[0]
+            for i in range(2):
+                np.testing.assert_allclose(infos[i]["terminal_observation"], final[i], rtol=1e-6)
+            state = observer.start(seen)  # and a new episode starts the filter afresh
+        else:
+            state = observer.advance(state, actions * 10, seen)
+
+
+def _real_warmup(task, steps, seed=1):
+    from symctl.rl.train import _collect
+
+    rng = np.random.default_rng(seed)
+    buffer = TransitionBuffer(task.n_obs, task.n_actions, capacity=0)
+    env = PDEVecEnv(task, steps // task.episode_steps)
+    env.seed(seed)
+    act = lambda obs, starts: rng.uniform(-1, 1, (len(obs), task.n_actions))  # noqa: E731
+    _collect(env, task.episode_steps, act, buffer, warmup=True)
+    return buffer
+
+
+def test_a_filter_fitted_to_random_steps_with_lqr_beats_the_p_controller():
+    # the point of the observer: memory; a memoryless feedback is capped near P on nu = 1
+    task = make_task("burgers-fo")[0]
+    observer = fit_observer(_real_warmup(task, 2400), 2, task.observation_noise_std)
+    a, b = observer.a, observer.b
+    cost = 100 * (observer.directions * observer.scale**2) @ observer.directions.T
+    weight = 0.01 * np.eye(task.n_actions)
+    s = scipy.linalg.solve_discrete_are(a, b, cost, weight)
+    gain = np.linalg.solve(weight + b.T @ s @ b, b.T @ s @ a)
+
+    class Lqr:
+        def __init__(self, measure=None):
+            self.measure = measure  # None: the input is the filter's estimate
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            z = obs if self.measure is None else self.measure(obs)
+            return np.clip(-z @ gain.T, task.action_low, task.action_high), None
+
+    case = evaluation_task("burgers-fo")
+    filtered = evaluate(ObservedController(Lqr(), observer), "burgers-fo", task=case)
+    p = evaluate(ProportionalController.for_task(case), "burgers-fo", task=case)
+    memoryless = evaluate(Lqr(observer.measure), "burgers-fo", task=case)  # no filter
+    reward = {
+        name: result.windows["train"].per_step_mean
+        for name, result in (("filtered", filtered), ("p", p), ("memoryless", memoryless))
+    }
+    assert reward["filtered"] > 1.5 * reward["p"]  # rewards are negative: 1.5x less cost
+    assert reward["memoryless"] < reward["p"]
+
+
+def test_an_observed_run_saves_reloads_and_evaluates_the_same(tmp_path):
+    result = train(PRESETS["burgers-po-k5-observed"], seed=0, fast=True)
+    assert isinstance(result.controller, ObservedController)
+    save_run(result, tmp_path / "run")
+    run = load_run(tmp_path / "run")
+    assert isinstance(run.controller, ObservedController)
+    task = evaluation_task("burgers-po")
+    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
+    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
+    np.testing.assert_array_equal(again.rewards, original.rewards)
+    (tmp_path / "run" / "observer.npz").unlink()
+    with pytest.raises(RunFileError, match="observer.npz"):
+        load_run(tmp_path / "run")
