@@ -103,8 +103,12 @@ GROUPS = {
     "burgers-fo-nu001": ("burgers-fo-nu001-baseline", "burgers-fo-nu001-k5"),
     "burgers-po-nu001": ("burgers-po-nu001-baseline", "burgers-po-nu001-k5"),
     "ns": ("ns-baseline", "ns-k5-lat8", "ns-k5-lat4"),
-    **{  # beyond the paper: the policy on the persistent projection
-        f"{env}-projected": (f"{env}-baseline-projected", f"{env}-k5-projected")
+    **{  # beyond the paper: the policy on the persistent projection, and behind a filter
+        f"{env}-projected": (
+            f"{env}-baseline-projected",
+            f"{env}-k5-projected",
+            f"{env}-k5-observed",
+        )
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
 }

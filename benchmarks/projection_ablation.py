@@ -73,6 +73,14 @@ VARIANTS = {  # (config, what it changes)
         (str(HERE / "ablations/fo-k5-observed-s2048.toml"), "2048 samples at 3e-4"),
         (str(HERE / "ablations/fo-k5-observed-s2048-lr1e4.toml"), "2048 samples at 1e-4"),
         (str(HERE / "ablations/fo-k5-observed-s4096-lr1e4.toml"), "4096 samples at 1e-4"),
+        (
+            str(HERE / "ablations/fo-k5-observed-floor0001.toml"),
+            "the filter's process noise from the residuals alone (floor 1e-3, not 0.03)",
+        ),
+        (
+            str(HERE / "ablations/fo-k5-observed-episodes100.toml"),
+            "100-step surrogate episodes (the evaluation's length), not 20",
+        ),
     ],
 }
 

@@ -62,7 +62,8 @@ class PPOConfig:
     choice, is the raw observation. ``observer = true`` (Dyna runs, with ``projection = k``)
     gives them instead the Kalman-filter estimate of the projection under a linear model
     fitted to the buffer (:mod:`symctl.rl.observer`): memory of the past observations and
-    actions.
+    actions; ``observer_floor`` is the least process noise of its model, as a fraction of
+    the measurement noise variance.
     """
 
     learning_rate: float = 3e-4
@@ -78,6 +79,7 @@ class PPOConfig:
     log_std_init: float = 0.0
     projection: int = 0
     observer: bool = False
+    observer_floor: float = 0.03
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
@@ -86,6 +88,7 @@ class PPOConfig:
         _check_range(self, "ppo", "gae_lambda", least=0.0, most=1.0)
         _check_range(self, "ppo", "n_epochs", "n_envs", "hidden", least=1)
         _check_range(self, "ppo", "projection", least=0)
+        _check_range(self, "ppo", "observer_floor", least=0.0)
         # SB3 normalises advantages over a minibatch: it needs two samples (an assert there)
         _check_range(self, "ppo", "batch_size", "n_samples", least=2)
         if self.n_samples % self.n_envs:
@@ -112,7 +115,8 @@ class SurrogateConfig:
     trained on the noise-free decoded prediction (off, the default). ``warm_start = false``
     starts every refit from the initialisation on the whole buffer instead of from the last
     model, and ``epochs = 0`` (with a data-driven ``init``) keeps the initialisation itself
-    as the model, without gradient steps.
+    as the model, without gradient steps. ``episode_steps`` is the length of the surrogate
+    env's episodes PPO trains on (0: the real task's, the paper's choice).
     """
 
     architecture: str = "burgers-fo"
@@ -133,6 +137,7 @@ class SurrogateConfig:
     init: str = "random"
     observation_noise: bool = False
     warm_start: bool = True
+    episode_steps: int = 0
 
     def __post_init__(self) -> None:
         from symctl.surrogate.autoencoder import ACTIVATIONS
@@ -166,7 +171,7 @@ class SurrogateConfig:
                 "[surrogate] threshold_every_refit needs warm_start = true (a refit from the "
                 "initialisation would bring back the terms the threshold removed)"
             )
-        _check_range(self, "surrogate", "buffer_capacity", least=0)
+        _check_range(self, "surrogate", "buffer_capacity", "episode_steps", least=0)
 
 
 @dataclass(frozen=True)
@@ -421,10 +426,10 @@ def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) 
     )
 
 
-def _instrumental(env: str) -> SurrogateConfig:
+def _instrumental(architecture: str) -> SurrogateConfig:
     """The surrogate of the ``*-projected`` and ``*-observed`` presets (see PRESETS)."""
     return SurrogateConfig(
-        architecture=env,
+        architecture=architecture,
         init="instrumental",
         epochs=0,
         warm_start=False,
@@ -507,18 +512,20 @@ PRESETS: dict[str, TrainConfig] = {
         ),
         *(
             _burgers(
-                f"{env}-k5-observed",
+                f"{env}-{nu}k5-observed",
                 env,
                 "dyna",
                 5,
                 # surrogate samples are cheap: four times the paper's batch per PPO update,
                 # at a third of its learning rate (reports/paper-experiments.md)
-                ppo={"projection": 2, "observer": True, "n_samples": 1024, "learning_rate": 1e-4},
-                surrogate=_instrumental(env),
+                ppo={"projection": k, "observer": True, "n_samples": 1024, "learning_rate": 1e-4},
+                surrogate=_instrumental(env if k == 2 else f"{env}-lat{k}"),
                 warmup_steps=1000,
                 n_collections=7,  # 1000 + 7 x 200: the k5 budget of 2400 real steps
+                **({"nu": 0.01} if nu else {}),
             )
             for env in ("burgers-fo", "burgers-po")
+            for nu, k in (("", 2), ("nu001-", 4))  # nu = 0.01 keeps more than the mean
         ),
         *(
             _burgers(
@@ -552,7 +559,8 @@ between the sensors and the policy (``[ppo] observer = true``), at the same 2400
 split differently: a random warm-up of 1000 steps (the data that identify the filter's
 actuator gain; closed-loop data barely do) and 7 collections of 200, and with PPO updates of
 1024 surrogate samples at a learning rate of 1e-4 (the paper's 256 at 3e-4 leave the policy's
-gains noisy)."""
+gains noisy); at nu = 0.01 the filter, the policy's input and the latent state have 4
+dimensions instead of 2."""
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:

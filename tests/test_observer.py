@@ -92,6 +92,9 @@ def test_the_fit_recovers_a_noisy_linear_system_where_least_squares_does_not():
     np.testing.assert_allclose(observer.r, expected, rtol=1e-12)
     for covariance in (observer.q, observer.p0):
         assert np.all(np.linalg.eigvalsh(covariance) > 0)
+    # the process noise is at least the floor's share of the mean measurement variance
+    floor = 0.03 * np.trace(observer.r) / 2
+    assert np.linalg.eigvalsh(observer.q).min() >= floor * (1 - 1e-12)
 
 
 def test_closed_loop_actions_do_not_instrument_themselves():
@@ -114,8 +117,10 @@ def test_bad_observers_and_files_are_refused(tmp_path):
     np.savez(tmp_path / "other.npz", a=np.eye(1))
     with pytest.raises(ValueError, match="is not an observer: it lacks"):
         LinearObserver.load(tmp_path / "other.npz")
-    with pytest.raises(ValueError, match="need 2 or more transitions"):
+    with pytest.raises(ValueError, match="need two arrays"):
         fit_observer(TransitionBuffer(16, 3), 2, 0.5)
+    with pytest.raises(ValueError, match="process_floor must be a finite number >= 0"):
+        fit_observer(_synthetic_buffer(episodes=4), 2, 0.5, process_floor=-0.1)
     with pytest.raises(ConfigError, match="observer = true filters the projection"):
         config_from_dict({"preset": "burgers-fo-k5", "ppo": {"observer": True}})
     with pytest.raises(ConfigError, match="observer = true is for Dyna runs"):

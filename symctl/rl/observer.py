@@ -41,8 +41,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 from symctl.artifacts import atomic_write
 from symctl.data import TransitionBuffer
+from symctl.rl.policy import persistent_projection
 from symctl.rl.wrappers import RescaleActions, to_physical
-from symctl.surrogate.init import instrumental_fit, persistent_directions
+from symctl.surrogate.init import instrumental_fit
 
 __all__ = ["LinearObserver", "ObservedController", "ObserverVecEnv", "fit_observer"]
 
@@ -150,30 +151,26 @@ def _psd(matrix: Array, floor: float) -> Array:
 
 
 def fit_observer(
-    buffer: TransitionBuffer,
-    k: int,
-    noise_std: float,
-    projection: LinearObserver | None = None,
+    buffer: TransitionBuffer, k: int, noise_std: float, process_floor: float = 0.03
 ) -> LinearObserver:
     """Estimate a :class:`LinearObserver` of dimension ``k`` from a buffer's transitions.
 
-    The directions are the persistent directions of the warm-up (all data when none is
-    marked warm-up), or those of ``projection`` (so that a refit keeps the coordinates a
-    policy was trained on). ``noise_std`` is the sensor noise standard deviation.
+    The directions are the persistent directions of the warm-up (of all data when none is
+    marked warm-up). Warm-up data are never dropped from a buffer, so refits keep the
+    coordinates a policy was trained on. ``noise_std`` is the sensor noise standard
+    deviation. The eigenvalues of ``Q`` are at least ``process_floor`` times the mean
+    measurement noise variance: the residual covariance less the noise's share is a small
+    difference of large numbers and misses the model's own error, which is not white, and
+    with a ``Q`` near zero the filter's gain decays until it no longer follows a state its
+    model drifts from (on Burgers FO the agents' extrapolation-window cost then grows
+    several-fold; reports/paper-experiments.md).
     """
+    if not (np.isfinite(process_floor) and process_floor >= 0):
+        raise ValueError(f"process_floor must be a finite number >= 0, got {process_floor!r}")
     exogenous = buffer.is_warmup if buffer.is_warmup.any() else np.ones(len(buffer), bool)
-    if projection is None:
-        x, x_next = buffer.observations[exogenous], buffer.next_observations[exogenous]
-        if len(x) < 2 or not 1 <= k <= buffer.n_obs:
-            raise ValueError(
-                f"need 2 or more transitions and 1 <= k <= {buffer.n_obs}, got {len(x)} and {k}"
-            )
-        # standardised with the floor of Autoencoder.set_normalisation
-        mean, std = x.mean(0), x.std(0)
-        scale = np.maximum(std, 1e-3 * std.mean() if std.mean() > 0 else 1.0)
-        directions = persistent_directions((x - mean) / scale, (x_next - mean) / scale, k)
-    else:
-        directions, mean, scale = projection.directions, projection.mean, projection.scale
+    directions, mean, scale = persistent_projection(
+        buffer.observations[exogenous], buffer.next_observations[exogenous], k
+    )  # those of [ppo] projection = k
 
     def measure(observations: Array) -> Array:
         return _project(observations, directions, mean, scale)
@@ -194,13 +191,13 @@ def fit_observer(
     coef = instrumental_fit(np.c_[y, u, ones], y_next, instruments)
     a, b, c = coef[:k].T, coef[k:-1].T, coef[-1]
     r = (directions / scale**2) @ directions.T * noise_std**2
-    floor = 1e-3 * np.trace(r) / k if noise_std > 0 else 1e-9
+    noise = np.trace(r) / k if noise_std > 0 else 1e-6  # the mean measurement variance
     residual = y_next - (y @ a.T + u @ b.T + c)
-    q = _psd(np.cov(residual.T).reshape(k, k) - r - a @ r @ a.T, floor)
+    q = _psd(np.cov(residual.T).reshape(k, k) - r - a @ r @ a.T, max(process_floor, 1e-3) * noise)
     first = measure(buffer.observations[buffer.steps == 0])
     if len(first) < 2:
         raise ValueError("need the first observations of two or more episodes")
-    p0 = _psd(np.cov(first.T).reshape(k, k) - r, floor)
+    p0 = _psd(np.cov(first.T).reshape(k, k) - r, 1e-3 * noise)
     return LinearObserver(directions, mean, scale, a, b, c, r, q, first.mean(0), p0)
 
 

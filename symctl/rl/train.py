@@ -467,14 +467,22 @@ def train_dyna(
     def surrogate_env(surrogate: Surrogate) -> RescaleActions | ObserverVecEnv:
         """A fresh surrogate env of the (re)fitted model (and observer), as they are now."""
         env = RescaleActions(
-            surrogate_vec_env(surrogate.model_, task, pool, ppo.n_envs, observation_noise_std=noise)
+            surrogate_vec_env(
+                surrogate.model_,
+                task,
+                pool,
+                ppo.n_envs,
+                observation_noise_std=noise,
+                episode_steps=config.surrogate.episode_steps or None,
+            )
         )
         return env if run.observer is None else ObserverVecEnv(env, run.observer)
 
     def fit_filter() -> None:
         """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""
         if ppo.observer:
-            run.observer = fit_observer(buffer, ppo.projection, task.observation_noise_std)
+            sensors = task.observation_noise_std
+            run.observer = fit_observer(buffer, ppo.projection, sensors, ppo.observer_floor)
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
     warmup = run.real_env(n)

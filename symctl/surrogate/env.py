@@ -95,6 +95,8 @@ class SurrogateTask(PDETask):
     observation_noise_std : float
         Standard deviation of the Gaussian sensor noise added to every observation the env
         returns (0: the decoded prediction itself).
+    episode_steps : int, optional
+        Length of an episode (default: the real task's).
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class SurrogateTask(PDETask):
         initial_observations: Any,
         bound_factor: float = 10.0,
         observation_noise_std: float = 0.0,
+        episode_steps: int | None = None,
     ) -> None:
         arch = model.architecture
         if (arch.n_obs, arch.n_actions) != (task.n_obs, task.n_actions):
@@ -138,7 +141,9 @@ class SurrogateTask(PDETask):
         self.state_shape = (arch.n_latent_state,)
         self.n_obs = task.n_obs
         self.action_low, self.action_high = task.action_low, task.action_high
-        self.episode_steps = task.episode_steps
+        if episode_steps is not None and (isinstance(episode_steps, bool) or episode_steps < 1):
+            raise ValueError(f"episode_steps must be a positive integer, got {episode_steps!r}")
+        self.episode_steps = task.episode_steps if episode_steps is None else int(episode_steps)
         self.observation_noise_std = float(observation_noise_std)
         self.divergence_bound = float(bound_factor * max(np.abs(self.initial_latents).max(), 1e-6))
         self.observation_bound = float(bound_factor * max(np.abs(pool).max(), 1e-6))

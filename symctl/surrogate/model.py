@@ -74,8 +74,11 @@ ARCHITECTURES: dict[str, Architecture] = {
     "burgers-po": Architecture(48, 8, 2, 2, 10, 4),
     "ns-lat8": Architecture(882, 1, 6, 2, 84, 4),
     "ns-lat4": Architecture(882, 1, 3, 1, 52, 4),
+    "burgers-fo-lat4": Architecture(256, 8, 4, 4, 22, 4),
+    "burgers-po-lat4": Architecture(48, 8, 4, 4, 10, 4),
 }
-"""The paper's widths per setting."""
+"""The paper's widths per setting, and Burgers with a 4 + 4 latent space (for nu = 0.01,
+where more than the mean persists: the ``*-nu001-k5-observed`` presets)."""
 
 
 class AESINDyC(nn.Module):

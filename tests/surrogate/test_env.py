@@ -119,6 +119,13 @@ def test_spaces_and_episode_length_are_the_real_envs(burgers_po_model):
     for k in range(task.episode_steps):
         obs, rewards, dones, infos = venv.step(np.zeros((8, 8)))
         assert np.all(np.isfinite(rewards)) and dones.all() == (k == task.episode_steps - 1)
+    longer = surrogate_vec_env(model, task, pool, num_envs=2, episode_steps=3 * task.episode_steps)
+    longer.reset()
+    ends = [longer.step(np.zeros((2, 8)))[2].all() for _ in range(3 * task.episode_steps)]
+    assert ends == [False] * (3 * task.episode_steps - 1) + [True]
+    for bad in (0, True):
+        with pytest.raises(ValueError, match="episode_steps must be a positive integer"):
+            SurrogateTask(model, task, pool, episode_steps=bad)
 
 
 def test_check_env_passes(burgers_po_model):
