@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Set up (scripts/setup.sh), then run the main job: the classical baselines on every
-# evaluation case of both PDEs, then the whole pipeline on burgers-fo-k5-predictive (the
-# paper's burgers-fo-k5 at its full budget of 2,400 real steps, with the surrogate started
-# from the least-squares model of the data, so that it keeps its actuators): Dyna-style PPO
-# on the surrogate, the sparse latent equations,
-# their equilibria and stability, the benchmark of PPO, the latent NMPC, the linear MPC, LQR
-# and the classical controllers on the real PDE, and the report
-# (runs/quickstart/report/report.md and index.html). About 3 minutes on 2 cores. The run
-# directory is kept out of git; a previous one is moved aside to runs/quickstart.previous.
+# evaluation case of both PDEs, then the whole pipeline on burgers-fo-k5-observed (Dyna-style
+# PPO at the k5 budget of 2,400 real steps, on the instrumental-variable AE+SINDy-C
+# surrogate, with a Kalman filter fitted to the data between the sensors and the policy):
+# the training, the sparse latent equations, their equilibria and stability, the benchmark
+# of PPO, the latent NMPC, the linear MPC, LQR and the classical controllers on the real PDE,
+# and the report (runs/quickstart/report/report.md and index.html). A few minutes on 2
+# cores. The run directory is kept out of git; a previous one is moved aside to
+# runs/quickstart.previous.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -17,4 +17,4 @@ if [ -e "$run" ]; then
     mv "$run" "$run.previous"
 fi
 .venv/bin/symctl baselines "$@"
-.venv/bin/symctl run burgers-fo-k5-predictive --out "$run" --seed 0
+.venv/bin/symctl run burgers-fo-k5-observed --out "$run" --seed 0

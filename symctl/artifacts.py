@@ -27,15 +27,19 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import re
 import secrets
 import stat
+import zipfile
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field, replace
 from importlib.metadata import version
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
+
+import numpy as np
 
 __all__ = [
     "MANIFEST",
@@ -58,6 +62,7 @@ __all__ = [
     "atomic_write_text",
     "check_files",
     "check_format",
+    "check_npz",
     "read_json",
     "read_manifest",
     "record_files",
@@ -494,3 +499,35 @@ def recording_stage(
     if clash:
         raise ValueError(f"stage {stage} wrote {clash[0]}, which another stage owns")
     write_manifest(directory, Manifest(manifest.preset, {**kept, **written}, version("symctl")))
+
+
+def check_npz(path: str | os.PathLike[str]) -> None:
+    """Refuse an archive whose arrays could not be read safely, before numpy reads any.
+
+    Each member must be stored uncompressed (as ``numpy.savez`` writes it),
+    fit in the file, and declare an ``.npy`` header whose array is no larger than the
+    member: so a damaged header cannot make numpy allocate more than the file holds.
+    """
+    size = os.path.getsize(path)
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            if info.compress_type != zipfile.ZIP_STORED:
+                raise ValueError(f"member {info.filename!r} is compressed")
+            if info.file_size > size:
+                raise ValueError(f"member {info.filename!r} is larger than the file")
+            with archive.open(info) as member:
+                version = np.lib.format.read_magic(member)
+                read = {
+                    (1, 0): np.lib.format.read_array_header_1_0,
+                    (2, 0): np.lib.format.read_array_header_2_0,
+                }.get(version)
+                if read is None:
+                    raise ValueError(f"member {info.filename!r} has .npy version {version}")
+                shape, _, dtype = read(member)
+                if dtype.hasobject:
+                    raise ValueError(f"member {info.filename!r} holds Python objects")
+                if math.prod(shape) * dtype.itemsize > info.file_size:
+                    raise ValueError(
+                        f"member {info.filename!r} declares {shape} {dtype} but holds only "
+                        f"{info.file_size} bytes"
+                    )

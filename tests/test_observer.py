@@ -117,6 +117,10 @@ def test_bad_observers_and_files_are_refused(tmp_path):
     np.savez(tmp_path / "other.npz", a=np.eye(1))
     with pytest.raises(ValueError, match="is not an observer: it lacks"):
         LinearObserver.load(tmp_path / "other.npz")
+    with np.load(tmp_path / "observer.npz") as saved:  # the same arrays, compressed
+        np.savez_compressed(tmp_path / "packed.npz", **{k: saved[k] for k in saved.files})
+    with pytest.raises(ValueError, match="is compressed"):
+        LinearObserver.load(tmp_path / "packed.npz")
     with pytest.raises(ValueError, match="need two arrays"):
         fit_observer(TransitionBuffer(16, 3), 2, 0.5)
     with pytest.raises(ValueError, match="process_floor must be a finite number >= 0"):

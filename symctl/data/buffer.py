@@ -14,16 +14,14 @@ before reading it.
 from __future__ import annotations
 
 import itertools
-import math
 import os
-import zipfile
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from symctl.artifacts import atomic_write
+from symctl.artifacts import atomic_write, check_npz
 
 __all__ = ["BufferFileError", "TransitionBuffer", "TransitionDataError", "WarmupFullError"]
 
@@ -403,7 +401,7 @@ class TransitionBuffer:
             capacities, contiguous episodes, consecutive steps, finite values).
         """
         try:
-            _check_archive(path)
+            check_npz(path)
             with np.load(path, allow_pickle=False) as npz:
                 data = {k: npz[k] for k in npz.files}
         except Exception as err:  # zipfile, zlib, numpy and OS errors of a damaged file
@@ -461,35 +459,3 @@ class TransitionBuffer:
                     "be consecutive and next_observations[i] == observations[i + 1], warm-up "
                     "rows must come first and each part fit its capacity"
                 )
-
-
-def _check_archive(path: str | os.PathLike[str]) -> None:
-    """Refuse an archive whose arrays could not be read safely, before numpy reads any.
-
-    Each member must be stored uncompressed (as :meth:`TransitionBuffer.save` writes it),
-    fit in the file, and declare an ``.npy`` header whose array is no larger than the
-    member: so a damaged header cannot make numpy allocate more than the file holds.
-    """
-    size = os.path.getsize(path)
-    with zipfile.ZipFile(path) as archive:
-        for info in archive.infolist():
-            if info.compress_type != zipfile.ZIP_STORED:
-                raise ValueError(f"member {info.filename!r} is compressed")
-            if info.file_size > size:
-                raise ValueError(f"member {info.filename!r} is larger than the file")
-            with archive.open(info) as member:
-                version = np.lib.format.read_magic(member)
-                read = {
-                    (1, 0): np.lib.format.read_array_header_1_0,
-                    (2, 0): np.lib.format.read_array_header_2_0,
-                }.get(version)
-                if read is None:
-                    raise ValueError(f"member {info.filename!r} has .npy version {version}")
-                shape, _, dtype = read(member)
-                if dtype.hasobject:
-                    raise ValueError(f"member {info.filename!r} holds Python objects")
-                if math.prod(shape) * dtype.itemsize > info.file_size:
-                    raise ValueError(
-                        f"member {info.filename!r} declares {shape} {dtype} but holds only "
-                        f"{info.file_size} bytes"
-                    )

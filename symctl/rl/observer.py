@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from symctl.artifacts import atomic_write
+from symctl.artifacts import atomic_write, check_npz
 from symctl.data import TransitionBuffer
 from symctl.rl.policy import persistent_projection
 from symctl.rl.wrappers import RescaleActions, to_physical
@@ -136,7 +136,15 @@ class LinearObserver:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> LinearObserver:
-        """Read an observer written by :meth:`save`."""
+        """Read an observer written by :meth:`save` (never unpickling anything).
+
+        Raises
+        ------
+        ValueError
+            If the file is not such an observer (missing arrays, wrong shapes, non-finite
+            values, a compressed or object member).
+        """
+        check_npz(path)  # uncompressed members, no objects, no array larger than the file
         with np.load(path, allow_pickle=False) as data:
             missing = {f.name for f in fields(cls)} - set(data.files)
             if missing:

@@ -7,7 +7,9 @@ surrogate is refit (by default from the last model, a warm start). PPO only ever
 the surrogate ``VecEnv``; real data comes through ``policy.predict``.
 :func:`train_model_free` trains the same PPO on the real env alone. Every real env-step
 taken for training is counted (a batched step of B members counts B) and is the x-axis of
-the learning curve; evaluation runs on separate envs.
+the learning curve; evaluation runs on separate envs. With ``[ppo] observer`` the policy
+acts, in the surrogate env and on the real one, through a Kalman filter of the
+observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate.
 """
 
 from __future__ import annotations
