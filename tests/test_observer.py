@@ -12,6 +12,8 @@ from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import evaluate, evaluation_task
+from symctl.pipeline.control import analyze_run
+from symctl.pipeline.equations import export_equations
 from symctl.rl import RescaleActions, train
 from symctl.rl.observer import LinearObserver, ObservedController, ObserverVecEnv, fit_observer
 from symctl.runs import RunFileError, load_run, save_run
@@ -209,6 +211,39 @@ def test_an_observed_run_saves_reloads_and_evaluates_the_same(tmp_path):
     again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
     original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
     np.testing.assert_array_equal(again.rewards, original.rewards)
+    # the analysis linearises the policy together with its filter's states
+    export_equations(tmp_path / "run")
+    loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
+    assert loop["with_observer"] and np.shape(loop["jacobian"]) == (4, 4)  # 2 latent, 2 filter
     (tmp_path / "run" / "observer.npz").unlink()
     with pytest.raises(RunFileError, match="observer.npz"):
         load_run(tmp_path / "run")
+
+
+class _ScalarPlant:
+    """``z' = 0.9 z + 0.1 u`` observed without change: a plant for the closed-loop algebra."""
+
+    n_actions = 1
+
+    def step(self):
+        return lambda z, u: 0.9 * np.asarray(z) + 0.1 * np.asarray(u)
+
+    def decode(self, z):
+        return np.atleast_1d(np.asarray(z, np.float64))
+
+
+def test_the_filtered_closed_loop_has_the_separation_principles_eigenvalues():
+    from symctl.control.analysis import closed_loop_jacobian
+
+    observer = _scalar_observer(a=[[0.9]], b=[[0.1]], q=[[0.01]], y0=[0.0])
+    gain = observer.steady_gain()[0, 0]
+    state = observer.start(np.zeros((1, 1)))  # the filter's own covariance converges to it
+    for _ in range(200):
+        state = observer.advance(state, np.zeros((1, 1)), np.zeros((1, 1)))
+    prior = 0.81 * state[1][0, 0, 0] + 0.01
+    assert gain == pytest.approx(prior / (prior + 0.25), rel=1e-10)
+    loop = closed_loop_jacobian(_ScalarPlant(), lambda y: -2 * y, [0.0], observer=observer)
+    # an exact model: the controller's pole 0.9 - 0.1 * 2 and the estimator's 0.9 (1 - K)
+    expected = sorted([0.7, 0.9 * (1 - gain)])
+    np.testing.assert_allclose(sorted(loop.eigenvalues.real), expected, atol=1e-8)
+    assert loop.jacobian.shape == (2, 2) and loop.stable

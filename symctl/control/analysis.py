@@ -286,6 +286,10 @@ def analyse_equilibrium(
 class ClosedLoopJacobian:
     r"""The latent closed loop :math:`z \mapsto G(z, \pi(\psi_x(z)))` linearised at a point.
 
+    With a filter between the plant and the policy (:func:`closed_loop_jacobian`'s
+    ``observer``) the closed loop's state is the latent state and the filter's estimate
+    together, ``n_state = n_latent + k``.
+
     Attributes
     ----------
     z : ndarray, shape (n_state,)
@@ -331,6 +335,7 @@ def closed_loop_jacobian(
     policy_fn: Callable[[Array], ArrayLike],
     z_eq: ArrayLike,
     step: float | None = None,
+    observer: Any = None,
 ) -> ClosedLoopJacobian:
     r"""Jacobian of the latent closed loop with a policy of the observation.
 
@@ -351,15 +356,32 @@ def closed_loop_jacobian(
         Relative step (default: the cube root of the machine epsilon of the policy's output,
         about 6e-6 for float64 and 5e-3 for a float32 network, which balances truncation
         and rounding errors).
+    observer : LinearObserver, optional
+        A filter the policy acts through (:mod:`symctl.rl.observer`): ``policy_fn`` then maps
+        the filter's estimate ``y_hat`` to the command, and the closed loop is
+        :math:`(z, \hat y) \mapsto (G(z, u), \hat y^- + K (y(G(z, u)) - \hat y^-))` with
+        :math:`u = \pi(\hat y)`, the prior :math:`\hat y^- = A \hat y + B u + c`, the
+        noise-free measurement ``y`` of the decoded state and the filter's steady-state
+        gain ``K``, linearised at ``z_eq`` and the measurement of ``z_eq``.
     """
     g = plant.step()
     z0 = np.asarray(z_eq, np.float64).ravel()
+    n = len(z0)
+    if observer is not None:
+        gain = observer.steady_gain()
+        z0 = np.r_[z0, observer.measure(plant.decode(z0)[None])[0]]
 
-    def closed(z: Array) -> tuple[Array, NDArray[Any]]:
-        u = np.asarray(policy_fn(plant.decode(z))).ravel()
+    def closed(x: Array) -> tuple[Array, NDArray[Any]]:
+        z = x[:n]
+        u = np.asarray(policy_fn(plant.decode(z) if observer is None else x[n:])).ravel()
         if u.shape != (plant.n_actions,):
             raise ValueError(f"policy_fn must return {plant.n_actions} commands, got {u.shape}")
-        return np.asarray(g(z, u.astype(np.float64)), np.float64).ravel(), u
+        nxt = np.asarray(g(z, u.astype(np.float64)), np.float64).ravel()
+        if observer is None:
+            return nxt, u
+        prior = observer.a @ x[n:] + observer.b @ u + observer.c
+        seen = observer.measure(plant.decode(nxt)[None])[0]
+        return np.r_[nxt, prior + gain @ (seen - prior)], u
 
     nxt, u0 = closed(z0)
     if step is None:

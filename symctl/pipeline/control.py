@@ -44,6 +44,7 @@ from symctl.control.equilibria import latent_region
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.rl.observer import ObservedController
 from symctl.runs import (
     ANALYSIS_FORMAT,
     BENCHMARK_FORMAT,
@@ -153,12 +154,15 @@ def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int
     result: AnalysisResult = analyse(rp.plant, region=_region(rp), n_starts=n_starts, seed=seed)
     point = result.linearisation
     controller = load_run(rp.info.directory, verify=False).controller
+    # a policy behind a filter acts on the filter's estimate: linearise the two together
+    observer = controller.observer if isinstance(controller, ObservedController) else None
+    policy = controller.policy if isinstance(controller, ObservedController) else controller
 
     def ppo(observation: np.ndarray) -> np.ndarray:
-        return np.asarray(controller.predict(observation[None])[0][0], np.float64)
+        return np.asarray(policy.predict(observation[None])[0][0], np.float64)
 
     # PPO's float32 network: the default step is the cube root of float32's epsilon
-    ppo_loop = closed_loop_jacobian(rp.plant, ppo, point.z, step=5e-3)
+    ppo_loop = closed_loop_jacobian(rp.plant, ppo, point.z, step=5e-3, observer=observer)
     data = {
         "format": ANALYSIS_FORMAT[0],
         "format_version": ANALYSIS_FORMAT[1],
@@ -169,7 +173,11 @@ def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int
         },
         "active_terms": rp.plant.latent.active_terms,
         **result.to_dict(),
-        "ppo_closed_loop": {"at": "linearisation point", **ppo_loop.to_dict()},
+        "ppo_closed_loop": {
+            "at": "linearisation point",
+            "with_observer": observer is not None,
+            **ppo_loop.to_dict(),
+        },
     }
     with recording_stage(rp.info.directory, "analyze", lambda: ["analysis.json"]):
         atomic_write_json(rp.info.directory / "analysis.json", data)

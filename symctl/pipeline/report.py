@@ -280,8 +280,11 @@ def _analysis_section(analysis: dict[str, Any], out: Path) -> Section:
     ]
     blocks.append(Table(head, rows))
     loop = analysis["ppo_closed_loop"]
+    filtered = " (with its filter's states, at the steady-state gain)" * bool(
+        loop.get("with_observer")
+    )
     blocks.append(
-        f"PPO's closed loop linearised at the first point: spectral radius "
+        f"PPO's closed loop{filtered} linearised at the first point: spectral radius "
         f"{_fmt(loop['spectral_radius'])} ({'stable' if loop['stable'] else 'unstable'})."
     )
     fig = figures.plot_eigenvalues(analysis)

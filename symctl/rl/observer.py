@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 from gymnasium import spaces
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
@@ -105,6 +106,14 @@ class LinearObserver:
     def n_states(self) -> int:
         """The filter's dimension ``k``."""
         return len(self.directions)
+
+    def steady_gain(self) -> Array:
+        """The Kalman gain ``K`` (k, k) the filter converges to on a long episode.
+
+        ``P (P + R)^-1`` with ``P`` the prior covariance of the filter's Riccati equation.
+        """
+        p = scipy.linalg.solve_discrete_are(self.a.T, np.eye(self.n_states), self.q, self.r)
+        return p @ np.linalg.inv(p + self.r)
 
     def measure(self, observations: Any) -> Array:
         """The projections ``y`` (B, k) of observations (B, n_obs)."""
