@@ -263,9 +263,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         fb = data["fallback"]
         print(f"no equilibrium: {fb['reason']} (residual {fb['residual']:.3g})")
     loop = data["ppo_closed_loop"]
-    print(
-        f"PPO closed loop at the linearisation point: spectral radius {loop['spectral_radius']:.4g}"
-    )
+    what = "PPO and filter closed loop" if loop.get("with_observer") else "PPO closed loop"
+    print(f"{what} at the linearisation point: spectral radius {loop['spectral_radius']:.4g}")
     print(f"wrote analysis.json in {args.directory}", file=sys.stderr)
     return 0
 

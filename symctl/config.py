@@ -63,7 +63,8 @@ class PPOConfig:
     gives them instead the Kalman-filter estimate of the projection under a linear model
     fitted to the buffer (:mod:`symctl.rl.observer`): memory of the past observations and
     actions; ``observer_floor`` is the least process noise of its model, as a fraction of
-    the measurement noise variance.
+    the measurement noise variance (at least 1e-3). The observer needs ``[surrogate]
+    observation_noise``: its measurement noise is the real sensors'.
     """
 
     learning_rate: float = 3e-4
@@ -254,6 +255,11 @@ class TrainConfig:
         if self.ppo.observer and self.method != "dyna":
             raise ConfigError(
                 "[ppo] observer = true is for Dyna runs (its model is refitted with the buffer)"
+            )
+        if self.ppo.observer and not self.surrogate.observation_noise:
+            raise ConfigError(
+                "[ppo] observer = true filters the real sensor noise: it needs [surrogate] "
+                "observation_noise = true, so that PPO trains on observations as noisy"
             )
         whole_episodes = ["warmup_steps"] if self.method == "dyna" or self.ppo.projection else []
         if self.method == "dyna":

@@ -475,14 +475,21 @@ def load_buffer(directory: str | os.PathLike[str], verify: bool = True) -> Trans
     return TransitionBuffer.load(path)
 
 
-def _load_observer(path: Path) -> LinearObserver:
+def _load_observer(path: Path, n_obs: int, n_actions: int) -> LinearObserver:
     file = path / "observer.npz"
     if not file.is_file():
         raise MissingArtifactError(f"{path} has no observer.npz, which its config needs", file)
     try:
-        return LinearObserver.load(file)
-    except Exception as err:  # numpy raises several types for a file that is not an npz
-        raise CorruptArtifactError(f"{file} is not an observer: {err}", file) from None
+        observer = LinearObserver.load(file)
+    except ValueError as err:
+        raise CorruptArtifactError(str(err), file) from None
+    if observer.directions.shape[1] != n_obs or observer.b.shape[1] != n_actions:
+        raise CorruptArtifactError(
+            f"{file} filters {observer.directions.shape[1]} observations and "
+            f"{observer.b.shape[1]} actions; the run's env has {n_obs} and {n_actions}",
+            file,
+        )
+    return observer
 
 
 def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRun:
@@ -511,7 +518,7 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
         )
     task, _ = make_task(config.env, **config.env_overrides)
     rescaled = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
-    observer = _load_observer(path) if config.ppo.observer else None
+    observer = _load_observer(path, task.n_obs, task.n_actions) if config.ppo.observer else None
     env = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
     shapes = [list(env.observation_space.shape or ()), list(env.action_space.shape or ())]
     if [description.get("observation_shape"), description.get("action_shape")] != shapes:

@@ -111,7 +111,16 @@ def test_bad_observers_and_files_are_refused(tmp_path):
         _scalar_observer(q=[[np.nan]])
     with pytest.raises(ValueError, match="b must be finite"):
         _scalar_observer(b=[[0.05, 1.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match="q must be a symmetric positive semi-definite"):
+        _scalar_observer(q=[[-1.0]])
+    with pytest.raises(ValueError, match="scale must be positive"):
+        _scalar_observer(scale=[0.0])
     observer = _scalar_observer()
+    state = observer.start(np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="finite observations of shape"):
+        observer.advance(state, np.zeros((2, 1)), [[0.0], [np.nan]])
+    with pytest.raises(ValueError, match=r"finite actions of shape \(2, 1\)"):
+        observer.advance(state, np.zeros((3, 1)), np.zeros((2, 1)))
     observer.save(tmp_path / "observer.npz")
     again = LinearObserver.load(tmp_path / "observer.npz")
     for name in ("directions", "a", "b", "q", "p0"):
@@ -129,6 +138,11 @@ def test_bad_observers_and_files_are_refused(tmp_path):
         fit_observer(_synthetic_buffer(episodes=4), 2, 0.5, process_floor=-0.1)
     with pytest.raises(ConfigError, match="observer = true filters the projection"):
         config_from_dict({"preset": "burgers-fo-k5", "ppo": {"observer": True}})
+    with pytest.raises(ValueError, match="noise_std must be a finite number"):
+        fit_observer(_synthetic_buffer(episodes=4), 2, float("nan"))
+    noiseless = {"ppo": {"observer": True}, "surrogate": {"observation_noise": False}}
+    with pytest.raises(ConfigError, match="needs \\[surrogate\\] observation_noise = true"):
+        config_from_dict({"preset": "burgers-fo-k5-observed", **noiseless})
     with pytest.raises(ConfigError, match="observer = true is for Dyna runs"):
         config_from_dict({"preset": "burgers-fo-baseline-projected", "ppo": {"observer": True}})
 

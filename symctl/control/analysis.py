@@ -288,7 +288,9 @@ class ClosedLoopJacobian:
 
     With a filter between the plant and the policy (:func:`closed_loop_jacobian`'s
     ``observer``) the closed loop's state is the latent state and the filter's estimate
-    together, ``n_state = n_latent + k``.
+    together, ``n_state = n_latent + k``, and ``z`` and ``residual`` are of that state (the
+    estimate at the noise-free measurement of the latent point, which is in general not
+    the filter's own fixed point).
 
     Attributes
     ----------

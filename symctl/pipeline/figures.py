@@ -323,9 +323,11 @@ def plot_eigenvalues(analysis: Mapping[str, Any], title: str = "") -> Any:
         if len(lqr):
             ring = {"marker": "o", "s": 45, "facecolors": "none", "edgecolors": colour}
             ax.scatter(lqr.real, lqr.imag, label=f"{name} LQR", **ring)  # type: ignore[arg-type]
-    ppo = _complex((analysis.get("ppo_closed_loop") or {}).get("eigenvalues"))
+    loop = analysis.get("ppo_closed_loop") or {}
+    ppo = _complex(loop.get("eigenvalues"))
     if len(ppo):
-        ax.scatter(ppo.real, ppo.imag, marker="^", s=45, color="k", label="PPO closed loop")
+        label = "PPO and filter closed loop" if loop.get("with_observer") else "PPO closed loop"
+        ax.scatter(ppo.real, ppo.imag, marker="^", s=45, color="k", label=label)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(r"Re $\lambda$")
     ax.set_ylabel(r"Im $\lambda$")

@@ -16,19 +16,24 @@ and the estimate is the time-varying Kalman filter of that model:
     \hat y^-_t = A \hat y_{t-1} + B u_{t-1} + c, \quad P^-_t = A P_{t-1} A^\top + Q, \quad
     K_t = P^-_t (P^-_t + R)^{-1}, \quad \hat y_t = \hat y^-_t + K_t (y_t - \hat y^-_t),
 
-started at every episode from the mean and covariance of the data's first observations.
-``R`` is the sensor noise seen through the projection (known: the task's noise standard
-deviation), ``Q`` the model's residual covariance with the noise's share removed (the
-one-step residual of noisy data has covariance ``Q + R + A R A^T``).
+started at the policy's first step of every episode from the mean and covariance of the
+data's first observations. ``R`` is the sensor noise seen through the projection (known:
+the task's noise standard deviation), ``Q`` the model's residual covariance with the
+noise's share removed (the one-step residual of noisy data has covariance
+``Q + R + A R A^T``), its eigenvalues raised to a floor (:func:`fit_observer`).
 
 The observer is a filter of the observations and actions only, so the same object serves
 the surrogate env PPO trains on (:class:`ObserverVecEnv`), the real data collection and the
-evaluation (:class:`ObservedController`, its filter state in ``predict``'s state).
+evaluation (:class:`ObservedController`, its filter state in ``predict``'s state). In the
+Dyna loop the filter is refitted with the surrogate after every collection: PPO trains, and
+the policy collects, with the filter of the data so far, and the policy is evaluated (and
+saved) with the filter refitted after its collection, the one the next round trains with.
 """
 
 from __future__ import annotations
 
 import os
+import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -82,6 +87,8 @@ class LinearObserver:
     p0: Array
 
     def __post_init__(self) -> None:
+        if np.ndim(self.directions) != 2 or np.ndim(self.b) != 2:
+            raise ValueError("directions and b must be matrices")
         k, n_obs = np.shape(self.directions)
         n_actions = np.shape(self.b)[-1]
         shapes = {
@@ -101,6 +108,15 @@ class LinearObserver:
             if value.shape != shape or not np.all(np.isfinite(value)):
                 raise ValueError(f"{name} must be finite with shape {shape}, got {value.shape}")
             object.__setattr__(self, name, value)
+        if np.any(self.scale <= 0):
+            raise ValueError("scale must be positive")
+        for name in ("r", "q", "p0"):
+            value = getattr(self, name)
+            size = max(np.abs(value).max(), 1e-300)
+            if not np.allclose(value, value.T, atol=1e-12 * size) or (
+                np.linalg.eigvalsh(value).min() < -1e-12 * size
+            ):
+                raise ValueError(f"{name} must be a symmetric positive semi-definite matrix")
 
     @property
     def n_states(self) -> int:
@@ -116,8 +132,14 @@ class LinearObserver:
         return p @ np.linalg.inv(p + self.r)
 
     def measure(self, observations: Any) -> Array:
-        """The projections ``y`` (B, k) of observations (B, n_obs)."""
-        return _project(observations, self.directions, self.mean, self.scale)
+        """The projections ``y`` (B, k) of finite observations (B, n_obs)."""
+        obs = np.asarray(observations, np.float64)
+        if obs.ndim != 2 or obs.shape[1] != len(self.mean) or not np.all(np.isfinite(obs)):
+            raise ValueError(
+                f"the observer needs finite observations of shape (B, {len(self.mean)}), got "
+                f"{obs.shape}" + ("" if np.all(np.isfinite(obs)) else " with non-finite values")
+            )
+        return _project(obs, self.directions, self.mean, self.scale)
 
     def _correct(self, prior: Array, p_prior: Array, observations: Any) -> FilterState:
         gain = np.linalg.solve(p_prior + self.r, p_prior).transpose(0, 2, 1)  # P (P + R)^-1
@@ -134,7 +156,13 @@ class LinearObserver:
     def advance(self, state: FilterState, actions: Any, observations: Any) -> FilterState:
         """The filter state after ``actions`` (B, n_actions, physical) and the next observations."""
         estimate, covariance = state
-        prior = estimate @ self.a.T + np.asarray(actions, np.float64) @ self.b.T + self.c
+        u = np.asarray(actions, np.float64)
+        if u.shape != (len(estimate), self.b.shape[1]) or not np.all(np.isfinite(u)):
+            raise ValueError(
+                f"the observer needs finite actions of shape ({len(estimate)}, "
+                f"{self.b.shape[1]}), got {u.shape}"
+            )
+        prior = estimate @ self.a.T + u @ self.b.T + self.c
         p_prior = self.a @ covariance @ self.a.T + self.q
         return self._correct(prior, p_prior, observations)
 
@@ -153,12 +181,16 @@ class LinearObserver:
             If the file is not such an observer (missing arrays, wrong shapes, non-finite
             values, a compressed or object member).
         """
-        check_npz(path)  # uncompressed members, no objects, no array larger than the file
-        with np.load(path, allow_pickle=False) as data:
-            missing = {f.name for f in fields(cls)} - set(data.files)
-            if missing:
-                raise ValueError(f"{path} is not an observer: it lacks {sorted(missing)}")
-            return cls(**{f.name: data[f.name] for f in fields(cls)})
+        try:
+            check_npz(path)  # uncompressed members, no objects, no array larger than the file
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile) as err:
+            raise ValueError(f"{path} is not an observer: {err}") from None
+        missing = {f.name for f in fields(cls)} - set(arrays)
+        if missing:
+            raise ValueError(f"{path} is not an observer: it lacks {sorted(missing)}")
+        return cls(**{f.name: arrays[f.name] for f in fields(cls)})
 
 
 def _psd(matrix: Array, floor: float) -> Array:
@@ -175,8 +207,8 @@ def fit_observer(
     The directions are the persistent directions of the warm-up (of all data when none is
     marked warm-up). Warm-up data are never dropped from a buffer, so refits keep the
     coordinates a policy was trained on. ``noise_std`` is the sensor noise standard
-    deviation. The eigenvalues of ``Q`` are at least ``process_floor`` times the mean
-    measurement noise variance: the residual covariance less the noise's share is a small
+    deviation. The eigenvalues of ``Q`` are at least ``max(process_floor, 1e-3)`` times the
+    mean measurement noise variance: the residual covariance less the noise's share is a small
     difference of large numbers and misses the model's own error, which is not white, and
     with a ``Q`` near zero the filter's gain decays until it no longer follows a state its
     model drifts from (on Burgers FO the agents' extrapolation-window cost then grows
@@ -184,6 +216,8 @@ def fit_observer(
     """
     if not (np.isfinite(process_floor) and process_floor >= 0):
         raise ValueError(f"process_floor must be a finite number >= 0, got {process_floor!r}")
+    if not (np.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
     exogenous = buffer.is_warmup if buffer.is_warmup.any() else np.ones(len(buffer), bool)
     directions, mean, scale = persistent_projection(
         buffer.observations[exogenous], buffer.next_observations[exogenous], k
