@@ -15,7 +15,13 @@ from symctl.evaluation import evaluate, evaluation_task
 from symctl.pipeline.control import analyze_run
 from symctl.pipeline.equations import export_equations
 from symctl.rl import RescaleActions, train
-from symctl.rl.observer import LinearObserver, ObservedController, ObserverVecEnv, fit_observer
+from symctl.rl.observer import (
+    FilteredController,
+    LinearObserver,
+    ObservedController,
+    ObserverVecEnv,
+    fit_observer,
+)
 from symctl.runs import RunFileError, load_run, save_run
 
 
@@ -261,3 +267,30 @@ def test_the_filtered_closed_loop_has_the_separation_principles_eigenvalues():
     expected = sorted([0.7, 0.9 * (1 - gain)])
     np.testing.assert_allclose(sorted(loop.eigenvalues.real), expected, atol=1e-8)
     assert loop.jacobian.shape == (2, 2) and loop.stable
+
+
+def test_a_filtered_controller_acts_on_the_reconstruction_of_the_estimate():
+    observer = fit_observer(_synthetic_buffer(episodes=60), 2, noise_std=0.5)
+    y = np.random.default_rng(3).normal(size=(4, 2))
+    np.testing.assert_allclose(observer.measure(observer.reconstruct(y)), y, atol=1e-12)
+
+    class Recorder:
+        n_failures = 3
+
+        def __init__(self):
+            self.seen = []
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            self.seen.append(obs)
+            return np.ones((len(obs), 3)), (state or 0) + 1
+
+    inner = Recorder()
+    controller = FilteredController(inner, observer)
+    obs = _synthetic_buffer(episodes=2, seed=5).observations[:2]
+    action, state = controller.predict(obs)
+    np.testing.assert_allclose(inner.seen[0], observer.reconstruct(observer.start(obs)[0]))
+    _, state = controller.predict(obs, state, np.array([False, True]))
+    expected = observer.advance(observer.start(obs), action, obs)[0]
+    expected[1] = observer.start(obs[1:])[0][0]  # member 1 starts a new episode
+    np.testing.assert_allclose(inner.seen[1], observer.reconstruct(expected))
+    assert state[2] == 2 and controller.n_failures == 3  # its own state and failures pass on

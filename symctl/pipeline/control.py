@@ -44,7 +44,7 @@ from symctl.control.equilibria import latent_region
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
-from symctl.rl.observer import ObservedController
+from symctl.rl.observer import FilteredController, ObservedController
 from symctl.runs import (
     ANALYSIS_FORMAT,
     BENCHMARK_FORMAT,
@@ -211,6 +211,10 @@ def build_controller(
 ) -> Any:
     """The controller ``name`` of :data:`CONTROLLERS` for a run's plant on ``task``.
 
+    Where the run's policy acts through an observer (``[ppo] observer``), the model-based
+    controllers act on the observer's reconstruction of the observation too
+    (:class:`~symctl.rl.observer.FilteredController`).
+
     Raises
     ------
     ControllerUnavailable
@@ -225,20 +229,32 @@ def build_controller(
         if baseline is None:
             raise ValueError("controller baseline-ppo needs --baseline DIR (a model-free run)")
         return load_run(baseline).controller
+    if name not in ("nmpc", "lmpc", "lqr"):
+        return make_baseline(name, task)
     if name == "nmpc":
-        return LatentNMPC(rp.plant, horizon=horizon)
-    if name in ("lmpc", "lqr"):
+        model_based: Any = LatentNMPC(rp.plant, horizon=horizon)
+    else:
         point = _linearisation_point(rp)
         lin = linearise(rp.plant, point["z"], point["u"])
         try:
             if name == "lmpc":
-                return LinearMPC(rp.plant, lin, horizon=horizon)
-            with warnings.catch_warnings():  # the residual is in benchmark.json instead
-                warnings.simplefilter("ignore", UserWarning)
-                return LQRController(rp.plant, lin)
+                model_based = LinearMPC(rp.plant, lin, horizon=horizon)
+            else:
+                with warnings.catch_warnings():  # the residual is in benchmark.json instead
+                    warnings.simplefilter("ignore", UserWarning)
+                    model_based = LQRController(rp.plant, lin)
         except ValueError as err:  # no Riccati solution: (A, B) not stabilisable
             raise ControllerUnavailable(f"{name}: {err}") from None
-    return make_baseline(name, task)
+    observer = _observer(rp)
+    return model_based if observer is None else FilteredController(model_based, observer)
+
+
+def _observer(rp: RunPlant) -> Any:
+    """The filter the run's policy acts through (``[ppo] observer``), or None."""
+    if not rp.info.config.ppo.observer:
+        return None
+    controller = load_run(rp.info.directory, verify=False).controller  # run_plant verified it
+    return controller.observer if isinstance(controller, ObservedController) else None
 
 
 def _linearisation_point(rp: RunPlant) -> dict[str, Any]:
@@ -322,6 +338,7 @@ def benchmark_run(
         "latent_model": {
             k: rp.plant.latent.provenance.get(k) for k in ("mode", "threshold", "surrogate")
         },
+        "model_based_filtered": rp.info.config.ppo.observer,  # FilteredController
         "controllers": table,
     }
     if {"lmpc", "lqr"} & set(names):

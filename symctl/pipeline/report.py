@@ -316,7 +316,13 @@ def _benchmark_section(rp: Any, benchmark: dict[str, Any], out: Path) -> Section
     blocks: list[Block] = [
         f"Every controller on the real PDE with the evaluation protocol (seeds "
         f"{', '.join(map(str, benchmark['seeds']))}; MPC horizon {benchmark['horizon']}); "
-        "latency per control step in ms, median (p95).",
+        "latency per control step in ms, median (p95)."
+        + (
+            " The model-based controllers act, as PPO does, through the run's Kalman filter"
+            " (on the observation its estimate stands for)."
+            if benchmark.get("model_based_filtered")
+            else ""
+        ),
         Table(BENCHMARK_HEAD, rows),
     ]
     task = _task(rp)

@@ -51,7 +51,13 @@ from symctl.rl.policy import persistent_projection
 from symctl.rl.wrappers import RescaleActions, to_physical
 from symctl.surrogate.init import instrumental_fit
 
-__all__ = ["LinearObserver", "ObservedController", "ObserverVecEnv", "fit_observer"]
+__all__ = [
+    "FilteredController",
+    "LinearObserver",
+    "ObservedController",
+    "ObserverVecEnv",
+    "fit_observer",
+]
 
 Array = NDArray[np.float64]
 FilterState = tuple[Array, Array]  # the estimates (B, k) and their covariances (B, k, k)
@@ -130,6 +136,14 @@ class LinearObserver:
         """
         p = scipy.linalg.solve_discrete_are(self.a.T, np.eye(self.n_states), self.q, self.r)
         return p @ np.linalg.inv(p + self.r)
+
+    def reconstruct(self, estimates: Any) -> Array:
+        """The observations (B, n_obs) that estimates (B, k) stand for.
+
+        The inverse of :meth:`measure` on the projection's span: noise-free, and the other
+        directions at the data's mean.
+        """
+        return self.mean + self.scale * (np.asarray(estimates, np.float64) @ self.directions)
 
     def measure(self, observations: Any) -> Array:
         """The projections ``y`` (B, k) of finite observations (B, n_obs)."""
@@ -303,6 +317,23 @@ class ObserverVecEnv(VecEnvWrapper):
         return estimate.astype(np.float32), rewards, dones, infos
 
 
+def _filter_step(
+    observer: LinearObserver,
+    obs: Array,
+    state: tuple[FilterState, Array, Any] | None,
+    episode_start: NDArray[np.bool_] | None,
+) -> FilterState:
+    """The filter state after ``obs``: started, or advanced by the previous action."""
+    if state is None:
+        return observer.start(obs)
+    previous, actions, _ = state
+    estimate, covariance = observer.advance(previous, actions, obs)
+    if episode_start is not None and np.any(episode_start):
+        starts = np.flatnonzero(episode_start)
+        estimate[starts], covariance[starts] = observer.start(obs[starts])
+    return estimate, covariance
+
+
 class ObservedController:
     """A controller answering on the observer's estimate (the filter state in ``predict``).
 
@@ -320,21 +351,52 @@ class ObservedController:
     def predict(
         self,
         observation: Array,
-        state: tuple[FilterState, Array] | None = None,
+        state: tuple[FilterState, Array, Any] | None = None,
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = True,
-    ) -> tuple[Array, tuple[FilterState, Array]]:
-        """The policy's action on the filtered estimate; the state is the filter and action."""
+    ) -> tuple[Array, tuple[FilterState, Array, Any]]:
+        """The policy's action on the filtered estimate; the state: filter, action, None."""
         obs = np.atleast_2d(np.asarray(observation, dtype=np.float64))
-        if state is None:
-            filtered = self.observer.start(obs)
-        else:
-            previous, actions = state
-            estimate, covariance = self.observer.advance(previous, actions, obs)
-            if episode_start is not None and np.any(episode_start):
-                starts = np.flatnonzero(episode_start)
-                estimate[starts], covariance[starts] = self.observer.start(obs[starts])
-            filtered = (estimate, covariance)
+        filtered = _filter_step(self.observer, obs, state, episode_start)
         action, _ = self.policy.predict(filtered[0], None, None, deterministic)
         action = np.asarray(action, dtype=np.float64).reshape(len(obs), -1)
-        return action, (filtered, action)
+        return action, (filtered, action, None)
+
+
+class FilteredController:
+    """A controller of the observation, given the observer's reconstruction of it instead.
+
+    The model-based controllers of a run whose policy acts through an observer (the latent
+    NMPC, the linear MPC, LQR) see the noise-free observation the filter's estimate stands
+    for (:meth:`LinearObserver.reconstruct`) rather than the noisy one.
+
+    Parameters
+    ----------
+    controller : controller
+        Anything with SB3's ``predict`` on observations ``(B, n_obs)``, in physical units.
+    observer : LinearObserver
+    """
+
+    def __init__(self, controller: Any, observer: LinearObserver) -> None:
+        self.controller, self.observer = controller, observer
+
+    @property
+    def n_failures(self) -> int:
+        """The wrapped controller's solver failures (0 if it counts none)."""
+        return int(getattr(self.controller, "n_failures", 0))
+
+    def predict(
+        self,
+        observation: Array,
+        state: tuple[FilterState, Array, Any] | None = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, tuple[FilterState, Array, Any]]:
+        """The controller's action on the reconstruction; the state: filter, action, its own."""
+        obs = np.atleast_2d(np.asarray(observation, dtype=np.float64))
+        filtered = _filter_step(self.observer, obs, state, episode_start)
+        inner = None if state is None else state[2]
+        seen = self.observer.reconstruct(filtered[0])
+        action, inner = self.controller.predict(seen, inner, episode_start, deterministic)
+        action = np.asarray(action, dtype=np.float64).reshape(len(obs), -1)
+        return action, (filtered, action, inner)
