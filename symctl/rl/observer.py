@@ -1,8 +1,9 @@
 r"""A Kalman filter on the persistent directions: memory for a memoryless policy.
 
 A policy that maps the current noisy observation to an action cannot average the sensor
-noise over time, and on Burgers with nu = 1 that caps it near the proportional controller
-(the mean mode is seen through sensor noise of about its own size, every step anew). With
+noise over time: on Burgers with nu = 1, where the mean mode is seen through sensor noise
+of about its own size every step anew, the memoryless agents stay behind the proportional
+controller (reports/observer-ablation.md). With
 ``[ppo] observer = true`` the actor and the critic see instead the estimate of a linear
 observer (:class:`LinearObserver`): the state ``y`` is the projection of the standardised
 observation onto the ``k`` persistent directions of the warm-up (as ``[ppo] projection =
