@@ -418,7 +418,8 @@ def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) 
         budget = {"ppo_updates_per_collection": 4, "n_collections": 11}
     elif k == 10:
         budget = {"ppo_updates_per_collection": 9, "n_collections": 5}
-    budget.update({key: overrides.pop(key) for key in ("n_collections",) if key in overrides})
+    if "n_collections" in overrides:  # a budget of its own
+        budget["n_collections"] = overrides.pop("n_collections")
     return TrainConfig(
         name=name,
         env=env,

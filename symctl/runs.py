@@ -102,6 +102,7 @@ __all__ = [
     "RunInfo",
     "UnfinishedRunError",
     "load_buffer",
+    "load_observer",
     "load_run",
     "load_surrogate",
     "read_run",
@@ -473,6 +474,19 @@ def load_buffer(directory: str | os.PathLike[str], verify: bool = True) -> Trans
     if verify:
         verify_run(directory, only=["buffer.npz"])
     return TransitionBuffer.load(path)
+
+
+def load_observer(directory: str | os.PathLike[str], verify: bool = True) -> LinearObserver:
+    """The filter the run's policy acts through (``[ppo] observer``).
+
+    Raises
+    ------
+    RunFileError
+        If the run has none, it fails verification, or it does not fit the run's env.
+    """
+    info = read_run(directory, verify)
+    task, _ = make_task(info.config.env, **info.config.env_overrides)
+    return _load_observer(info.directory, task.n_obs, task.n_actions)
 
 
 def _load_observer(path: Path, n_obs: int, n_actions: int) -> LinearObserver:

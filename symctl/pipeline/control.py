@@ -44,7 +44,7 @@ from symctl.control.equilibria import latent_region
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
-from symctl.rl.observer import FilteredController, ObservedController
+from symctl.rl.observer import FilteredController, LinearObserver, ObservedController
 from symctl.runs import (
     ANALYSIS_FORMAT,
     BENCHMARK_FORMAT,
@@ -52,6 +52,7 @@ from symctl.runs import (
     RunFileError,
     RunInfo,
     load_buffer,
+    load_observer,
     load_run,
     read_run,
     stage_file,
@@ -89,6 +90,7 @@ class RunPlant:
     surrogate: AESINDyC
     case: str
     env_overrides: dict[str, Any]
+    observer: LinearObserver | None = None  # the filter the policy acts through, if any
 
 
 def _eval_overrides(info: RunInfo) -> dict[str, Any]:
@@ -136,7 +138,8 @@ def _run_plant(directory: str | os.PathLike[str], stage: str | None = None) -> R
     overrides = _eval_overrides(info)
     task = evaluation_task(info.config.eval_case, **overrides)
     plant = LatentPlant.from_surrogate(surrogate, task, latent)
-    return RunPlant(info, plant, surrogate, info.config.eval_case, overrides)
+    observer = load_observer(info.directory, verify=False) if info.config.ppo.observer else None
+    return RunPlant(info, plant, surrogate, info.config.eval_case, overrides, observer)
 
 
 def _region(rp: RunPlant, margin: float = 0.1) -> Any:
@@ -155,7 +158,7 @@ def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int
     point = result.linearisation
     controller = load_run(rp.info.directory, verify=False).controller
     # a policy behind a filter acts on the filter's estimate: linearise the two together
-    observer = controller.observer if isinstance(controller, ObservedController) else None
+    observer = rp.observer
     policy = controller.policy if isinstance(controller, ObservedController) else controller
 
     def ppo(observation: np.ndarray) -> np.ndarray:
@@ -245,16 +248,9 @@ def build_controller(
                     model_based = LQRController(rp.plant, lin)
         except ValueError as err:  # no Riccati solution: (A, B) not stabilisable
             raise ControllerUnavailable(f"{name}: {err}") from None
-    observer = _observer(rp)
-    return model_based if observer is None else FilteredController(model_based, observer)
-
-
-def _observer(rp: RunPlant) -> Any:
-    """The filter the run's policy acts through (``[ppo] observer``), or None."""
-    if not rp.info.config.ppo.observer:
-        return None
-    controller = load_run(rp.info.directory, verify=False).controller  # run_plant verified it
-    return controller.observer if isinstance(controller, ObservedController) else None
+    if rp.observer is None:
+        return model_based
+    return FilteredController(model_based, rp.observer)
 
 
 def _linearisation_point(rp: RunPlant) -> dict[str, Any]:

@@ -349,6 +349,10 @@ class ObservedController:
     def __init__(self, policy: Any, observer: LinearObserver) -> None:
         self.policy, self.observer = policy, observer
 
+    def _shown(self, estimate: Array) -> Array:
+        """What the wrapped controller is given: the estimate itself."""
+        return estimate
+
     def predict(
         self,
         observation: Array,
@@ -356,15 +360,20 @@ class ObservedController:
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = True,
     ) -> tuple[Array, tuple[FilterState, Array, Any]]:
-        """The policy's action on the filtered estimate; the state: filter, action, None."""
+        """The wrapped controller's action on the filtered estimate.
+
+        The state is the filter's, the last action and the wrapped controller's own state.
+        """
         obs = np.atleast_2d(np.asarray(observation, dtype=np.float64))
         filtered = _filter_step(self.observer, obs, state, episode_start)
-        action, _ = self.policy.predict(filtered[0], None, None, deterministic)
+        inner = None if state is None else state[2]
+        shown = self._shown(filtered[0])
+        action, inner = self.policy.predict(shown, inner, episode_start, deterministic)
         action = np.asarray(action, dtype=np.float64).reshape(len(obs), -1)
-        return action, (filtered, action, None)
+        return action, (filtered, action, inner)
 
 
-class FilteredController:
+class FilteredController(ObservedController):
     """A controller of the observation, given the observer's reconstruction of it instead.
 
     The model-based controllers of a run whose policy acts through an observer (the latent
@@ -373,31 +382,16 @@ class FilteredController:
 
     Parameters
     ----------
-    controller : controller
+    policy : controller
         Anything with SB3's ``predict`` on observations ``(B, n_obs)``, in physical units.
     observer : LinearObserver
     """
 
-    def __init__(self, controller: Any, observer: LinearObserver) -> None:
-        self.controller, self.observer = controller, observer
-
     @property
     def n_failures(self) -> int:
         """The wrapped controller's solver failures (0 if it counts none)."""
-        return int(getattr(self.controller, "n_failures", 0))
+        return int(getattr(self.policy, "n_failures", 0))
 
-    def predict(
-        self,
-        observation: Array,
-        state: tuple[FilterState, Array, Any] | None = None,
-        episode_start: NDArray[np.bool_] | None = None,
-        deterministic: bool = True,
-    ) -> tuple[Array, tuple[FilterState, Array, Any]]:
-        """The controller's action on the reconstruction; the state: filter, action, its own."""
-        obs = np.atleast_2d(np.asarray(observation, dtype=np.float64))
-        filtered = _filter_step(self.observer, obs, state, episode_start)
-        inner = None if state is None else state[2]
-        seen = self.observer.reconstruct(filtered[0])
-        action, inner = self.controller.predict(seen, inner, episode_start, deterministic)
-        action = np.asarray(action, dtype=np.float64).reshape(len(obs), -1)
-        return action, (filtered, action, inner)
+    def _shown(self, estimate: Array) -> Array:
+        """The observation the estimate stands for."""
+        return self.observer.reconstruct(estimate)
