@@ -111,6 +111,7 @@ GROUPS = {
         )
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
+    "ns-projected": ("ns-baseline-projected", "ns-k5-projected"),
 }
 
 
@@ -132,7 +133,8 @@ def figures(out: Path, directory: Path) -> list[Path]:
     written = []
     for group, presets in GROUPS.items():
         fig, ax = plt.subplots(figsize=(6.4, 4))
-        window = "episode" if group == "ns" else "train"
+        ns = group.startswith("ns")
+        window = "episode" if ns else "train"
         plotted = False
         for color, preset in zip(("C0", "C1", "C2"), presets, strict=False):
             runs = [
@@ -168,7 +170,7 @@ def figures(out: Path, directory: Path) -> list[Path]:
         overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
         task = evaluation_task(config.eval_case, **overrides)
         for style, name in zip(
-            (":", "--", "-."), BASELINES["ns" if group == "ns" else "burgers"], strict=False
+            (":", "--", "-."), BASELINES["ns" if ns else "burgers"], strict=False
         ):
             result = evaluate(make_baseline(name, task), config.eval_case, task=task)
             ax.axhline(
@@ -184,7 +186,7 @@ def figures(out: Path, directory: Path) -> list[Path]:
             title=group,
             ylabel=f"{window}-window reward per step",
         )
-        ax.set_yscale("symlog", linthresh=0.01 if group == "ns" else 1.0)
+        ax.set_yscale("symlog", linthresh=0.01 if ns else 1.0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()

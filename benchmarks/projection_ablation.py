@@ -7,14 +7,18 @@ runs are skipped, so it can be restarted)::
         --out runs/ablation --markdown reports/projection-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants observed \\
         --out runs/ablation --markdown reports/observer-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants ns \\
+        --out runs/ablation --markdown reports/ns-projected-ablation.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
 presets; the ``observed`` variants are ``burgers-fo-k5-observed`` and the TOML files one
+change away from it; the ``ns`` variants are ``ns-k5-projected`` and the TOML files one
 change away from it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed
 S`` writes; the table gives the final ``train``-window per-step reward, mean ± std (ddof 0,
 as ``symctl aggregate``) over the training seeds, and every seed's value, and the same for
-the ``extrapolation`` window.
+the ``extrapolation`` window (NS: its one 199-step ``episode`` window), and the surrogate
+episodes that diverged in each run.
 """
 
 from __future__ import annotations
@@ -82,20 +86,52 @@ VARIANTS = {  # (config, what it changes)
             "100-step surrogate episodes (the evaluation's length), not 20",
         ),
     ],
+    "ns": [
+        (
+            "ns-k5-projected",
+            "the preset: instrumental model, projection onto 6 directions, 1024 samples at 1e-4",
+        ),
+        (
+            str(HERE / "ablations/ns-k5-projected-paper-ppo.toml"),
+            "the paper's PPO updates: 128 samples at 3e-4",
+        ),
+        (str(HERE / "ablations/ns-k5-projected-s2048.toml"), "2048 samples at 1e-4"),
+        (
+            str(HERE / "ablations/ns-k5-projected-lat4.toml"),
+            "the paper's 4-dim latent space (3 + 1), projection onto 3 directions",
+        ),
+        (
+            str(HERE / "ablations/ns-k5-projected-raw-observation.toml"),
+            "the policy on the raw 882-value observation",
+        ),
+        (
+            str(HERE / "ablations/ns-k5-projected-gradient.toml"),
+            "the paper's gradient fit of the surrogate (100 epochs, warm starts)",
+        ),
+    ],
+}
+WINDOWS = {
+    "projected": ("train", "extrapolation"),
+    "observed": ("train", "extrapolation"),
+    "ns": ("episode",),
 }
 
 
-def _cells(runs: list[dict], window: str) -> tuple[str, str]:
+def _cells(runs: list[dict], window: str, digits: int) -> tuple[str, str]:
     values = [r["final"]["windows"][window]["per_step_mean"] for r in runs]
     mean, std = np.mean(values), np.std(values)  # ddof 0, as symctl aggregate
-    return f"{mean:.1f} ± {std:.1f}", ", ".join(f"{v:.1f}" for v in values)
+    return f"{mean:.{digits}f} ± {std:.{digits}f}", ", ".join(f"{v:.{digits}f}" for v in values)
 
 
 def table(out: Path, variants: str) -> list[str]:
+    windows = WINDOWS[variants]
+    digits = 4 if variants == "ns" else 1  # NS rewards per step are of order 0.05
+    header = " | ".join(
+        f"{'train-window reward per step' if w == 'train' else w} | per seed" for w in windows
+    )
     lines = [
-        "| variant | what it changes | train-window reward per step | per seed "
-        "| extrapolation | per seed |",
-        "|---|---|---|---|---|---|",
+        f"| variant | what it changes | {header} | surrogate divergences |",
+        "|---|---|" + "---|---|" * len(windows) + "---|",
     ]
     for config, change in VARIANTS[variants]:
         name = load_config(config).name
@@ -103,8 +139,9 @@ def table(out: Path, variants: str) -> list[str]:
         runs = [r for r in runs if not r["fast"]]
         if not runs:
             continue
-        cells = [*_cells(runs, "train"), *_cells(runs, "extrapolation")]
-        lines.append(f"| `{name}` | {change} | " + " | ".join(cells) + " |")
+        cells = [c for w in windows for c in _cells(runs, w, digits)]
+        diverged = ", ".join(str(sum(r["faults"]["surrogate_divergences"])) for r in runs)
+        lines.append(f"| `{name}` | {change} | " + " | ".join(cells) + f" | {diverged} |")
     return lines
 
 
