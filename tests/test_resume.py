@@ -90,10 +90,25 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
 def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path):
     config = PRESETS["burgers-po-k5"]
     train(config, seed=1, fast=True, log_dir=tmp_path)
-    with pytest.raises(CheckpointError, match="seed differs"):
+    with pytest.raises(CheckpointError, match=r"differs in seed\)"):
         latest_checkpoint(Path(tmp_path), config.fast(), 2, True)
-    with pytest.raises(CheckpointError, match="config differs"):
+    with pytest.raises(CheckpointError, match="differs in name, env, eval_case, surrogate.arch"):
         latest_checkpoint(Path(tmp_path), PRESETS["burgers-fo-k5"].fast(), 1, True)
+    # a checkpoint written before a config key existed resumes (the key takes its default) ...
+    state_file = tmp_path / "checkpoint-00002" / "state.json"
+    state = json.loads(state_file.read_text())
+    del state["config"]["ppo"]["observer_floor"], state["config"]["surrogate"]["episode_steps"]
+    state_file.write_text(json.dumps(state))
+    assert latest_checkpoint(Path(tmp_path), config.fast(), 1, True).state["done"] == 2
+    # ... and a changed value is named
+    state["config"]["ppo"]["learning_rate"] *= 2
+    state_file.write_text(json.dumps(state))
+    with pytest.raises(CheckpointError, match=r"differs in ppo.learning_rate\)"):
+        latest_checkpoint(Path(tmp_path), config.fast(), 1, True)
+    state["config"]["ppo"]["no_such_key"] = 1
+    state_file.write_text(json.dumps(state))
+    with pytest.raises(CheckpointError, match="not one this version reads"):
+        latest_checkpoint(Path(tmp_path), config.fast(), 1, True)
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
         train(config, seed=1, fast=True, log_dir=tmp_path / "empty", resume=True)
     (tmp_path / "checkpoint-00002" / "state.json").unlink()  # interrupted while writing

@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from symctl.config import config_to_dict
+from symctl.config import config_from_dict, config_to_dict
+from symctl.errors import ConfigError, UnknownNameError
 
 __all__ = [
     "FORMAT",
@@ -182,18 +183,38 @@ def latest_checkpoint(directory: Path, config: Any, seed: int, fast: bool) -> Ch
         raise CheckpointError(f"{path}/state.json is unreadable: {err}") from None
     if state.get("format") != FORMAT or state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} is not a {FORMAT} of version {FORMAT_VERSION}")
-    expected = {"config": config_to_dict(config), "seed": seed, "fast": fast}
-    for key, value in expected.items():
-        if state.get(key) != value:
-            raise CheckpointError(
-                f"{path} belongs to another run ({key} differs); resume with the run's own "
-                "config, --seed and --fast"
-            )
+    differs = _config_differences(state.get("config"), config)
+    differs += [key for key, value in (("seed", seed), ("fast", fast)) if state.get(key) != value]
+    if differs:
+        raise CheckpointError(
+            f"{path} belongs to another run (it differs in {', '.join(differs)}); resume with the "
+            "run's own config, --seed and --fast"
+        )
     try:
         ppo = torch.load(path / "ppo.pt", weights_only=True, map_location="cpu")
     except Exception as err:  # torch raises several types for corrupt files
         raise CheckpointError(f"{path}/ppo.pt is unreadable: {err}") from None
     return Checkpoint(path, state, ppo)
+
+
+def _config_differences(saved: Any, config: Any) -> list[str]:
+    """The keys (``ppo.n_samples``, ...) in which a checkpoint's config differs from ``config``.
+
+    Keys the saved config lacks, added to symctl after it was written, take their defaults,
+    which keep the behaviour of the version that wrote it.
+    """
+    try:
+        saved = config_to_dict(config_from_dict(saved))
+    except (ConfigError, UnknownNameError, TypeError) as err:
+        return [f"config (not one this version reads: {err})"]
+    current = config_to_dict(config)
+    differs = []
+    for key, value in current.items():
+        if key in ("ppo", "surrogate"):  # the tables, key by key
+            differs += [f"{key}.{sub}" for sub in value if saved[key][sub] != value[sub]]
+        elif saved[key] != value:
+            differs.append(key)
+    return differs
 
 
 def generator_state(generator: np.random.Generator) -> dict[str, Any]:
