@@ -111,15 +111,22 @@ GROUPS = {
         )
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
-    "ns-projected": ("ns-baseline-projected", "ns-k5-projected"),
+    "ns-projected": ("ns-baseline-projected", "ns-k5-projected", "ns-baseline"),
 }
+
+
+def _finished(directory: Path) -> list[dict]:
+    """The metrics of the full-budget runs in ``directory/seed-*``."""
+    runs = [json.loads(p.read_text()) for p in sorted(directory.glob("seed-*/metrics.json"))]
+    return [run for run in runs if not run["fast"]]
 
 
 def figures(out: Path, directory: Path) -> list[Path]:
     """Reward against real interactions per group of presets.
 
     The median over training seeds (thick), every seed (thin), and the classical baselines
-    on the same case (dashed).
+    on the same case (dashed). A group is drawn only when every one of its presets has
+    finished runs in ``out``, so a figure never mixes, or loses, another directory's runs.
     """
     import matplotlib
 
@@ -132,18 +139,13 @@ def figures(out: Path, directory: Path) -> list[Path]:
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     for group, presets in GROUPS.items():
+        finished = {preset: _finished(out / preset) for preset in presets}
+        if not all(finished.values()):  # a group is drawn whole (from one --out) or not at all
+            continue
         fig, ax = plt.subplots(figsize=(6.4, 4))
         ns = group.startswith("ns")
         window = "episode" if ns else "train"
-        plotted = False
-        for color, preset in zip(("C0", "C1", "C2"), presets, strict=False):
-            runs = [
-                json.loads(p.read_text())
-                for p in sorted((out / preset).glob("seed-*/metrics.json"))
-            ]
-            runs = [r for r in runs if not r["fast"]]
-            if not runs:
-                continue
+        for color, (preset, runs) in zip(("C0", "C1", "C2"), finished.items(), strict=False):
             length = min(len(r["curve"]) for r in runs)
             x = np.array([runs[0]["curve"][k]["fom_interactions"] for k in range(length)])
             y = np.array(
@@ -162,10 +164,6 @@ def figures(out: Path, directory: Path) -> list[Path]:
                 marker=".",
                 label=f"{preset} (median of {len(runs)})",
             )
-            plotted = True
-        if not plotted:
-            plt.close(fig)
-            continue
         config = PRESETS[presets[0]]
         overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
         task = evaluation_task(config.eval_case, **overrides)

@@ -126,9 +126,8 @@ def _cells(runs: list[dict], window: str, digits: int) -> tuple[str, str]:
 def table(out: Path, variants: str) -> list[str]:
     windows = WINDOWS[variants]
     digits = 4 if variants == "ns" else 1  # NS rewards per step are of order 0.05
-    header = " | ".join(
-        f"{'train-window reward per step' if w == 'train' else w} | per seed" for w in windows
-    )
+    names = {"train": "train-window reward per step", "episode": "episode reward per step"}
+    header = " | ".join(f"{names.get(w, w)} | per seed" for w in windows)
     lines = [
         f"| variant | what it changes | {header} | surrogate divergences |",
         "|---|---|" + "---|---|" * len(windows) + "---|",
