@@ -1,4 +1,4 @@
-r"""Which ingredient of the ``burgers-fo-k5-projected`` and ``-observed`` presets does what.
+r"""Which ingredient of the projected and observed presets does what.
 
 Run on demand (three training seeds per variant, two at a time, one thread each; finished
 runs are skipped, so it can be restarted)::
@@ -7,12 +7,15 @@ runs are skipped, so it can be restarted)::
         --out runs/ablation --markdown reports/projection-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants observed \\
         --out runs/ablation --markdown reports/observer-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants po \\
+        --out runs/ablation --markdown reports/po-observed-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants ns \\
         --out runs/ablation --markdown reports/ns-projected-ablation.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
 presets; the ``observed`` variants are ``burgers-fo-k5-observed`` and the TOML files one
+change away from it, and the ``po`` variants are ``burgers-po-k5-observed`` and those one
 change away from it; the ``ns`` variants are ``ns-k5-projected`` and the TOML files one
 change away from it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed
 S`` writes; the table gives the final ``train``-window per-step reward, mean ± std (ddof 0,
@@ -86,6 +89,21 @@ VARIANTS = {  # (config, what it changes)
             "100-step surrogate episodes (the evaluation's length), not 20",
         ),
     ],
+    "po": [
+        (
+            "burgers-po-k5-observed",
+            "the preset: Kalman filter on 2 directions, 1000 warm-up steps, 1024 samples at 1e-4",
+        ),
+        (str(HERE / "ablations/po-k5-observed-s4096.toml"), "4096 samples at 1e-4"),
+        (
+            str(HERE / "ablations/po-k5-observed-lat4.toml"),
+            "4 filter and latent dimensions (as at nu = 0.01), not 2",
+        ),
+        (
+            str(HERE / "ablations/po-k5-observed-warmup1400.toml"),
+            "1400 warm-up steps and 5 collections, not 1000 and 7",
+        ),
+    ],
     "ns": [
         (
             "ns-k5-projected",
@@ -113,6 +131,7 @@ VARIANTS = {  # (config, what it changes)
 WINDOWS = {
     "projected": ("train", "extrapolation"),
     "observed": ("train", "extrapolation"),
+    "po": ("train", "extrapolation"),
     "ns": ("episode",),
 }
 
