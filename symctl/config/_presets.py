@@ -181,7 +181,11 @@ split differently: a random warm-up of 1000 steps (the data that identify the fi
 actuator gain; closed-loop data barely do) and 7 collections of 200, and with PPO updates of
 1024 surrogate samples at a learning rate of 1e-4 (the paper's 256 at 3e-4 leave the policy's
 gains noisy); at nu = 0.01 the filter, the policy's input and the latent state have 4
-dimensions instead of 2."""
+dimensions instead of 2. ``ns-k5-projected`` is the Navier--Stokes cavity with the
+projected policy (six persistent directions) and the instrumental linear latent model, no
+sensor noise to add, and the observed presets' PPO updates; ``ns-baseline-projected`` is the
+model-free NS baseline with the same policy (and 1990 random-action steps for its
+projection)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode
