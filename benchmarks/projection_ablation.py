@@ -128,12 +128,6 @@ VARIANTS = {  # (config, what it changes)
         ),
     ],
 }
-WINDOWS = {
-    "projected": ("train", "extrapolation"),
-    "observed": ("train", "extrapolation"),
-    "po": ("train", "extrapolation"),
-    "ns": ("episode",),
-}
 
 
 def _cells(runs: list[dict], window: str, digits: int) -> tuple[str, str]:
@@ -143,8 +137,8 @@ def _cells(runs: list[dict], window: str, digits: int) -> tuple[str, str]:
 
 
 def table(out: Path, variants: str) -> list[str]:
-    windows = WINDOWS[variants]
-    digits = 4 if variants == "ns" else 1  # NS rewards per step are of order 0.05
+    ns = variants == "ns"  # NS has one 199-step window, and rewards per step of order 0.05
+    windows, digits = (("episode",), 4) if ns else (("train", "extrapolation"), 1)
     names = {"train": "train-window reward per step", "episode": "episode reward per step"}
     header = " | ".join(f"{names.get(w, w)} | per seed" for w in windows)
     lines = [
