@@ -82,8 +82,8 @@ from symctl.config import TrainConfig, config_from_dict, config_to_dict
 from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.rl.observer import LinearObserver, ObservedController, ObserverVecEnv
-from symctl.rl.policy import PolicyController, make_ppo
+from symctl.rl.observer import LinearObserver, ObserverVecEnv, TrainedController, policy_controller
+from symctl.rl.policy import make_ppo
 from symctl.rl.train import TrainResult
 from symctl.rl.wrappers import RescaleActions
 from symctl.surrogate import AESINDyC, SurrogateFileError, load_model, save_model
@@ -376,7 +376,7 @@ class LoadedRun:
     seed: int
     fast: bool
     metrics: dict[str, Any]
-    controller: PolicyController | ObservedController
+    controller: TrainedController
     surrogate: AESINDyC | None
 
 
@@ -549,8 +549,5 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
             f"{path}/policy.pt does not fit the config's policy: {err}", path / "policy.pt"
         ) from None
     surrogate = _load_model(path / "surrogate") if (path / "surrogate").is_dir() else None
-    controller: PolicyController | ObservedController
-    controller = PolicyController(model, task.action_low, task.action_high)
-    if observer is not None:
-        controller = ObservedController(controller, observer)
+    controller = policy_controller(model, task, config.ppo, observer)
     return LoadedRun(config, info.seed, info.fast, info.metrics, controller, surrogate)

@@ -26,7 +26,7 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 29
+    assert len(PRESETS) == 37
     assert PRESETS["ns-k5-projected"].real_step_budget == budgets["ns-k5-lat8"]
     assert PRESETS["ns-baseline-projected"].real_step_budget == 1990 + 97_280
     projected = PRESETS["burgers-fo-baseline-projected"]

@@ -70,6 +70,12 @@ def _ns(
     )
 
 
+def _residual(config: TrainConfig) -> TrainConfig:
+    """``config`` with its policy a residual on the P baseline (gain 5; see PRESETS)."""
+    name = config.name.rsplit("-", 1)[0] + "-residual"
+    return replace(config, name=name, ppo=replace(config.ppo, feedback_gain=5.0))
+
+
 PRESETS: dict[str, TrainConfig] = {
     cfg.name: cfg
     for cfg in [
@@ -162,6 +168,12 @@ PRESETS: dict[str, TrainConfig] = {
         ),
     ]
 }
+PRESETS.update(
+    (f"{env}-{nu}{kind}-residual", _residual(PRESETS[f"{env}-{nu}{kind}-{base}"]))
+    for env in ("burgers-fo", "burgers-po")
+    for nu in ("", "nu001-")
+    for kind, base in (("k5", "observed"), ("baseline", "projected"))
+)
 """The paper's experiments (DESIGN.md's budget table), the harder nu = 0.01 cases, and the
 ``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
 started from the linear least-squares model of the warm-up data (``init="predictive"``),
@@ -185,7 +197,11 @@ dimensions instead of 2. ``ns-k5-projected`` is the Navier--Stokes cavity with t
 projected policy (six persistent directions) and the instrumental linear latent model, no
 sensor noise to add, and the observed presets' PPO updates; ``ns-baseline-projected`` is the
 model-free NS baseline with the same policy (and 1990 random-action steps for its
-projection)."""
+projection). The ``*-residual`` presets (Burgers, both nu) are the ``*-k5-observed`` and
+``*-baseline-projected`` ones with the policy's action a residual on the P baseline
+(``[ppo] feedback_gain = 5``): the actuators receive the proportional controller's command
+plus the policy's, so that PPO starts from P and learns a correction of it (residual policy
+learning)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode

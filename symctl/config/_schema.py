@@ -39,7 +39,15 @@ class PPOConfig:
     fitted to the buffer (:mod:`symctl.rl.observer`): memory of the past observations and
     actions; ``observer_floor`` is the least process noise of its model, as a fraction of
     the measurement noise variance (at least 1e-3). The observer needs ``[surrogate]
-    observation_noise``: its measurement noise is the real sensors'.
+    observation_noise``: its measurement noise is the real sensors'. ``feedback_gain = k >
+    0`` (Burgers) makes the policy's action a residual on the proportional controller of
+    gain ``k``: the actuators receive ``clip(-k mean(sensors) + r)`` for the policy's ``r``
+    (:class:`~symctl.rl.wrappers.Residual`), in the surrogate env, the real collections and
+    the evaluation alike; 0, the paper's choice, is the policy's action itself.
+    ``reward_scale`` multiplies the rewards PPO trains on (not those reported): Burgers'
+    per-step costs of tens to hundreds make returns of thousands, out of reach of a critic
+    trained at these learning rates (its explained variance stays at 0; the paper's runs
+    did not scale, 1); a positive scale leaves the optimal policy unchanged.
     """
 
     learning_rate: float = 3e-4
@@ -56,15 +64,19 @@ class PPOConfig:
     projection: int = 0
     observer: bool = False
     observer_floor: float = 0.03
+    feedback_gain: float = 0.0
+    reward_scale: float = 1.0
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
-        _check_range(self, "ppo", "learning_rate", "max_grad_norm", "clip_range", above=0.0)
+        _check_range(
+            self, "ppo", "learning_rate", "max_grad_norm", "clip_range", "reward_scale", above=0.0
+        )
         _check_range(self, "ppo", "gamma", above=0.0, most=1.0)
         _check_range(self, "ppo", "gae_lambda", least=0.0, most=1.0)
         _check_range(self, "ppo", "n_epochs", "n_envs", "hidden", least=1)
         _check_range(self, "ppo", "projection", least=0)
-        _check_range(self, "ppo", "observer_floor", least=0.0)
+        _check_range(self, "ppo", "observer_floor", "feedback_gain", least=0.0)
         # SB3 normalises advantages over a minibatch: it needs two samples (an assert there)
         _check_range(self, "ppo", "batch_size", "n_samples", least=2)
         if self.n_samples % self.n_envs:
@@ -199,7 +211,7 @@ class TrainConfig:
     surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
 
     def __post_init__(self) -> None:
-        from symctl.envs import ENV_PRESETS
+        from symctl.envs import ENV_PRESETS, BurgersTask
         from symctl.evaluation import CASES
 
         _check_types(self, "")
@@ -226,6 +238,11 @@ class TrainConfig:
             raise ConfigError(
                 f"eval_case {self.eval_case!r} runs another system than env {self.env!r}; "
                 "the policy could not act on it"
+            )
+        if self.ppo.feedback_gain and ENV_PRESETS[self.env][0] is not BurgersTask:
+            raise ConfigError(
+                f"[ppo] feedback_gain is the gain of the proportional controller of Burgers' "
+                f"sensors and actuators; env {self.env!r} has none (set it to 0)"
             )
         if self.ppo.observer and self.method != "dyna":
             raise ConfigError(

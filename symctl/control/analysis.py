@@ -338,6 +338,7 @@ def closed_loop_jacobian(
     z_eq: ArrayLike,
     step: float | None = None,
     observer: Any = None,
+    feedback: Callable[[Array, Array], ArrayLike] | None = None,
 ) -> ClosedLoopJacobian:
     r"""Jacobian of the latent closed loop with a policy of the observation.
 
@@ -365,6 +366,10 @@ def closed_loop_jacobian(
         :math:`u = \pi(\hat y)`, the prior :math:`\hat y^- = A \hat y + B u + c`, the
         noise-free measurement ``y`` of the decoded state and the filter's steady-state
         gain ``K``, linearised at ``z_eq`` and the measurement of ``z_eq``.
+    feedback : callable, optional
+        For a residual policy (:class:`~symctl.rl.wrappers.Residual`): ``feedback(y (1,
+        n_obs), r (1, n_u)) -> u (1, n_u)``, the applied command for the policy's residual
+        ``r`` and the noise-free observation ``y`` of the decoded state.
     """
     g = plant.step()
     z0 = np.asarray(z_eq, np.float64).ravel()
@@ -375,9 +380,12 @@ def closed_loop_jacobian(
 
     def closed(x: Array) -> tuple[Array, NDArray[Any]]:
         z = x[:n]
-        u = np.asarray(policy_fn(plant.decode(z) if observer is None else x[n:])).ravel()
+        y = plant.decode(z)
+        u = np.asarray(policy_fn(y if observer is None else x[n:])).ravel()
         if u.shape != (plant.n_actions,):
             raise ValueError(f"policy_fn must return {plant.n_actions} commands, got {u.shape}")
+        if feedback is not None:
+            u = np.asarray(feedback(y[None], u[None]), np.float64).ravel()
         nxt = np.asarray(g(z, u.astype(np.float64)), np.float64).ravel()
         if observer is None:
             return nxt, u

@@ -159,13 +159,17 @@ def analyze_run(directory: str | os.PathLike[str], n_starts: int = 64, seed: int
     controller = load_run(rp.info.directory, verify=False).controller
     # a policy behind a filter acts on the filter's estimate: linearise the two together
     observer = rp.observer
-    policy = controller.policy if isinstance(controller, ObservedController) else controller
+    policy, residual = controller, None
+    if isinstance(controller, ObservedController):  # (a residual one: the feedback apart)
+        policy, residual = controller.policy, controller.residual
 
     def ppo(observation: np.ndarray) -> np.ndarray:
         return np.asarray(policy.predict(observation[None])[0][0], np.float64)
 
     # PPO's float32 network: the default step is the cube root of float32's epsilon
-    ppo_loop = closed_loop_jacobian(rp.plant, ppo, point.z, step=5e-3, observer=observer)
+    ppo_loop = closed_loop_jacobian(
+        rp.plant, ppo, point.z, step=5e-3, observer=observer, feedback=residual
+    )
     data = {
         "format": ANALYSIS_FORMAT[0],
         "format_version": ANALYSIS_FORMAT[1],

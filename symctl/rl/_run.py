@@ -33,8 +33,8 @@ from symctl.rl.checkpoint import (
     set_global_rng_states,
     write_checkpoint,
 )
-from symctl.rl.observer import LinearObserver, ObservedController
-from symctl.rl.policy import PolicyController, parameter_counts
+from symctl.rl.observer import LinearObserver, TrainedController, policy_controller
+from symctl.rl.policy import parameter_counts
 from symctl.rl.wrappers import InteractionCounter
 from symctl.surrogate import AESINDyC, Surrogate
 
@@ -51,7 +51,7 @@ class TrainResult:
     seed: int
     fast: bool
     model: PPO
-    controller: PolicyController | ObservedController
+    controller: TrainedController
     fom_interactions: int
     wall_time_s: float
     curve: list[dict[str, Any]]
@@ -246,10 +246,9 @@ class _Run:
         self.real_envs.append(env)
         return env
 
-    def controller(self, model: PPO) -> PolicyController | ObservedController:
-        """The policy in physical units, behind the observer when the run has one."""
-        policy = PolicyController(model, self.task.action_low, self.task.action_high)
-        return policy if self.observer is None else ObservedController(policy, self.observer)
+    def controller(self, model: PPO) -> TrainedController:
+        """The policy as it acts on the real env (:func:`~symctl.rl.observer.policy_controller`)."""
+        return policy_controller(model, self.task, self.config.ppo, self.observer)
 
     def evaluate(self, model: PPO, case: str | None = None, task: PDETask | None = None) -> dict:
         case, task = (case, task) if case else (self.config.eval_case, self.eval_task)

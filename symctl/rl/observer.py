@@ -47,9 +47,18 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from symctl.artifacts import atomic_write, check_npz
+from symctl.config import PPOConfig
 from symctl.data import TransitionBuffer
-from symctl.rl.policy import persistent_projection
-from symctl.rl.wrappers import RescaleActions, to_physical
+from symctl.envs import PDETask
+from symctl.rl.policy import PolicyController, persistent_projection
+from symctl.rl.wrappers import (
+    FeedbackVecEnv,
+    RescaleActions,
+    Residual,
+    ResidualController,
+    residual_for,
+    to_physical,
+)
 from symctl.surrogate.init import instrumental_fit
 
 __all__ = [
@@ -57,7 +66,9 @@ __all__ = [
     "LinearObserver",
     "ObservedController",
     "ObserverVecEnv",
+    "TrainedController",
     "fit_observer",
+    "policy_controller",
 ]
 
 Array = NDArray[np.float64]
@@ -287,6 +298,7 @@ class ObserverVecEnv(VecEnvWrapper):
         space = spaces.Box(-np.inf, np.inf, (observer.n_states,), dtype=np.float32)
         super().__init__(venv, observation_space=space)
         self.observer, self.low, self.high = observer, venv.low, venv.high
+        self.system = venv.venv  # what the rescaling wraps
         self.state: FilterState | None = None
         self.actions = np.zeros((venv.num_envs, len(venv.low)))
 
@@ -296,9 +308,12 @@ class ObserverVecEnv(VecEnvWrapper):
         return self.state[0].astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
-        """Forward the actions, keeping them in physical units for the filter."""
-        self.actions = to_physical(np.asarray(actions, np.float64), self.low, self.high)
+        """Forward the actions, keeping the applied ones in physical units for the filter."""
         self.venv.step_async(actions)
+        if isinstance(self.system, FeedbackVecEnv):  # residual actions: the feedback's sum
+            self.actions = self.system.applied.copy()
+        else:
+            self.actions = to_physical(np.asarray(actions, np.float64), self.low, self.high)
 
     def step_wait(self) -> VecEnvStepReturn:
         """Step and filter; a finished member's terminal estimate goes to its ``info``."""
@@ -344,10 +359,15 @@ class ObservedController:
         Acts on estimates ``(B, k)`` and answers in physical units
         (:class:`~symctl.rl.policy.PolicyController` of a policy trained on them).
     observer : LinearObserver
+    residual : Residual, optional
+        The policy's actions are residuals on this feedback of the observation; the filter
+        then advances with their sum, the applied action.
     """
 
-    def __init__(self, policy: Any, observer: LinearObserver) -> None:
-        self.policy, self.observer = policy, observer
+    def __init__(
+        self, policy: Any, observer: LinearObserver, residual: Residual | None = None
+    ) -> None:
+        self.policy, self.observer, self.residual = policy, observer, residual
 
     def _shown(self, estimate: Array) -> Array:
         """What the wrapped controller is given: the estimate itself."""
@@ -370,6 +390,8 @@ class ObservedController:
         shown = self._shown(filtered[0])
         action, inner = self.policy.predict(shown, inner, episode_start, deterministic)
         action = np.asarray(action, dtype=np.float64).reshape(len(obs), -1)
+        if self.residual is not None:
+            action = self.residual(obs, action)
         return action, (filtered, action, inner)
 
 
@@ -395,3 +417,22 @@ class FilteredController(ObservedController):
     def _shown(self, estimate: Array) -> Array:
         """The observation the estimate stands for."""
         return self.observer.reconstruct(estimate)
+
+
+#: What :func:`policy_controller` answers.
+TrainedController = PolicyController | ObservedController | ResidualController
+
+
+def policy_controller(
+    model: Any, task: PDETask, ppo: PPOConfig, observer: LinearObserver | None = None
+) -> TrainedController:
+    """What a trained policy acts as on ``task``.
+
+    In physical units, behind its observer when the run has one, and with the feedback its
+    residuals correct (``[ppo] feedback_gain``).
+    """
+    policy = PolicyController(model, task.action_low, task.action_high)
+    residual = residual_for(task, ppo.feedback_gain)
+    if observer is not None:
+        return ObservedController(policy, observer, residual)
+    return policy if residual is None else ResidualController(policy, residual)

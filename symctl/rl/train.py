@@ -24,15 +24,21 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import PPO
 
-from symctl.config import TrainConfig
+from symctl.config import PPOConfig, TrainConfig
 from symctl.data import TransitionBuffer
 from symctl.envs import PDETask
 from symctl.errors import ConfigError
 from symctl.rl._run import Progress, TrainResult, _diverged, _Run
 from symctl.rl.checkpoint import Checkpoint
-from symctl.rl.observer import ObservedController, ObserverVecEnv, fit_observer
-from symctl.rl.policy import PolicyController, make_ppo, persistent_projection, set_projection
-from symctl.rl.wrappers import InteractionCounter, RescaleActions
+from symctl.rl.observer import ObserverVecEnv, TrainedController, fit_observer
+from symctl.rl.policy import make_ppo, persistent_projection, set_projection
+from symctl.rl.wrappers import (
+    FeedbackVecEnv,
+    InteractionCounter,
+    RescaleActions,
+    ScaleRewards,
+    residual_for,
+)
 from symctl.surrogate import (
     ARCHITECTURES,
     Architecture,
@@ -96,7 +102,7 @@ def _random_actions(config: TrainConfig, n_actions: int, rng: np.random.Generato
     return act
 
 
-def _acting(controller: PolicyController | ObservedController) -> Callable:
+def _acting(controller: TrainedController) -> Callable:
     """``act(obs, starts)`` of a controller, its ``predict`` state carried between steps."""
     state: Any = None
 
@@ -106,6 +112,18 @@ def _acting(controller: PolicyController | ObservedController) -> Callable:
         return np.asarray(action)
 
     return act
+
+
+def _policy_env(env: Any, task: PDETask, ppo: PPOConfig) -> RescaleActions:
+    """``env`` as PPO acts on it.
+
+    Actions in ``[-1, 1]``; residuals on the fixed feedback where the policy is residual
+    (``[ppo] feedback_gain``); rewards scaled by ``[ppo] reward_scale``.
+    """
+    if ppo.reward_scale != 1.0:
+        env = ScaleRewards(env, ppo.reward_scale)
+    residual = residual_for(task, ppo.feedback_gain)
+    return RescaleActions(env if residual is None else FeedbackVecEnv(env, residual))
 
 
 def _check_projection(config: TrainConfig, task: PDETask) -> None:
@@ -176,7 +194,7 @@ def train_dyna(
 
     def surrogate_env(surrogate: Surrogate) -> RescaleActions | ObserverVecEnv:
         """A fresh surrogate env of the (re)fitted model (and observer), as they are now."""
-        env = RescaleActions(
+        env = _policy_env(
             surrogate_vec_env(
                 surrogate.model_,
                 task,
@@ -184,7 +202,9 @@ def train_dyna(
                 ppo.n_envs,
                 observation_noise_std=noise,
                 episode_steps=config.surrogate.episode_steps or None,
-            )
+            ),
+            task,
+            ppo,
         )
         return env if run.observer is None else ObserverVecEnv(env, run.observer)
 
@@ -262,7 +282,7 @@ def train_model_free(
     ppo = config.ppo
     _check_projection(config, run.task)
     env = run.real_env(ppo.n_envs)
-    model = make_ppo(ppo, RescaleActions(env), seed)
+    model = make_ppo(ppo, _policy_env(env, run.task, ppo), seed)
     env.seed(run.next_seed())  # PPO's constructor seeded it with `seed`; keep it apart
     if run.logger is not None:
         model.set_logger(run.logger)

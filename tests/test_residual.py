@@ -1,0 +1,148 @@
+"""Residual policies on the P controller (``[ppo] feedback_gain``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_observer import _real_warmup, _ScalarPlant  # the same warm-up data and plant
+
+from symctl.config import PRESETS, ConfigError, config_from_dict
+from symctl.controllers import ProportionalController, ZeroController
+from symctl.envs import make_task
+from symctl.envs.vec import PDEVecEnv
+from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.pipeline.control import analyze_run
+from symctl.pipeline.equations import export_equations
+from symctl.rl import RescaleActions, train
+from symctl.rl.observer import ObservedController, ObserverVecEnv, fit_observer
+from symctl.rl.wrappers import FeedbackVecEnv, Residual, ResidualController, residual_for
+from symctl.runs import load_run, save_run
+
+
+def test_the_residual_adds_the_p_command_and_clips_to_the_bounds():
+    task = make_task("burgers-po")[0]
+    residual = residual_for(task, 5.0)
+    p = ProportionalController.for_task(task, 5.0)
+    obs = np.random.default_rng(0).normal(0.0, 0.5, (3, task.n_obs))
+    np.testing.assert_array_equal(residual(obs, np.zeros((3, 8))), p.act(obs))
+    pushed = residual(obs, np.full((3, 8), 9.0))
+    np.testing.assert_array_equal(pushed, np.clip(p.act(obs) + 9.0, -10.0, 10.0))
+    assert pushed.max() == 10.0  # the bound, not beyond
+    assert residual_for(task, 0.0) is None
+
+
+def test_a_zero_residual_runs_the_p_controller_in_the_env_and_as_a_controller():
+    task = make_task("burgers-fo", episode_steps=4)[0]
+    residual = residual_for(task, 5.0)
+    env, plain = RescaleActions(FeedbackVecEnv(PDEVecEnv(task, 2), residual)), PDEVecEnv(task, 2)
+    env.seed(3)
+    plain.seed(3)
+    obs, seen = env.reset(), plain.reset()
+    p = ProportionalController.for_task(task, 5.0)
+    for step in range(6):  # across an episode's end: the feedback answers the new first state
+        np.testing.assert_array_equal(obs, seen)
+        obs, rewards, dones, _ = env.step(np.zeros((2, task.n_actions)))
+        seen, expected, _, _ = plain.step(p.act(seen))
+        np.testing.assert_array_equal(rewards, expected)
+        assert dones.tolist() == [step == 3] * 2
+    case = evaluation_task("burgers-fo")
+    zero = ResidualController(ZeroController(task.n_actions), residual)
+    both = [evaluate(c, "burgers-fo", seeds=(42,), task=case) for c in (zero, p)]
+    np.testing.assert_array_equal(both[0].rewards, both[1].rewards)
+
+
+def test_the_filter_of_a_residual_env_advances_with_the_applied_action():
+    task = make_task("burgers-po")[0]
+    observer = fit_observer(_real_warmup(task, 400), 2, task.observation_noise_std)
+    residual = residual_for(task, 5.0)
+    env = ObserverVecEnv(RescaleActions(FeedbackVecEnv(PDEVecEnv(task, 2), residual)), observer)
+    raw = PDEVecEnv(task, 2)
+    env.seed(5)
+    raw.seed(5)
+    env.reset()
+    seen = raw.reset()
+    state = observer.start(seen)
+    residuals = np.array([[0.1] * 8, [-0.2] * 8])  # in [-1, 1]: physical 1 and -2
+    for _ in range(3):
+        obs, _, _, _ = env.step(residuals)
+        applied = residual(seen, residuals * 10)
+        seen, _, _, _ = raw.step(applied)
+        state = observer.advance(state, applied, seen)
+        np.testing.assert_allclose(obs, state[0], rtol=1e-6)
+
+
+@pytest.mark.parametrize("preset", ["burgers-po-k5-residual", "burgers-fo-baseline-residual"])
+def test_a_residual_run_acts_with_the_feedback_and_reloads_the_same(preset, tmp_path):
+    result = train(PRESETS[preset], seed=0, fast=True)
+    observed = PRESETS[preset].ppo.observer
+    kind = ObservedController if observed else ResidualController
+    assert isinstance(result.controller, kind) and result.controller.residual is not None
+    save_run(result, tmp_path / "run")
+    run = load_run(tmp_path / "run")
+    assert isinstance(run.controller, kind) and run.controller.residual is not None
+    case = "burgers-po" if "-po-" in preset else "burgers-fo"
+    task = evaluation_task(case)
+    again = evaluate(run.controller, case, seeds=(42,), task=task)
+    original = evaluate(result.controller, case, seeds=(42,), task=task)
+    np.testing.assert_array_equal(again.rewards, original.rewards)
+    # the feedback is part of what the real env receives, not the policy's output alone
+    policy = run.controller.policy
+    alone = ObservedController(policy, run.controller.observer) if observed else policy
+    without = evaluate(alone, case, seeds=(42,), task=task)
+    assert not np.array_equal(without.rewards, again.rewards)
+    if observed:  # the analysis linearises the policy with its filter and its feedback
+        export_equations(tmp_path / "run")
+        loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
+        assert loop["with_observer"] and np.shape(loop["jacobian"]) == (4, 4)
+
+
+def test_the_closed_loop_of_a_zero_residual_is_the_feedbacks():
+    from symctl.control.analysis import closed_loop_jacobian
+
+    residual = Residual(_Gain(-2.0), np.array([-10.0]), np.array([10.0]))
+    zero = closed_loop_jacobian(_ScalarPlant(), lambda y: [0.0], [0.0], feedback=residual)
+    direct = closed_loop_jacobian(_ScalarPlant(), lambda y: -2 * y, [0.0])
+    np.testing.assert_allclose(zero.jacobian, direct.jacobian, atol=1e-9)
+    np.testing.assert_allclose(zero.eigenvalues.real, [0.7], atol=1e-8)
+
+
+class _Gain:
+    def __init__(self, k):
+        self.k = k
+
+    def act(self, obs):
+        return self.k * np.asarray(obs)
+
+
+def test_feedback_gain_is_refused_where_there_is_no_p_controller():
+    with pytest.raises(ConfigError, match="feedback_gain .* env 'ns' has none"):
+        config_from_dict({"preset": "ns-baseline", "ppo": {"feedback_gain": 5.0}})
+    with pytest.raises(ConfigError, match="feedback_gain must be >= 0"):
+        config_from_dict({"preset": "burgers-fo-k5", "ppo": {"feedback_gain": -1.0}})
+    assert PRESETS["burgers-po-nu001-k5-residual"].ppo.feedback_gain == 5.0
+    assert PRESETS["burgers-po-nu001-k5-residual"].ppo.observer  # the observed preset's
+
+
+def test_ppo_trains_on_scaled_rewards_and_the_reported_ones_are_not():
+    from symctl.rl.train import _policy_env
+
+    task = make_task("burgers-fo", episode_steps=3)[0]
+    config = config_from_dict({"preset": "burgers-fo-k5", "ppo": {"reward_scale": 1e-3}})
+    scaled, plain = _policy_env(PDEVecEnv(task, 2), task, config.ppo), PDEVecEnv(task, 2)
+    scaled.seed(4)
+    plain.seed(4)
+    scaled.reset()
+    plain.reset()
+    actions = np.full((2, task.n_actions), 0.3)
+    for _ in range(4):
+        rewards = scaled.step(actions)[1]
+        expected = plain.step(actions * 10)[1]
+        np.testing.assert_allclose(rewards, 1e-3 * expected, rtol=1e-12)
+    result = train(config, seed=0, fast=True)
+    unscaled = train(PRESETS["burgers-fo-k5"], seed=0, fast=True)
+    final = result.metrics()["final"]["windows"]["train"]["per_step_mean"]
+    again = evaluate(result.controller, "burgers-fo", seeds=SEEDS[:1])  # the task's rewards
+    assert final == again.windows["train"].per_step_mean
+    assert final != unscaled.metrics()["final"]["windows"]["train"]["per_step_mean"]
+    with pytest.raises(ConfigError, match="reward_scale must be > 0"):
+        config_from_dict({"preset": "burgers-fo-k5", "ppo": {"reward_scale": 0.0}})
