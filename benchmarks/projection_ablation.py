@@ -11,13 +11,18 @@ runs are skipped, so it can be restarted)::
         --out runs/ablation --markdown reports/po-observed-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants ns \\
         --out runs/ablation --markdown reports/ns-projected-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants critic \\
+        --out runs/ablation --markdown reports/critic-ablation.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
 presets; the ``observed`` variants are ``burgers-fo-k5-observed`` and the TOML files one
 change away from it, and the ``po`` variants are ``burgers-po-k5-observed`` and those one
-change away from it; the ``ns`` variants are ``ns-k5-projected`` and the TOML files one
-change away from it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed
+change away from it; the ``critic`` variants are what PPO's critic, its exploration and
+the policy's output can be given on top of ``burgers-po-k5-observed`` (reward scaling, the
+privileged critic of :mod:`symctl.rl.privileged`, a smaller exploration noise, the residual
+on P); the ``ns`` variants are ``ns-k5-projected`` and the TOML files one change away from
+it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed
 S`` writes; the table gives the final ``train``-window per-step reward, mean ± std (ddof 0,
 as ``symctl aggregate``) over the training seeds, and every seed's value, and the same for
 the ``extrapolation`` window (NS: its one 199-step ``episode`` window), and the surrogate
@@ -102,6 +107,38 @@ VARIANTS = {  # (config, what it changes)
         (
             str(HERE / "ablations/po-k5-observed-warmup1400.toml"),
             "1400 warm-up steps and 5 collections, not 1000 and 7",
+        ),
+    ],
+    "critic": [
+        ("burgers-po-k5-observed", "the preset: the critic on the filter's estimate"),
+        (
+            str(HERE / "ablations/po-k5-observed-reward-scale.toml"),
+            "the rewards PPO trains on scaled by 1e-3",
+        ),
+        (
+            str(HERE / "ablations/po-k5-observed-privileged.toml"),
+            "the critic reads the surrogate's latent state too",
+        ),
+        (
+            str(HERE / "ablations/po-k5-observed-privileged-scale.toml"),
+            "both: the privileged critic on rewards scaled by 1e-3",
+        ),
+        ("burgers-po-k5-residual", "the policy a residual on P (gain 5)"),
+        (
+            str(HERE / "ablations/po-k5-residual-privileged-scale.toml"),
+            "the residual with the privileged critic on rewards scaled by 1e-3",
+        ),
+        (
+            str(HERE / "ablations/po-k5-observed-std02.toml"),
+            "exploration with std 0.2 in physical units, not 1",
+        ),
+        (
+            str(HERE / "ablations/po-k5-observed-std02-privileged-scale.toml"),
+            "std 0.2 and the privileged critic on rewards scaled by 1e-3",
+        ),
+        (
+            str(HERE / "ablations/po-k5-residual-std02-privileged-scale.toml"),
+            "the residual, std 0.2 and the privileged critic on rewards scaled by 1e-3",
         ),
     ],
     "ns": [

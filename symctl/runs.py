@@ -61,6 +61,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from stable_baselines3.common.vec_env import VecEnv
 
 from symctl import artifacts
 from symctl.artifacts import (
@@ -84,9 +85,16 @@ from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.rl.observer import LinearObserver, ObserverVecEnv, TrainedController, policy_controller
 from symctl.rl.policy import make_ppo
+from symctl.rl.privileged import PrivilegedStateVecEnv
 from symctl.rl.train import TrainResult
 from symctl.rl.wrappers import RescaleActions
-from symctl.surrogate import AESINDyC, SurrogateFileError, load_model, save_model
+from symctl.surrogate import (
+    ARCHITECTURES,
+    AESINDyC,
+    SurrogateFileError,
+    load_model,
+    save_model,
+)
 from symctl.surrogate import io as surrogate_io
 from symctl.symbolic import latent_model
 
@@ -533,7 +541,11 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
     task, _ = make_task(config.env, **config.env_overrides)
     rescaled = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
     observer = _load_observer(path, task.n_obs, task.n_actions) if config.ppo.observer else None
-    env = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
+    env: VecEnv = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
+    if config.ppo.privileged_critic:  # its spaces only: the surrogate's state follows
+        env = PrivilegedStateVecEnv(
+            env, ARCHITECTURES[config.surrogate.architecture].n_latent_state
+        )
     shapes = [list(env.observation_space.shape or ()), list(env.action_space.shape or ())]
     if [description.get("observation_shape"), description.get("action_shape")] != shapes:
         raise CorruptArtifactError(

@@ -48,6 +48,9 @@ class PPOConfig:
     per-step costs of tens to hundreds make returns of thousands, out of reach of a critic
     trained at these learning rates (its explained variance stays at 0; the paper's runs
     did not scale, 1); a positive scale leaves the optimal policy unchanged.
+    ``privileged_critic = true`` (with the observer) lets the critic read, besides the
+    filter's estimate, the surrogate env's latent state, which PPO's env knows and the real
+    one does not; the actor still reads the estimate only (:mod:`symctl.rl.privileged`).
     """
 
     learning_rate: float = 3e-4
@@ -66,6 +69,7 @@ class PPOConfig:
     observer_floor: float = 0.03
     feedback_gain: float = 0.0
     reward_scale: float = 1.0
+    privileged_critic: bool = False
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
@@ -86,6 +90,11 @@ class PPOConfig:
         if self.observer and not self.projection:
             raise ConfigError(
                 "[ppo] observer = true filters the projection: it needs projection = k >= 1"
+            )
+        if self.privileged_critic and not self.observer:
+            raise ConfigError(
+                "[ppo] privileged_critic = true gives the critic the surrogate's state beside "
+                "the observer's estimate: it needs observer = true"
             )
 
     @property

@@ -110,7 +110,9 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
     ``config.projection = k`` actor and critic share a :class:`PersistentProjection` of ``k``
     features, to be filled with :func:`set_projection` before training (with
     ``config.observer`` the env's observations are already the ``k`` filtered estimates:
-    :class:`~symctl.rl.observer.ObserverVecEnv`).
+    :class:`~symctl.rl.observer.ObserverVecEnv`). With ``config.privileged_critic`` they are
+    followed by the surrogate's state, which only the critic reads
+    (:mod:`symctl.rl.privileged`).
     """
     if env.num_envs != config.n_envs:
         raise ValueError(f"PPO is configured for {config.n_envs} envs, the env has {env.num_envs}")
@@ -119,11 +121,18 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
         "activation_fn": torch.nn.Tanh,
         "log_std_init": config.log_std_init,
     }
+    policy: str | type = "MlpPolicy"
     if config.projection and not config.observer:
         policy_kwargs["features_extractor_class"] = PersistentProjection
         policy_kwargs["features_extractor_kwargs"] = {"n_directions": config.projection}
+    if config.privileged_critic:  # the actor on the k estimates, the critic on them and z
+        from symctl.rl.privileged import PrivilegedCriticPolicy
+
+        policy = PrivilegedCriticPolicy
+        del policy_kwargs["net_arch"]
+        policy_kwargs |= {"n_actor": config.projection, "hidden": config.hidden}
     return PPO(
-        "MlpPolicy",
+        policy,
         env,
         learning_rate=config.learning_rate,
         n_steps=config.n_steps,
@@ -170,8 +179,14 @@ class PolicyController:
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float64], Any]:
-        """The policy's actions (its mean when ``deterministic``), in physical units."""
-        action, state = self.model.predict(
-            np.asarray(observation, dtype=np.float32), state, episode_start, deterministic
-        )
+        """The policy's actions (its mean when ``deterministic``), in physical units.
+
+        A privileged critic's state part of the observation, which the actor does not read,
+        is given as zeros.
+        """
+        obs = np.asarray(observation, dtype=np.float32)
+        hidden = getattr(self.model.policy, "n_privileged", 0)
+        if hidden:
+            obs = np.concatenate([obs, np.zeros((*obs.shape[:-1], hidden), np.float32)], -1)
+        action, state = self.model.predict(obs, state, episode_start, deterministic)
         return to_physical(np.asarray(action, dtype=np.float64), self.low, self.high), state

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecEnv
 
 from symctl.config import PPOConfig, TrainConfig
 from symctl.data import TransitionBuffer
@@ -32,6 +33,7 @@ from symctl.rl._run import Progress, TrainResult, _diverged, _Run
 from symctl.rl.checkpoint import Checkpoint
 from symctl.rl.observer import ObserverVecEnv, TrainedController, fit_observer
 from symctl.rl.policy import make_ppo, persistent_projection, set_projection
+from symctl.rl.privileged import PrivilegedStateVecEnv
 from symctl.rl.wrappers import (
     FeedbackVecEnv,
     InteractionCounter,
@@ -192,7 +194,7 @@ def train_dyna(
 
     noise = task.observation_noise_std if config.surrogate.observation_noise else 0.0
 
-    def surrogate_env(surrogate: Surrogate) -> RescaleActions | ObserverVecEnv:
+    def surrogate_env(surrogate: Surrogate) -> VecEnv:
         """A fresh surrogate env of the (re)fitted model (and observer), as they are now."""
         env = _policy_env(
             surrogate_vec_env(
@@ -206,7 +208,12 @@ def train_dyna(
             task,
             ppo,
         )
-        return env if run.observer is None else ObserverVecEnv(env, run.observer)
+        if run.observer is None:
+            return env
+        observed = ObserverVecEnv(env, run.observer)
+        if not ppo.privileged_critic:
+            return observed
+        return PrivilegedStateVecEnv(observed, surrogate.model_.architecture.n_latent_state)
 
     def fit_filter() -> None:
         """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""
