@@ -112,6 +112,10 @@ GROUPS = {
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
     "ns-projected": ("ns-baseline-projected", "ns-k5-projected", "ns-baseline"),
+    **{  # the policy a residual on the P controller
+        f"{env}-residual": (f"{env}-baseline-residual", f"{env}-k5-residual")
+        for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
+    },
 }
 
 

@@ -1,30 +1,44 @@
-r"""How far the surrogate a Dyna agent trains on is from the real Burgers env.
+r"""Why the Burgers agents do not beat P: the surrogate they train on, and PPO's signal.
 
 Run on demand, on finished run directories (the default: the observed presets' runs of
-``paper_experiments.py run --out runs/projected``)::
+``paper_experiments.py run --out runs/projected`` for the surrogate, and every Burgers and
+NS run there and in ``runs/paper-baselines`` for the critic)::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/surrogate_fidelity.py \\
-        --runs 'runs/projected/burgers-*-k5-observed/seed-*' \\
         --markdown reports/surrogate-fidelity.md
 
-For every run, with the surrogate PPO trained on last (the dense model of its last refit,
-``surrogate-dense/``) and the filter it ended with:
+Three tables.
+
+**The surrogate against the real env.** For every observed run, with the surrogate PPO
+trained on last (the dense model of its last refit, ``surrogate-dense/``) and the filter it
+ended with:
 
 - the per-step reward of 20-step episodes (the training episodes) of zero control, the P
   controller (gain 5) and the run's policy, in the surrogate env PPO trained on (sensor noise
   on) and in the real env, from the same 64 initial states (the surrogate's encoded), mean
   over the 64;
-- the spatial mean of the observation one control step after a state (64 states after one
-  zero-action step past the initial transient) under zero action and under a uniform action
-  of 1 on every actuator: the share of the mean the surrogate keeps where the real system
-  keeps all of it (the mean is conserved at zero action), and the surrogate's response to
-  the uniform action as a share of the real one, and the same for the run's thresholded
-  model (``surrogate/``, the one the symbolic stage and the MPCs use).
+- from 64 states one zero-action step past the initial transient, the share of the spatial
+  mean of the observation that is kept: by the autoencoder's round trip, by one latent step
+  after it, by the whole one-step prediction, and by the real system (which conserves it);
+  and the share of the mean's direction (the constant field) that the span of the persistent
+  directions holds (the squared cosine, in sensor units);
+- the one-step response of the mean to a uniform action of 1 on every actuator, as a share
+  of the real one: of the surrogate, and of the run's thresholded model (``surrogate/``, the
+  one the symbolic stage and the MPCs use).
+
+**PPO's critic.** SB3's ``train/explained_variance`` and ``train/value_loss`` over every
+update of every run's ``progress.csv``: Burgers and NS apart.
+
+**The cost of exploring.** The real env's per-step reward of the P controller with Gaussian
+noise of standard deviation 0, 0.2 and 1 (physical units, per actuator) added to its
+command, over 64 episodes of 20 steps, and the spread of the episode sums: what PPO's
+exploration (the paper's unit standard deviation) does to the returns its critic fits.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import glob
 from pathlib import Path
 from typing import Any
@@ -54,21 +68,38 @@ def _episode_reward(env: Any, controller: Any, initial: np.ndarray) -> float:
     return float(np.mean(rewards))
 
 
-def _one_step_means(model: Any, task: Any, states: np.ndarray, u: np.ndarray) -> tuple:
-    """Spatial means of the observation after one step from ``states``: surrogate and real."""
-    clean = task.observe(states)
+def _means(model: Any, task: Any, states: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
+    """Spatial means of the observation of ``states`` (four ways).
+
+    As they are, after the autoencoder's round trip, one step on in the surrogate and one
+    step on in the real system.
+    """
+    clean = torch.as_tensor(task.observe(states), dtype=torch.float32)
+    action = torch.as_tensor(u, dtype=torch.float32)
     with torch.no_grad():
-        predicted = model.predict(
-            torch.as_tensor(clean, dtype=torch.float32), torch.as_tensor(u, dtype=torch.float32)
-        ).numpy()
+        z = model.encode(clean)
+        round_trip = model.decode(z)
+        predicted = model.decode(model.latent_step(z, model.encode_control(action)))
     batch = BatchedPDE(task, len(states))
     batch.reset(np.arange(len(states)), states)
     batch.step(u)
-    return predicted.mean(1), task.observe(batch.states).mean(1), clean.mean(1)
+    return {
+        "now": clean.numpy().mean(1),
+        "round_trip": round_trip.numpy().mean(1),
+        "surrogate": predicted.numpy().mean(1),
+        "real": task.observe(batch.states).mean(1),
+    }
+
+
+def _direction_share(observer: Any) -> float:
+    """Squared cosine between the constant field and the span of the filter's directions."""
+    span, _ = np.linalg.qr((observer.directions * observer.scale).T)  # in sensor units
+    constant = np.ones(span.shape[0]) / np.sqrt(span.shape[0])
+    return float(np.sum((span.T @ constant) ** 2))
 
 
 def fidelity(directory: str) -> dict[str, Any]:
-    """The measures of the module docstring for one run directory."""
+    """The first table's measures for one run directory."""
     run = load_run(directory, verify=False)
     dense = load_surrogate(directory, dense=True, verify=False)  # what PPO trained on
     config = run.config
@@ -94,51 +125,122 @@ def fidelity(directory: str) -> dict[str, Any]:
     batch.step(np.zeros((N, task.n_actions)))  # past the initial transient
     states = batch.states.copy()
     zero = np.zeros((N, task.n_actions))
-    kept_s, kept_r, before = _one_step_means(dense, task, states, zero)
-    pushed_s, pushed_r, _ = _one_step_means(dense, task, states, np.ones_like(zero))
-    assert run.surrogate is not None  # a Dyna run
-    sparse = [_one_step_means(run.surrogate, task, states, u)[0] for u in (zero, zero + 1)]
-    big = np.abs(before) > np.quantile(np.abs(before), 0.5)  # the half with a clear mean
-    kept = [float(np.median(k[big] / before[big])) for k in (kept_s, kept_r)]
-    out["mean_kept"] = tuple(kept)
-    real_response = np.mean(pushed_r - kept_r)
-    out["uniform_response"] = float(np.mean(pushed_s - kept_s) / real_response)
+    still, pushed = _means(dense, task, states, zero), _means(dense, task, states, zero + 1)
+    clear = np.abs(still["now"]) > np.median(np.abs(still["now"]))  # a mean to speak of
+
+    def kept(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.median(a[clear] / b[clear]))
+
+    out["kept"] = {
+        "round_trip": kept(still["round_trip"], still["now"]),
+        "latent_step": kept(still["surrogate"], still["round_trip"]),
+        "surrogate": kept(still["surrogate"], still["now"]),
+        "real": kept(still["real"], still["now"]),
+    }
+    assert run.surrogate is not None and hasattr(run.controller, "observer")  # observed runs
+    out["direction_share"] = _direction_share(run.controller.observer)
+    real_response = np.mean(pushed["real"] - still["real"])
+    out["response"] = float(np.mean(pushed["surrogate"] - still["surrogate"]) / real_response)
+    sparse = [_means(run.surrogate, task, states, u)["surrogate"] for u in (zero, zero + 1)]
     out["sparse_response"] = float(np.mean(sparse[1] - sparse[0]) / real_response)
     return out
 
 
-def table(results: list[dict[str, Any]]) -> list[str]:
+def fidelity_table(results: list[dict[str, Any]]) -> list[str]:
     """The markdown table of :func:`fidelity` results."""
     lines = [
         "| run | zero: surrogate / real | P: surrogate / real | policy: surrogate / real "
-        "| mean kept in one step: surrogate / real | response to a uniform action: "
-        "surrogate, thresholded model |",
-        "|---|---|---|---|---|---|",
+        "| mean kept in one step: round trip, latent step, surrogate / real "
+        "| constant field in the directions' span "
+        "| response to a uniform action: surrogate, thresholded model |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         cells = [f"{r[k][0]:.1f} / {r[k][1]:.1f}" for k in ("zero", "p", "policy")]
-        kept = f"{r['mean_kept'][0]:.2f} / {r['mean_kept'][1]:.2f}"
+        k = r["kept"]
+        kept = f"{k['round_trip']:.2f}, {k['latent_step']:.2f}, {k['surrogate']:.2f} / "
+        kept += f"{k['real']:.2f}"
+        response = f"{r['response']:.2f}, {r['sparse_response']:.2f}"
         name = "/".join(Path(r["run"]).parts[-2:])
         lines.append(
-            f"| {name} | "
-            + " | ".join(cells)
-            + f" | {kept} | {r['uniform_response']:.2f}, {r['sparse_response']:.2f} |"
+            f"| {name} | {' | '.join(cells)} | {kept} | {r['direction_share']:.2f} | {response} |"
         )
+    return lines
+
+
+def critic_table(patterns: list[str]) -> list[str]:
+    """Explained variance and value loss over every PPO update of the runs ``patterns``."""
+    updates: dict[str, dict[str, list[float]]] = {}
+    paths = sorted({p for pattern in patterns for p in glob.glob(f"{pattern}/progress.csv")})
+    for path in paths:
+        system = "Navier-Stokes" if Path(path).parts[-3].startswith("ns") else "Burgers"
+        with open(path, newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r.get("train/explained_variance")]
+        mine = updates.setdefault(system, {"ev": [], "vl": [], "final": []})
+        mine["ev"] += [float(r["train/explained_variance"]) for r in rows]
+        mine["vl"] += [float(r["train/value_loss"]) for r in rows]
+        mine["final"].append(float(rows[-1]["train/explained_variance"]))
+    lines = [
+        "| system | runs | PPO updates | explained variance: range, mean | final explained "
+        "variance: range | value loss: range |",
+        "|---|---|---|---|---|---|",
+    ]
+    for system, m in sorted(updates.items()):
+        ev = np.array(m["ev"])
+        lines.append(
+            f"| {system} | {len(m['final'])} | {len(ev)} | {ev.min():.2f} to {ev.max():.2f}, "
+            f"{ev.mean():.3f} | {min(m['final']):.2f} to {max(m['final']):.2f} | "
+            f"{min(m['vl']):.2g} to {max(m['vl']):.2g} |"
+        )
+    return lines
+
+
+def exploration_table() -> list[str]:
+    """P with Gaussian command noise on the real env (the third table)."""
+    lines = [
+        "| case | noise std | per-step reward | std of the episode sums |",
+        "|---|---|---|---|",
+    ]
+    for case in ("burgers-fo", "burgers-po"):
+        task = make_task(case)[0]
+        p = ProportionalController.for_task(task, 5.0)
+        for std in (0.0, 0.2, 1.0):
+            env, rng = PDEVecEnv(task, N), np.random.default_rng(0)
+            env.seed(1000)
+            obs, sums = env.reset(), np.zeros(N)
+            for _ in range(STEPS):
+                command = p.act(obs) + std * rng.standard_normal((N, task.n_actions))
+                obs, reward, _, _ = env.step(command)
+                sums += reward
+            lines.append(f"| {case} | {std} | {sums.mean() / STEPS:.1f} | {sums.std():.0f} |")
     return lines
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="runs/projected/burgers-*-k5-observed/seed-*")
+    parser.add_argument(
+        "--critic-runs",
+        nargs="+",
+        default=["runs/projected/*/seed-*", "runs/paper-baselines/*/seed-*"],
+    )
     parser.add_argument("--markdown", type=Path)
     args = parser.parse_args()
     directories = sorted(glob.glob(args.runs))
     if not directories:
         raise SystemExit(f"no run directories match {args.runs!r}")
-    lines = table([fidelity(d) for d in directories])
-    print("\n".join(lines))
+    sections = [
+        "The surrogate against the real env (observed runs; the module docstring):",
+        "\n".join(fidelity_table([fidelity(d) for d in directories])),
+        "PPO's critic (every update of every run's `progress.csv`):",
+        "\n".join(critic_table(args.critic_runs)),
+        "The cost of exploring (P plus Gaussian command noise, real env, 64 episodes):",
+        "\n".join(exploration_table()),
+    ]
+    text = "\n\n".join(sections) + "\n"
+    print(text)
     if args.markdown:
-        args.markdown.write_text("\n".join(lines) + "\n")
+        args.markdown.write_text(text)
 
 
 if __name__ == "__main__":
