@@ -22,12 +22,14 @@ ended with:
   after it, by the whole one-step prediction, and by the real system (which conserves it);
   and the share of the mean's direction (the constant field) that the span of the persistent
   directions holds (the squared cosine, in sensor units);
-- the one-step response of the mean to a uniform action of 1 on every actuator, as a share
-  of the real one: of the surrogate, and of the run's thresholded model (``surrogate/``, the
-  one the symbolic stage and the MPCs use).
+- the one-step response of the mean to a uniform action on every actuator, as a share of
+  the real one: of 0.1 (what P commands against a mean of 0.02), for the surrogate and for
+  the run's thresholded model (``surrogate/``, the one the symbolic stage and the MPCs use),
+  and of 1 for the surrogate, where its sigmoid autoencoders leave their linear range.
 
 **PPO's critic.** SB3's ``train/explained_variance`` and ``train/value_loss`` over every
-update of every run's ``progress.csv``: Burgers and NS apart.
+update of every run's ``progress.csv``: Burgers and NS apart, and each variant of the
+critic ablation (``projection_ablation.py --variants critic --out runs/ablation``).
 
 **The cost of exploring.** The real env's per-step reward of the P controller with Gaussian
 noise of standard deviation 0, 0.2 and 1 (physical units, per actuator) added to its
@@ -125,7 +127,8 @@ def fidelity(directory: str) -> dict[str, Any]:
     batch.step(np.zeros((N, task.n_actions)))  # past the initial transient
     states = batch.states.copy()
     zero = np.zeros((N, task.n_actions))
-    still, pushed = _means(dense, task, states, zero), _means(dense, task, states, zero + 1)
+    still = _means(dense, task, states, zero)
+    small, large = (_means(dense, task, states, zero + a) for a in (0.1, 1.0))
     clear = np.abs(still["now"]) > np.median(np.abs(still["now"]))  # a mean to speak of
 
     def kept(a: np.ndarray, b: np.ndarray) -> float:
@@ -139,10 +142,16 @@ def fidelity(directory: str) -> dict[str, Any]:
     }
     assert run.surrogate is not None and hasattr(run.controller, "observer")  # observed runs
     out["direction_share"] = _direction_share(run.controller.observer)
-    real_response = np.mean(pushed["real"] - still["real"])
-    out["response"] = float(np.mean(pushed["surrogate"] - still["surrogate"]) / real_response)
-    sparse = [_means(run.surrogate, task, states, u)["surrogate"] for u in (zero, zero + 1)]
-    out["sparse_response"] = float(np.mean(sparse[1] - sparse[0]) / real_response)
+
+    def response(pushed: dict[str, np.ndarray], model: dict[str, np.ndarray]) -> float:
+        return float(
+            np.mean(pushed["surrogate"] - model["surrogate"])
+            / np.mean(pushed["real"] - still["real"])
+        )
+
+    out["response"] = (response(small, still), response(large, still))
+    sparse = [_means(run.surrogate, task, states, u) for u in (zero, zero + 0.1)]
+    out["sparse_response"] = response(sparse[1], sparse[0])
     return out
 
 
@@ -152,15 +161,16 @@ def fidelity_table(results: list[dict[str, Any]]) -> list[str]:
         "| run | zero: surrogate / real | P: surrogate / real | policy: surrogate / real "
         "| mean kept in one step: round trip, latent step, surrogate / real "
         "| constant field in the directions' span "
-        "| response to a uniform action: surrogate, thresholded model |",
-        "|---|---|---|---|---|---|---|",
+        "| response to a uniform action of 0.1: surrogate, thresholded model "
+        "| response to a uniform action of 1 |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         cells = [f"{r[k][0]:.1f} / {r[k][1]:.1f}" for k in ("zero", "p", "policy")]
         k = r["kept"]
         kept = f"{k['round_trip']:.2f}, {k['latent_step']:.2f}, {k['surrogate']:.2f} / "
         kept += f"{k['real']:.2f}"
-        response = f"{r['response']:.2f}, {r['sparse_response']:.2f}"
+        response = f"{r['response'][0]:.2f}, {r['sparse_response']:.2f} | {r['response'][1]:.2f}"
         name = "/".join(Path(r["run"]).parts[-2:])
         lines.append(
             f"| {name} | {' | '.join(cells)} | {kept} | {r['direction_share']:.2f} | {response} |"
@@ -168,31 +178,58 @@ def fidelity_table(results: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def critic_table(patterns: list[str]) -> list[str]:
-    """Explained variance and value loss over every PPO update of the runs ``patterns``."""
-    updates: dict[str, dict[str, list[float]]] = {}
-    paths = sorted({p for pattern in patterns for p in glob.glob(f"{pattern}/progress.csv")})
-    for path in paths:
-        system = "Navier-Stokes" if Path(path).parts[-3].startswith("ns") else "Burgers"
-        with open(path, newline="") as f:
-            rows = [r for r in csv.DictReader(f) if r.get("train/explained_variance")]
-        mine = updates.setdefault(system, {"ev": [], "vl": [], "final": []})
-        mine["ev"] += [float(r["train/explained_variance"]) for r in rows]
-        mine["vl"] += [float(r["train/value_loss"]) for r in rows]
-        mine["final"].append(float(rows[-1]["train/explained_variance"]))
+def critic_table(groups: dict[str, list[str]]) -> list[str]:
+    """Explained variance and value loss over every PPO update of each group's runs.
+
+    ``groups`` maps a row's name to the glob patterns of its run directories.
+    """
     lines = [
-        "| system | runs | PPO updates | explained variance: range, mean | final explained "
+        "| runs | number | PPO updates | explained variance: range, mean | final explained "
         "variance: range | value loss: range |",
         "|---|---|---|---|---|---|",
     ]
-    for system, m in sorted(updates.items()):
-        ev = np.array(m["ev"])
+    for name, patterns in groups.items():
+        paths = sorted({p for pattern in patterns for p in glob.glob(f"{pattern}/progress.csv")})
+        ev: list[float] = []
+        loss: list[float] = []
+        final: list[float] = []
+        for path in paths:
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("train/explained_variance")]
+            ev += [float(r["train/explained_variance"]) for r in rows]
+            loss += [float(r["train/value_loss"]) for r in rows]
+            final.append(float(rows[-1]["train/explained_variance"]))
+        if not paths:
+            continue
         lines.append(
-            f"| {system} | {len(m['final'])} | {len(ev)} | {ev.min():.2f} to {ev.max():.2f}, "
-            f"{ev.mean():.3f} | {min(m['final']):.2f} to {max(m['final']):.2f} | "
-            f"{min(m['vl']):.2g} to {max(m['vl']):.2g} |"
+            f"| {name} | {len(paths)} | {len(ev)} | {min(ev):.2f} to {max(ev):.2f}, "
+            f"{np.mean(ev):.3f} | {min(final):.2f} to {max(final):.2f} | "
+            f"{min(loss):.2g} to {max(loss):.2g} |"
         )
     return lines
+
+
+CRITIC_GROUPS = {  # the paper's and the projected presets' runs, and the critic ablation's
+    "Burgers (runs/projected, runs/paper-baselines)": [
+        "runs/projected/burgers-*/seed-*",
+        "runs/paper-baselines/burgers-*/seed-*",
+    ],
+    "Navier-Stokes (runs/projected, runs/paper-baselines)": [
+        "runs/projected/ns-*/seed-*",
+        "runs/paper-baselines/ns-*/seed-*",
+    ],
+    **{
+        f"critic ablation: {variant}": [f"runs/ablation/{variant}/seed-*"]
+        for variant in (
+            "po-k5-observed-reward-scale",
+            "po-k5-observed-privileged",
+            "po-k5-observed-privileged-scale",
+            "po-k5-observed-std02",
+            "po-k5-observed-std02-privileged-scale",
+            "po-k5-residual-std02-privileged-scale",
+        )
+    },
+}
 
 
 def exploration_table() -> list[str]:
@@ -219,11 +256,6 @@ def exploration_table() -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="runs/projected/burgers-*-k5-observed/seed-*")
-    parser.add_argument(
-        "--critic-runs",
-        nargs="+",
-        default=["runs/projected/*/seed-*", "runs/paper-baselines/*/seed-*"],
-    )
     parser.add_argument("--markdown", type=Path)
     args = parser.parse_args()
     directories = sorted(glob.glob(args.runs))
@@ -233,7 +265,7 @@ def main() -> None:
         "The surrogate against the real env (observed runs; the module docstring):",
         "\n".join(fidelity_table([fidelity(d) for d in directories])),
         "PPO's critic (every update of every run's `progress.csv`):",
-        "\n".join(critic_table(args.critic_runs)),
+        "\n".join(critic_table(CRITIC_GROUPS)),
         "The cost of exploring (P plus Gaussian command noise, real env, 64 episodes):",
         "\n".join(exploration_table()),
     ]
