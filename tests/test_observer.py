@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import ScalarPlant, real_warmup, reloads_the_same
 
 from symctl.config import PRESETS, ConfigError, config_from_dict
 from symctl.controllers import ProportionalController
@@ -22,7 +23,7 @@ from symctl.rl.observer import (
     ObserverVecEnv,
     fit_observer,
 )
-from symctl.runs import RunFileError, load_run, save_run
+from symctl.runs import RunFileError, load_run
 
 
 def _scalar_observer(**changes):
@@ -155,7 +156,7 @@ def test_bad_observers_and_files_are_refused(tmp_path):
 
 def test_the_env_wrapper_filters_and_restarts_at_episode_ends():
     task, _ = make_task("burgers-po", episode_steps=3)
-    observer = fit_observer(_real_warmup(task, 400), 2, task.observation_noise_std)
+    observer = fit_observer(real_warmup(task, 400), 2, task.observation_noise_std)
     env = ObserverVecEnv(RescaleActions(PDEVecEnv(task, 2)), observer)
     raw = PDEVecEnv(task, 2)  # the same members, stepped without the wrapper
     env.seed(7)
@@ -179,22 +180,10 @@ def test_the_env_wrapper_filters_and_restarts_at_episode_ends():
             state = observer.advance(state, actions * 10, seen)
 
 
-def _real_warmup(task, steps, seed=1):
-    from symctl.rl.train import _collect
-
-    rng = np.random.default_rng(seed)
-    buffer = TransitionBuffer(task.n_obs, task.n_actions, capacity=0)
-    env = PDEVecEnv(task, steps // task.episode_steps)
-    env.seed(seed)
-    act = lambda obs, starts: rng.uniform(-1, 1, (len(obs), task.n_actions))  # noqa: E731
-    _collect(env, task.episode_steps, act, buffer, warmup=True)
-    return buffer
-
-
 def test_a_filter_fitted_to_random_steps_with_lqr_beats_the_p_controller():
     # the point of the observer: memory; a memoryless feedback is capped near P on nu = 1
     task = make_task("burgers-fo")[0]
-    observer = fit_observer(_real_warmup(task, 2400), 2, task.observation_noise_std)
+    observer = fit_observer(real_warmup(task, 2400), 2, task.observation_noise_std)
     a, b = observer.a, observer.b
     cost = 100 * (observer.directions * observer.scale**2) @ observer.directions.T
     weight = 0.01 * np.eye(task.n_actions)
@@ -224,13 +213,8 @@ def test_a_filter_fitted_to_random_steps_with_lqr_beats_the_p_controller():
 def test_an_observed_run_saves_reloads_and_evaluates_the_same(tmp_path):
     result = train(PRESETS["burgers-po-k5-observed"], seed=0, fast=True)
     assert isinstance(result.controller, ObservedController)
-    save_run(result, tmp_path / "run")
-    run = load_run(tmp_path / "run")
+    run = reloads_the_same(result, tmp_path / "run", "burgers-po")
     assert isinstance(run.controller, ObservedController)
-    task = evaluation_task("burgers-po")
-    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
-    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
-    np.testing.assert_array_equal(again.rewards, original.rewards)
     # the analysis linearises the policy together with its filter's states
     export_equations(tmp_path / "run")
     loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
@@ -238,18 +222,6 @@ def test_an_observed_run_saves_reloads_and_evaluates_the_same(tmp_path):
     (tmp_path / "run" / "observer.npz").unlink()
     with pytest.raises(RunFileError, match="observer.npz"):
         load_run(tmp_path / "run")
-
-
-class _ScalarPlant:
-    """``z' = 0.9 z + 0.1 u`` observed without change: a plant for the closed-loop algebra."""
-
-    n_actions = 1
-
-    def step(self):
-        return lambda z, u: 0.9 * np.asarray(z) + 0.1 * np.asarray(u)
-
-    def decode(self, z):
-        return np.atleast_1d(np.asarray(z, np.float64))
 
 
 def test_the_filtered_closed_loop_has_the_separation_principles_eigenvalues():
@@ -262,7 +234,7 @@ def test_the_filtered_closed_loop_has_the_separation_principles_eigenvalues():
         state = observer.advance(state, np.zeros((1, 1)), np.zeros((1, 1)))
     prior = 0.81 * state[1][0, 0, 0] + 0.01
     assert gain == pytest.approx(prior / (prior + 0.25), rel=1e-10)
-    loop = closed_loop_jacobian(_ScalarPlant(), lambda y: -2 * y, [0.0], observer=observer)
+    loop = closed_loop_jacobian(ScalarPlant(), lambda y: -2 * y, [0.0], observer=observer)
     # an exact model: the controller's pole 0.9 - 0.1 * 2 and the estimator's 0.9 (1 - K)
     expected = sorted([0.7, 0.9 * (1 - gain)])
     np.testing.assert_allclose(sorted(loop.eigenvalues.real), expected, atol=1e-8)

@@ -5,23 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_observer import _real_warmup
+from helpers import real_warmup, reloads_the_same
 
 from symctl.config import PRESETS, ConfigError, config_from_dict
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.evaluation import evaluate, evaluation_task
 from symctl.rl import RescaleActions, make_ppo, train
 from symctl.rl.observer import ObservedController, ObserverVecEnv, fit_observer
 from symctl.rl.privileged import PrivilegedCriticPolicy, PrivilegedStateVecEnv
-from symctl.runs import load_run, save_run
 
 PRIVILEGED = {"preset": "burgers-po-k5-observed", "ppo": {"privileged_critic": True}}
 
 
 def test_the_env_appends_the_true_state_also_at_episode_ends():
     task = make_task("burgers-po", episode_steps=3)[0]
-    observer = fit_observer(_real_warmup(task, 400), 2, task.observation_noise_std)
+    observer = fit_observer(real_warmup(task, 400), 2, task.observation_noise_std)
     base = PDEVecEnv(task, 2)
     env = PrivilegedStateVecEnv(ObserverVecEnv(RescaleActions(base), observer), 256)
     plain = ObserverVecEnv(RescaleActions(PDEVecEnv(task, 2)), observer)
@@ -53,7 +51,7 @@ def test_the_env_appends_the_true_state_also_at_episode_ends():
 def test_the_actor_does_not_read_the_state_and_the_critic_does():
     config = config_from_dict(PRIVILEGED).ppo
     task = make_task("burgers-po")[0]
-    observer = fit_observer(_real_warmup(task, 400), 2, task.observation_noise_std)
+    observer = fit_observer(real_warmup(task, 400), 2, task.observation_noise_std)
     env = PrivilegedStateVecEnv(ObserverVecEnv(RescaleActions(PDEVecEnv(task, 16)), observer), 4)
     model = make_ppo(config, env, seed=0)
     assert isinstance(model.policy, PrivilegedCriticPolicy) and model.policy.n_privileged == 4
@@ -75,12 +73,8 @@ def test_a_privileged_run_trains_saves_reloads_and_evaluates_the_same(tmp_path):
     result = train(config_from_dict(PRIVILEGED), seed=0, fast=True)
     assert isinstance(result.controller, ObservedController)
     assert isinstance(result.model.policy, PrivilegedCriticPolicy)
-    save_run(result, tmp_path / "run")
-    run = load_run(tmp_path / "run")
-    task = evaluation_task("burgers-po")
-    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
-    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
-    np.testing.assert_array_equal(again.rewards, original.rewards)
+    run = reloads_the_same(result, tmp_path / "run", "burgers-po")
+    assert isinstance(run.controller.policy.model.policy, PrivilegedCriticPolicy)  # reloaded
 
 
 def test_the_privileged_critic_needs_the_observer():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_observer import _real_warmup, _ScalarPlant  # the same warm-up data and plant
+from helpers import ScalarPlant, real_warmup, reloads_the_same
 
 from symctl.config import PRESETS, ConfigError, config_from_dict
 from symctl.controllers import ProportionalController, ZeroController
@@ -16,7 +16,6 @@ from symctl.pipeline.equations import export_equations
 from symctl.rl import RescaleActions, train
 from symctl.rl.observer import ObservedController, ObserverVecEnv, fit_observer
 from symctl.rl.wrappers import FeedbackVecEnv, Residual, ResidualController, residual_for
-from symctl.runs import load_run, save_run
 
 
 def test_the_residual_adds_the_p_command_and_clips_to_the_bounds():
@@ -53,7 +52,7 @@ def test_a_zero_residual_runs_the_p_controller_in_the_env_and_as_a_controller():
 
 def test_the_filter_of_a_residual_env_advances_with_the_applied_action():
     task = make_task("burgers-po")[0]
-    observer = fit_observer(_real_warmup(task, 400), 2, task.observation_noise_std)
+    observer = fit_observer(real_warmup(task, 400), 2, task.observation_noise_std)
     residual = residual_for(task, 5.0)
     env = ObserverVecEnv(RescaleActions(FeedbackVecEnv(PDEVecEnv(task, 2), residual)), observer)
     raw = PDEVecEnv(task, 2)
@@ -77,14 +76,11 @@ def test_a_residual_run_acts_with_the_feedback_and_reloads_the_same(preset, tmp_
     observed = PRESETS[preset].ppo.observer
     kind = ObservedController if observed else ResidualController
     assert isinstance(result.controller, kind) and result.controller.residual is not None
-    save_run(result, tmp_path / "run")
-    run = load_run(tmp_path / "run")
-    assert isinstance(run.controller, kind) and run.controller.residual is not None
     case = "burgers-po" if "-po-" in preset else "burgers-fo"
+    run = reloads_the_same(result, tmp_path / "run", case)
+    assert isinstance(run.controller, kind) and run.controller.residual is not None
     task = evaluation_task(case)
     again = evaluate(run.controller, case, seeds=(42,), task=task)
-    original = evaluate(result.controller, case, seeds=(42,), task=task)
-    np.testing.assert_array_equal(again.rewards, original.rewards)
     # the feedback is part of what the real env receives, not the policy's output alone
     policy = run.controller.policy
     alone = ObservedController(policy, run.controller.observer) if observed else policy
@@ -100,8 +96,8 @@ def test_the_closed_loop_of_a_zero_residual_is_the_feedbacks():
     from symctl.control.analysis import closed_loop_jacobian
 
     residual = Residual(_Gain(-2.0), np.array([-10.0]), np.array([10.0]))
-    zero = closed_loop_jacobian(_ScalarPlant(), lambda y: [0.0], [0.0], feedback=residual)
-    direct = closed_loop_jacobian(_ScalarPlant(), lambda y: -2 * y, [0.0])
+    zero = closed_loop_jacobian(ScalarPlant(), lambda y: [0.0], [0.0], feedback=residual)
+    direct = closed_loop_jacobian(ScalarPlant(), lambda y: -2 * y, [0.0])
     np.testing.assert_allclose(zero.jacobian, direct.jacobian, atol=1e-9)
     np.testing.assert_allclose(zero.eigenvalues.real, [0.7], atol=1e-8)
 

@@ -7,15 +7,15 @@ import json
 import numpy as np
 import pytest
 import torch
+from helpers import reloads_the_same
 
 from symctl.cli import main
 from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.evaluation import evaluate, evaluation_task
 from symctl.rl import PAPER_PARAMETER_COUNTS, RescaleActions, make_ppo, parameter_counts, train
 from symctl.rl.policy import PersistentProjection, persistent_projection, set_projection
-from symctl.runs import RunFileError, load_run, save_run
+from symctl.runs import RunFileError, load_run
 
 
 def test_presets_have_the_paper_budgets():
@@ -87,12 +87,7 @@ def test_a_projected_policy_sees_the_persistent_directions_of_its_warmup(tmp_pat
     # 2 features instead of 48 observations into each hidden layer
     counts = parameter_counts(result.model)
     assert counts["without_log_std"] == PAPER_PARAMETER_COUNTS["burgers-po"] - 2 * 46 * 128
-    save_run(result, tmp_path / "run")  # the projection is saved with the policy's weights
-    run = load_run(tmp_path / "run")
-    task = evaluation_task("burgers-po")
-    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
-    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
-    np.testing.assert_array_equal(again.rewards, original.rewards)
+    reloads_the_same(result, tmp_path / "run", "burgers-po")  # the projection is saved too
 
 
 def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_input():
@@ -139,13 +134,8 @@ def test_two_seeded_fast_runs_give_identical_metrics():
 
 def test_a_run_directory_reloads_and_evaluates_without_retraining(tmp_path):
     result = train(PRESETS["burgers-po-k5"], seed=0, fast=True)
-    save_run(result, tmp_path / "run")
-    run = load_run(tmp_path / "run")
+    run = reloads_the_same(result, tmp_path / "run", "burgers-po")
     assert run.config == result.config and run.fast and run.surrogate is not None
-    task = evaluation_task("burgers-po")
-    again = evaluate(run.controller, "burgers-po", seeds=(42,), task=task)
-    original = evaluate(result.controller, "burgers-po", seeds=(42,), task=task)
-    np.testing.assert_array_equal(again.rewards, original.rewards)
     (tmp_path / "run" / "policy.pt").write_bytes(b"not a tensor file")
     with pytest.raises(RunFileError, match="policy.pt"):
         load_run(tmp_path / "run")
