@@ -44,13 +44,15 @@ class PPOConfig:
     gain ``k``: the actuators receive ``clip(-k mean(sensors) + r)`` for the policy's ``r``
     (:class:`~symctl.rl.wrappers.Residual`), in the surrogate env, the real collections and
     the evaluation alike; 0, the paper's choice, is the policy's action itself.
-    ``reward_scale`` multiplies the rewards PPO trains on (not those reported): Burgers'
-    per-step costs of tens to hundreds make returns of thousands, out of reach of a critic
-    trained at these learning rates (its explained variance stays at 0; the paper's runs
-    did not scale, 1); a positive scale leaves the optimal policy unchanged.
+    ``reward_scale`` multiplies the rewards PPO trains on (not those reported); a positive
+    scale leaves the optimal policy unchanged. Burgers' per-step costs of tens to hundreds
+    make returns of thousands, and 1e-3 brings them to order one (the critic's explained
+    variance stayed at 0 all the same; reports/paper-experiments.md); 1, the paper's
+    choice, does not scale.
     ``privileged_critic = true`` (with the observer) lets the critic read, besides the
     filter's estimate, the surrogate env's latent state, which PPO's env knows and the real
-    one does not; the actor still reads the estimate only (:mod:`symctl.rl.privileged`).
+    one does not; the actor still reads the estimate only (:mod:`symctl.rl.privileged`;
+    off, the paper's choice).
     """
 
     learning_rate: float = 3e-4

@@ -2,14 +2,16 @@ r"""A critic that sees the surrogate's own state (``[ppo] privileged_critic``).
 
 PPO's critic only has to be good where PPO trains, and a Dyna agent trains on the surrogate,
 whose state is known exactly: its latent state :math:`z`. On Burgers the actor sees the
-Kalman filter's estimate :math:`\hat y` of noisy sensors; a critic on :math:`\hat y` alone
+Kalman filter's estimate :math:`\hat y` of noisy sensors, and a critic on :math:`\hat y`
 explains none of the returns' variance (SB3's ``train/explained_variance`` stays at 0 in
-every Burgers run), so the advantages are the returns less a constant and the policy
-gradient is mostly noise. With the privileged critic PPO's observation in the surrogate env
-is :math:`(\hat y, z)`; the actor reads the first part and the critic both (an asymmetric
-actor--critic, Pinto et al. 2017). The actor is unchanged: on the real env, where nobody
-knows :math:`z`, the policy runs on :math:`\hat y` and zeros stand in for the state it never
-reads (:class:`~symctl.rl.policy.PolicyController`).
+every Burgers run), so the advantages are the returns less a constant. With the privileged
+critic PPO's observation in the surrogate env is :math:`(\hat y, z)`; the actor reads the
+first part and the critic both (an asymmetric actor--critic, Pinto et al. 2017). The actor
+is unchanged: on the real env, where nobody knows :math:`z`, the policy runs on
+:math:`\hat y` and zeros stand in for the state it never reads
+(:class:`~symctl.rl.policy.PolicyController`). Measured on Burgers PO, the explained
+variance stays at 0 with it too (reports/paper-experiments.md, "Beyond the paper: residual
+policies, PPO's critic, and what the surrogate gets wrong").
 """
 
 from __future__ import annotations

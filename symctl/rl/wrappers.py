@@ -67,7 +67,7 @@ class ScaleRewards(VecEnvWrapper):
     """Multiply a ``VecEnv``'s rewards by a positive constant (``[ppo] reward_scale``).
 
     What PPO trains on; a positive scale leaves the optimal policy as it is and brings the
-    returns to where the critic can fit them.
+    critic's targets to another scale (Burgers: from thousands to order one).
     """
 
     def __init__(self, venv: VecEnv, scale: float) -> None:
