@@ -22,6 +22,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnv
 
 from symctl.config import PPOConfig
+from symctl.rl.privileged import PrivilegedCriticPolicy
 from symctl.rl.wrappers import to_physical
 from symctl.surrogate.init import persistent_directions
 
@@ -126,8 +127,6 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
         policy_kwargs["features_extractor_class"] = PersistentProjection
         policy_kwargs["features_extractor_kwargs"] = {"n_directions": config.projection}
     if config.privileged_critic:  # the actor on the k estimates, the critic on them and z
-        from symctl.rl.privileged import PrivilegedCriticPolicy
-
         policy = PrivilegedCriticPolicy
         del policy_kwargs["net_arch"]
         policy_kwargs |= {"n_actor": config.projection, "hidden": config.hidden}

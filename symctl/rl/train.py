@@ -9,8 +9,11 @@ the surrogate ``VecEnv``; real data comes through ``policy.predict``.
 taken for training is counted (a batched step of B members counts B) and is the x-axis of
 the learning curve; evaluation runs on separate envs. With ``[ppo] observer`` the policy
 acts, in the surrogate env and on the real one, through a Kalman filter of the
-observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate. What both
-loops share (seeds, counted envs, evaluation curve, checkpoints) is ``_Run``, in ``_run``.
+observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate; with
+``[ppo] feedback_gain`` the policy's actions are residuals on the P controller
+(:mod:`symctl.rl.wrappers`), and with ``[ppo] privileged_critic`` the critic also reads the
+surrogate's latent state (:mod:`symctl.rl.privileged`). What both loops share (seeds,
+counted envs, evaluation curve, checkpoints) is ``_Run``, in ``_run``.
 """
 
 from __future__ import annotations
