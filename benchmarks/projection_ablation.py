@@ -13,6 +13,8 @@ runs are skipped, so it can be restarted)::
         --out runs/ablation --markdown reports/ns-projected-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants critic \\
         --out runs/ablation --markdown reports/critic-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants exploration \\
+        --out runs/ablation --markdown reports/exploration-ablation.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
@@ -21,12 +23,13 @@ change away from it, and the ``po`` variants are ``burgers-po-k5-observed`` and 
 change away from it; the ``critic`` variants are what PPO's critic, its exploration and
 the policy's output can be given on top of ``burgers-po-k5-observed`` (reward scaling, the
 privileged critic of :mod:`symctl.rl.privileged`, a smaller exploration noise, the residual
-on P); the ``ns`` variants are ``ns-k5-projected`` and the TOML files one change away from
-it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed
-S`` writes; the table gives the final ``train``-window per-step reward, mean ± std (ddof 0,
-as ``symctl aggregate``) over the training seeds, and every seed's value, and the same for
-the ``extrapolation`` window (NS: its one 199-step ``episode`` window), and the surrogate
-episodes that diverged in each run.
+on P), and the ``exploration`` variants carry the smaller exploration noise (and the best
+combination of the critic ablation) to the other cases; the ``ns`` variants are
+``ns-k5-projected`` and the TOML files one change away from it. Every point is what
+``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table gives the final
+``train``-window per-step reward, mean ± std (ddof 0, as ``symctl aggregate``) over the
+training seeds, and every seed's value, and the same for the ``extrapolation`` window (NS:
+its one 199-step ``episode`` window), and the surrogate episodes that diverged in each run.
 """
 
 from __future__ import annotations
@@ -139,6 +142,28 @@ VARIANTS = {  # (config, what it changes)
         (
             str(HERE / "ablations/po-k5-residual-std02-privileged-scale.toml"),
             "the residual, std 0.2 and the privileged critic on rewards scaled by 1e-3",
+        ),
+    ],
+    "exploration": [  # the critic ablation's std 0.2 on the other cases (P: see the report)
+        (
+            str(HERE / "ablations/po-k5-observed-lat4-std02.toml"),
+            "PO, 4 filter and latent dimensions, exploration std 0.2",
+        ),
+        (
+            str(HERE / "ablations/po-k5-residual-lat4-std02-privileged-scale.toml"),
+            "PO, the residual with 4 dimensions, std 0.2, the privileged critic, scaled rewards",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-observed-std02.toml"),
+            "FO at nu = 0.01, exploration std 0.2",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-residual-std02-privileged-scale.toml"),
+            "FO at nu = 0.01, the residual, std 0.2, the privileged critic, scaled rewards",
+        ),
+        (
+            str(HERE / "ablations/po-nu001-k5-residual-std02-privileged-scale.toml"),
+            "PO at nu = 0.01, the residual, std 0.2, the privileged critic, scaled rewards",
         ),
     ],
     "ns": [

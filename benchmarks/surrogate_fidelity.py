@@ -31,6 +31,11 @@ ended with:
 update of every run's ``progress.csv``: Burgers and NS apart, and each variant of the
 critic ablation (``projection_ablation.py --variants critic --out runs/ablation``).
 
+**The first step.** The least-squares persistence of the spatial mean of the noise-free
+sensors under random actions, fitted on every transition and on those after an episode's
+first step: the initial state is rough (i.i.d. per grid point), and 48 sensors' mean of it
+is not the field's mean, which the first step then shows.
+
 **The cost of exploring.** The real env's per-step reward of the P controller with Gaussian
 noise of standard deviation 0, 0.2 and 1 (physical units, per actuator) added to its
 command, over 64 episodes of 20 steps, and the spread of the episode sums: what PPO's
@@ -253,6 +258,40 @@ def exploration_table() -> list[str]:
     return lines
 
 
+def _persistence(means: np.ndarray, actions: np.ndarray, first: int) -> float:
+    """``a`` of the least-squares ``m' = a m + b u + c`` on the steps from ``first`` on."""
+    rows = np.c_[means[first:-1].ravel(), actions[first:].reshape(-1, actions.shape[-1])]
+    rows = np.c_[rows, np.ones(len(rows))]
+    return float(np.linalg.lstsq(rows, means[first + 1 :].ravel(), rcond=None)[0][0])
+
+
+def first_step_table() -> list[str]:
+    """Least-squares persistence of the noise-free sensor mean, with and without first steps.
+
+    200 episodes of 20 random-action steps (uniform on [-1, 1]) from the task's initial
+    states; the model ``m' = a m + b u + c`` of the spatial mean of the noise-free sensors,
+    fitted on every transition, and on those after an episode's first step.
+    """
+    lines = [
+        "| case | sensors | persistence, all transitions | without each episode's first |",
+        "|---|---|---|---|",
+    ]
+    for case in ("burgers-fo", "burgers-po"):
+        task = make_task(case)[0]
+        batch, rng = BatchedPDE(task, 200), np.random.default_rng(0)
+        batch.seed(list(range(200)))
+        batch.reset()
+        means, actions = [task.observe(batch.states).mean(1)], []
+        for _ in range(STEPS):
+            actions.append(rng.uniform(-1, 1, (200, task.n_actions)))
+            batch.step(actions[-1])
+            means.append(task.observe(batch.states).mean(1))
+        m, u = np.array(means), np.array(actions)
+        fits = [_persistence(m, u, first) for first in (0, 1)]
+        lines.append(f"| {case} | {task.n_obs} | {fits[0]:.3f} | {fits[1]:.3f} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="runs/projected/burgers-*-k5-observed/seed-*")
@@ -268,6 +307,8 @@ def main() -> None:
         "\n".join(critic_table(CRITIC_GROUPS)),
         "The cost of exploring (P plus Gaussian command noise, real env, 64 episodes):",
         "\n".join(exploration_table()),
+        "The first step of an episode (the noise-free sensor mean, least squares):",
+        "\n".join(first_step_table()),
     ]
     text = "\n\n".join(sections) + "\n"
     print(text)
