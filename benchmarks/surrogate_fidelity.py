@@ -36,6 +36,10 @@ sensors under random actions, fitted on every transition and on those after an e
 first step: the initial state is rough (i.i.d. per grid point), and 48 sensors' mean of it
 is not the field's mean, which the first step then shows.
 
+**The noisy mean's persistence.** What least squares and the instrumental variables of the
+latent model's fit estimate for the persistence of the noisy sensors' mean from warm-ups
+of 1,000 random-action steps, where the truth is 1.
+
 **The cost of exploring.** The real env's per-step reward of the P controller with Gaussian
 noise of standard deviation 0, 0.2 and 1 (physical units, per actuator) added to its
 command, over 64 episodes of 20 steps, and the spread of the episode sums: what PPO's
@@ -54,6 +58,7 @@ import numpy as np
 import torch
 
 from symctl.controllers import ProportionalController, ZeroController
+from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs._base import BatchedPDE
 from symctl.envs.vec import PDEVecEnv
@@ -292,6 +297,50 @@ def first_step_table() -> list[str]:
     return lines
 
 
+def _warmup(task: Any, seed: int) -> TransitionBuffer:
+    """1,000 random-action real steps (50 episodes of 20, uniform on [-1, 1]), a warm-up."""
+    from symctl.rl.train import _collect
+
+    rng = np.random.default_rng(seed)
+    buffer = TransitionBuffer(task.n_obs, task.n_actions, capacity=0)
+    env = PDEVecEnv(task, 50)
+    env.seed(seed)
+    _collect(
+        env, STEPS, lambda obs, _: rng.uniform(-1, 1, (len(obs), task.n_actions)), buffer, True
+    )
+    return buffer
+
+
+def noisy_persistence_table() -> list[str]:
+    """The persistence of the noisy sensors' mean, as the fits estimate it from a warm-up.
+
+    Three warm-ups of 1,000 random-action steps; ``m' = a m + b u + c`` on the mean of the
+    noisy sensors, by least squares and by the instrumental variables of the latent model's
+    fit (the previous step's mean and actions, the current actions, 1). The mean itself is
+    conserved: ``a = 1``.
+    """
+    from symctl.surrogate.init import instrumental_fit
+
+    lines = [
+        "| case | warm-up seed | least squares | instrumental variables |",
+        "|---|---|---|---|",
+    ]
+    for case in ("burgers-fo", "burgers-po"):
+        task = make_task(case)[0]
+        for seed in (0, 1, 2):
+            buffer = _warmup(task, seed)
+            prev, rows = buffer.sequences(2).T
+            obs, nxt, actions = buffer.observations, buffer.next_observations, buffer.actions
+            ones = np.ones((len(rows), 1))
+            regressors = np.c_[obs[rows].mean(1), actions[rows], ones]
+            target = nxt[rows].mean(1, keepdims=True)
+            instruments = np.c_[obs[prev].mean(1), actions[prev], actions[rows], ones]
+            ols = np.linalg.lstsq(regressors, target, rcond=None)[0][0, 0]
+            iv = instrumental_fit(regressors, target, instruments)[0, 0]
+            lines.append(f"| {case} | {seed} | {ols:.3f} | {iv:.3f} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="runs/projected/burgers-*-k5-observed/seed-*")
@@ -309,6 +358,8 @@ def main() -> None:
         "\n".join(exploration_table()),
         "The first step of an episode (the noise-free sensor mean, least squares):",
         "\n".join(first_step_table()),
+        "The persistence of the noisy sensors' mean (1,000 random-action steps; truth 1):",
+        "\n".join(noisy_persistence_table()),
     ]
     text = "\n\n".join(sections) + "\n"
     print(text)
