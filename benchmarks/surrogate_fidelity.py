@@ -38,7 +38,8 @@ is not the field's mean, which the first step then shows.
 
 **The noisy mean's persistence.** What least squares and the instrumental variables of the
 latent model's fit estimate for the persistence of the noisy sensors' mean from warm-ups
-of 1,000 random-action steps, where the truth is 1.
+of 1,000 random-action steps, where the truth is 1; and, for their spread, the same two
+estimates on 200 synthetic data sets of PO's sizes.
 
 **The cost of exploring.** The real env's per-step reward of the P controller with Gaussian
 noise of standard deviation 0, 0.2 and 1 (physical units, per actuator) added to its
@@ -338,7 +339,36 @@ def noisy_persistence_table() -> list[str]:
             ols = np.linalg.lstsq(regressors, target, rcond=None)[0][0, 0]
             iv = instrumental_fit(regressors, target, instruments)[0, 0]
             lines.append(f"| {case} | {seed} | {ols:.3f} | {iv:.3f} |")
+    ols, iv = _synthetic_persistence(np.random.default_rng(0), trials=200)
+    lines.append(
+        f"| synthetic (PO's sizes) | median of 200, std | {np.median(ols):.3f}, {np.std(ols):.3f} "
+        f"| {np.median(iv):.3f}, {np.std(iv):.3f} |"
+    )
     return lines
+
+
+def _synthetic_persistence(rng: np.random.Generator, trials: int) -> tuple[list, list]:
+    """The two estimates on data made to PO's sizes, ``trials`` times.
+
+    50 episodes of 20 steps of a mean ``m' = m + 0.00625 sum(u)`` (8 actuators, ``u``
+    uniform on [-1, 1]) from ``N(0, 0.036)``, seen with noise of standard deviation 0.072
+    (0.5 over the root of 48 sensors).
+    """
+    from symctl.surrogate.init import instrumental_fit
+
+    ols, iv = [], []
+    for _ in range(trials):
+        u = rng.uniform(-1, 1, (50, STEPS, 8))
+        m = np.cumsum(np.c_[rng.normal(0, 0.036, 50), 0.00625 * u.sum(2)], axis=1)
+        y = m + rng.normal(0, 0.072, m.shape)
+        t = np.arange(1, STEPS)  # rows with a previous step
+        ones = np.ones((50 * len(t), 1))
+        regressors = np.c_[y[:, t].ravel(), u[:, t].reshape(-1, 8), ones]
+        target = y[:, t + 1].reshape(-1, 1)
+        instruments = np.c_[y[:, t - 1].ravel(), u[:, t - 1].reshape(-1, 8), regressors[:, 1:]]
+        ols.append(np.linalg.lstsq(regressors, target, rcond=None)[0][0, 0])
+        iv.append(instrumental_fit(regressors, target, instruments)[0, 0])
+    return ols, iv
 
 
 def main() -> None:
