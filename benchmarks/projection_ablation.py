@@ -15,21 +15,26 @@ runs are skipped, so it can be restarted)::
         --out runs/ablation --markdown reports/critic-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants exploration \\
         --out runs/ablation --markdown reports/exploration-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants conserved \\
+        --out runs/conserved --markdown reports/conserved-ablation.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
 presets; the ``observed`` variants are ``burgers-fo-k5-observed`` and the TOML files one
 change away from it, and the ``po`` variants are ``burgers-po-k5-observed`` and those one
-change away from it; the ``critic`` variants are what PPO's critic, its exploration and
-the policy's output can be given on top of ``burgers-po-k5-observed`` (reward scaling, the
+change away from it; the ``critic`` variants are what PPO's critic, its exploration and the
+policy's output can be given on top of ``burgers-po-k5-observed`` (reward scaling, the
 privileged critic of :mod:`symctl.rl.privileged`, a smaller exploration noise, the residual
 on P), and the ``exploration`` variants carry the smaller exploration noise (and the best
-combination of the critic ablation) to the other cases; the ``ns`` variants are
-``ns-k5-projected`` and the TOML files one change away from it. Every point is what
-``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table gives the final
-``train``-window per-step reward, mean ± std (ddof 0, as ``symctl aggregate``) over the
-training seeds, and every seed's value, and the same for the ``extrapolation`` window (NS:
-its one 199-step ``episode`` window), and the surrogate episodes that diverged in each run.
+combination of the critic ablation) to the other cases; the ``conserved`` variants take the
+observations' mean as conserved (``conserved_mean``) and the autoencoder linear, one at a
+time and together, on ``burgers-po-k5-observed`` and on the residual presets; the ``ns``
+variants are ``ns-k5-projected`` and the TOML files one change away from it. Every point is
+what ``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table gives the
+final ``train``-window per-step reward, mean ± std (ddof 0, as ``symctl aggregate``) over
+the training seeds, and every seed's value, and the same for the ``extrapolation`` window
+(NS: its one 199-step ``episode`` window), and the surrogate episodes that diverged in each
+run.
 """
 
 from __future__ import annotations
@@ -164,6 +169,31 @@ VARIANTS = {  # (config, what it changes)
         (
             str(HERE / "ablations/po-nu001-k5-residual-std02-privileged-scale.toml"),
             "PO at nu = 0.01, the residual, std 0.2, the privileged critic, scaled rewards",
+        ),
+    ],
+    "conserved": [  # conserved_mean and the linear autoencoder, apart and together
+        ("burgers-po-k5-observed", "PO: the observed preset"),
+        (str(HERE / "ablations/po-k5-observed-identity.toml"), "PO: a linear autoencoder"),
+        (
+            str(HERE / "ablations/po-k5-observed-conserved.toml"),
+            "PO: the mean conserved (sigmoid autoencoder)",
+        ),
+        ("burgers-po-k5-conserved", "PO: both, the conserved preset"),
+        (
+            str(HERE / "ablations/fo-k5-residual-conserved-identity.toml"),
+            "FO: the residual preset with both",
+        ),
+        (
+            str(HERE / "ablations/po-k5-residual-conserved-identity.toml"),
+            "PO: the residual preset with both",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-residual-conserved-identity.toml"),
+            "FO at nu = 0.01: the residual preset with both",
+        ),
+        (
+            str(HERE / "ablations/po-nu001-k5-residual-conserved-identity.toml"),
+            "PO at nu = 0.01: the residual preset with both",
         ),
     ],
     "ns": [

@@ -1,8 +1,9 @@
 r"""Why the Burgers agents do not beat P: the surrogate they train on, and PPO's signal.
 
 Run on demand, on finished run directories (the default: the observed presets' runs of
-``paper_experiments.py run --out runs/projected`` for the surrogate, and every Burgers and
-NS run there and in ``runs/paper-baselines`` for the critic)::
+``paper_experiments.py run --out runs/projected`` and the conserved presets' of ``--out
+runs/conserved`` for the surrogate, and every Burgers and NS run there and in
+``runs/paper-baselines`` for the critic)::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/surrogate_fidelity.py \\
         --markdown reports/surrogate-fidelity.md
@@ -240,6 +241,7 @@ CRITIC_GROUPS = {  # the paper's and the projected presets' runs, and the critic
             "po-k5-residual-std02-privileged-scale",
         )
     },
+    "the conserved presets (runs/conserved)": ["runs/conserved/burgers-*-k5-conserved/seed-*"],
 }
 
 
@@ -373,14 +375,19 @@ def _synthetic_persistence(rng: np.random.Generator, trials: int) -> tuple[list,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", default="runs/projected/burgers-*-k5-observed/seed-*")
+    parser.add_argument(
+        "--runs",
+        default="runs/projected/burgers-*-k5-observed/seed-*,"
+        "runs/conserved/burgers-*-k5-conserved/seed-*",
+        help="comma-separated globs of run directories",
+    )
     parser.add_argument("--markdown", type=Path)
     args = parser.parse_args()
-    directories = sorted(glob.glob(args.runs))
+    directories = [d for pattern in args.runs.split(",") for d in sorted(glob.glob(pattern))]
     if not directories:
         raise SystemExit(f"no run directories match {args.runs!r}")
     sections = [
-        "The surrogate against the real env (observed runs; the module docstring):",
+        "The surrogate against the real env (observed and conserved runs; the module docstring):",
         "\n".join(fidelity_table([fidelity(d) for d in directories])),
         "PPO's critic (every update of every run's `progress.csv`):",
         "\n".join(critic_table(CRITIC_GROUPS)),

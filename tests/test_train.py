@@ -26,7 +26,7 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 37
+    assert len(PRESETS) == 41
     assert PRESETS["ns-k5-projected"].real_step_budget == budgets["ns-k5-lat8"]
     assert PRESETS["ns-baseline-projected"].real_step_budget == 1990 + 97_280
     projected = PRESETS["burgers-fo-baseline-projected"]
@@ -34,6 +34,9 @@ def test_presets_have_the_paper_budgets():
     assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
     observed = PRESETS["burgers-fo-k5-observed"]  # the k5 budget, a longer random warm-up
     assert observed.real_step_budget == 1000 + 7 * 200 == 2_400
+    conserved = PRESETS["burgers-po-nu001-k5-conserved"]  # the observed preset, two changes
+    assert conserved.conserved_mean and conserved.surrogate.activation == "identity"
+    assert conserved.real_step_budget == 2_400
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

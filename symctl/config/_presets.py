@@ -70,6 +70,13 @@ def _ns(
     )
 
 
+def _conserved(config: TrainConfig) -> TrainConfig:
+    """``config`` with the mean conserved and a linear autoencoder (see PRESETS)."""
+    name = config.name.rsplit("-", 1)[0] + "-conserved"
+    surrogate = replace(config.surrogate, activation="identity")
+    return replace(config, name=name, conserved_mean=True, surrogate=surrogate)
+
+
 def _residual(config: TrainConfig) -> TrainConfig:
     """``config`` with its policy a residual on the P baseline (gain 5; see PRESETS)."""
     name = config.name.rsplit("-", 1)[0] + "-residual"
@@ -174,6 +181,11 @@ PRESETS.update(
     for nu in ("", "nu001-")
     for kind, base in (("k5", "observed"), ("baseline", "projected"))
 )
+PRESETS.update(
+    (f"{env}-{nu}k5-conserved", _conserved(PRESETS[f"{env}-{nu}k5-observed"]))
+    for env in ("burgers-fo", "burgers-po")
+    for nu in ("", "nu001-")
+)
 """The paper's experiments (DESIGN.md's budget table), the harder nu = 0.01 cases, and the
 ``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
 started from the linear least-squares model of the warm-up data (``init="predictive"``),
@@ -201,7 +213,12 @@ projection). The ``*-residual`` presets (Burgers, both nu) are the ``*-k5-observ
 ``*-baseline-projected`` ones with the policy's action a residual on the P baseline
 (``[ppo] feedback_gain = 5``): the actuators receive the proportional controller's command
 plus the policy's, so that PPO starts from P and learns a correction of it (residual policy
-learning)."""
+learning). The ``*-k5-conserved`` presets (Burgers, both nu) are the ``*-k5-observed`` ones
+with the observations' mean conserved at zero action by the surrogate, the projection and
+the filter (``conserved_mean = true``: the first latent state is the mean and keeps itself,
+only the actuators' effect on it is estimated) and linear autoencoders (``[surrogate]
+activation = "identity"``: the projection exactly, where the sigmoid units of the
+instrumental initialisation bend large coordinates)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode

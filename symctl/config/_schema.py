@@ -203,6 +203,16 @@ class TrainConfig:
         Evaluation case of :mod:`symctl.evaluation` for the curve and the final table, run
         with the same ``env_overrides`` (so the nu = 0.01 presets are evaluated at nu = 0.01);
         Burgers runs are also scored on the out-of-distribution bell case at the end.
+    conserved_mean : bool
+        Whether the models take the observations' mean as conserved at zero action (Burgers:
+        its periodic domain conserves the field's mean, which only the forcing moves; exact
+        for the grid mean, approximate for the mean of sensors that sample the field). The
+        surrogate's first latent state is then the mean, kept exactly by its latent model
+        (``Architecture(conserved_mean=True)``; it needs ``[surrogate] init =
+        "instrumental"`` and ``epochs = 0``), and so are the first direction of the policy's
+        projection and the first state of its filter (``[ppo] projection``, ``observer``).
+        Off, the paper's choice, every direction and coefficient is estimated, and from noisy
+        data the mean's persistence comes out below 1 (reports/surrogate-fidelity.md).
     """
 
     name: str = "custom"
@@ -218,6 +228,7 @@ class TrainConfig:
     baseline_updates: int = 60
     eval_every: int = 1
     eval_case: str = "burgers-fo"
+    conserved_mean: bool = False
     ppo: PPOConfig = field(default_factory=PPOConfig)
     surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
 
@@ -255,6 +266,8 @@ class TrainConfig:
                 f"[ppo] feedback_gain is the gain of the proportional controller of Burgers' "
                 f"sensors and actuators; env {self.env!r} has none (set it to 0)"
             )
+        if self.conserved_mean:
+            self._check_conserved_mean()
         if self.ppo.observer and self.method != "dyna":
             raise ConfigError(
                 "[ppo] observer = true is for Dyna runs (its model is refitted with the buffer)"
@@ -275,6 +288,27 @@ class TrainConfig:
                     f"({episode_steps} steps): the warm-up and the Dyna collections are whole "
                     "episodes"
                 )
+
+    def _check_conserved_mean(self) -> None:
+        from symctl.envs import ENV_PRESETS, BurgersTask
+
+        if ENV_PRESETS[self.env][0] is not BurgersTask:
+            raise ConfigError(
+                f"conserved_mean = true takes the observations' mean as conserved at zero "
+                f"action, as on Burgers' periodic domain; env {self.env!r} does not conserve it"
+            )
+        s = self.surrogate
+        if self.method == "dyna" and (s.init != "instrumental" or s.epochs):
+            raise ConfigError(
+                "conserved_mean = true sets the surrogate's mean coordinate in the instrumental "
+                "initialisation and keeps it without gradient steps: it needs [surrogate] init "
+                f'= "instrumental" and epochs = 0 (got {s.init!r} and {s.epochs})'
+            )
+        if self.method == "model-free" and not self.ppo.projection:
+            raise ConfigError(
+                "conserved_mean = true shapes the surrogate and the policy's projection; a "
+                "model-free run without [ppo] projection has neither"
+            )
 
     @property
     def real_step_budget(self) -> int:

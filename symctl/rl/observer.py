@@ -226,7 +226,11 @@ def _psd(matrix: Array, floor: float) -> Array:
 
 
 def fit_observer(
-    buffer: TransitionBuffer, k: int, noise_std: float, process_floor: float = 0.03
+    buffer: TransitionBuffer,
+    k: int,
+    noise_std: float,
+    process_floor: float = 0.03,
+    conserved_mean: bool = False,
 ) -> LinearObserver:
     """Estimate a :class:`LinearObserver` of dimension ``k`` from a buffer's transitions.
 
@@ -238,7 +242,10 @@ def fit_observer(
     difference of large numbers and misses the model's own error, which is not white, and
     with a ``Q`` near zero the filter's gain decays until it no longer follows a state its
     model drifts from (on Burgers FO the agents' extrapolation-window cost then grows
-    several-fold; reports/paper-experiments.md).
+    several-fold; reports/paper-experiments.md). With ``conserved_mean`` the first direction
+    is the observations' mean and the model keeps it exactly, ``y_0' = y_0 + b_0 u + c_0``
+    (only ``b_0`` and ``c_0`` estimated, with the same instruments), as
+    ``Architecture(conserved_mean=True)`` does in the surrogate.
     """
     if not (np.isfinite(process_floor) and process_floor >= 0):
         raise ValueError(f"process_floor must be a finite number >= 0, got {process_floor!r}")
@@ -246,7 +253,7 @@ def fit_observer(
         raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
     exogenous = buffer.is_warmup if buffer.is_warmup.any() else np.ones(len(buffer), bool)
     directions, mean, scale = persistent_projection(
-        buffer.observations[exogenous], buffer.next_observations[exogenous], k
+        buffer.observations[exogenous], buffer.next_observations[exogenous], k, conserved_mean
     )  # those of [ppo] projection = k
 
     def measure(observations: Array) -> Array:
@@ -266,6 +273,9 @@ def fit_observer(
         ones,
     ]
     coef = instrumental_fit(np.c_[y, u, ones], y_next, instruments)
+    if conserved_mean:
+        coef[:k, 0] = np.eye(k)[0]
+        coef[k:, 0] = instrumental_fit(np.c_[u, ones], y_next[:, 0] - y[:, 0], instruments)
     a, b, c = coef[:k].T, coef[k:-1].T, coef[-1]
     r = (directions / scale**2) @ directions.T * noise_std**2
     noise = np.trace(r) / k if noise_std > 0 else 1e-6  # the mean measurement variance

@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from symctl.config import PPOConfig
 from symctl.rl.privileged import PrivilegedCriticPolicy
 from symctl.rl.wrappers import to_physical
-from symctl.surrogate.init import persistent_directions
+from symctl.surrogate.init import mean_direction, persistent_directions
 
 __all__ = [
     "PAPER_PARAMETER_COUNTS",
@@ -65,13 +65,15 @@ class PersistentProjection(BaseFeaturesExtractor):
 
 
 def persistent_projection(
-    observations: Any, next_observations: Any, k: int
+    observations: Any, next_observations: Any, k: int, conserved_mean: bool = False
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Directions ``(k, n_obs)``, mean and scale of a projection estimated from transitions.
 
     The observations are standardised with their mean and standard deviation, and the
     directions are the ``k`` leading persistent directions of the standardised transitions
     (:func:`~symctl.surrogate.init.persistent_directions`, in which sensor noise cancels).
+    With ``conserved_mean`` the first direction is the observations' mean
+    (:func:`~symctl.surrogate.init.mean_direction`) and the others are orthogonal to it.
     """
     x = np.asarray(observations, dtype=np.float64)
     x_next = np.asarray(next_observations, dtype=np.float64)
@@ -84,7 +86,8 @@ def persistent_projection(
     # presets' measured runs used; torch's differ in the last bits, and PPO amplifies them)
     mean, std = x.mean(0), x.std(0)
     scale = np.maximum(std, 1e-3 * std.mean() if std.mean() > 0 else 1.0)
-    directions = persistent_directions((x - mean) / scale, (x_next - mean) / scale, k)
+    conserved = mean_direction(scale) if conserved_mean else None
+    directions = persistent_directions((x - mean) / scale, (x_next - mean) / scale, k, conserved)
     return directions, mean, scale
 
 

@@ -139,9 +139,12 @@ def _check_projection(config: TrainConfig, task: PDETask) -> None:
         )
 
 
-def _set_projection(model: PPO, buffer: TransitionBuffer, k: int) -> None:
+def _set_projection(model: PPO, buffer: TransitionBuffer, config: TrainConfig) -> None:
     """Fill the policy's projection from the persistent directions of the buffer's data."""
-    set_projection(model, *persistent_projection(buffer.observations, buffer.next_observations, k))
+    directions = persistent_projection(
+        buffer.observations, buffer.next_observations, config.ppo.projection, config.conserved_mean
+    )
+    set_projection(model, *directions)
 
 
 def _members(steps: int, episode_steps: int) -> tuple[int, int]:
@@ -158,7 +161,9 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
     """The unfitted :class:`~symctl.surrogate.Surrogate` of a config's surrogate settings."""
     s = config.surrogate
     arch = ARCHITECTURES[s.architecture]
-    arch = Architecture(**{**asdict(arch), "activation": s.activation})
+    arch = Architecture(
+        **{**asdict(arch), "activation": s.activation, "conserved_mean": config.conserved_mean}
+    )
     weights = LossWeights(s.reconstruction, s.sparsity, s.consistency, s.multistep, s.horizon)
     return Surrogate(
         arch,
@@ -222,7 +227,9 @@ def train_dyna(
         """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""
         if ppo.observer:
             sensors = task.observation_noise_std
-            run.observer = fit_observer(buffer, ppo.projection, sensors, ppo.observer_floor)
+            run.observer = fit_observer(
+                buffer, ppo.projection, sensors, ppo.observer_floor, config.conserved_mean
+            )
 
     n, steps = _members(config.warmup_steps, task.episode_steps)
     warmup = run.real_env(n)
@@ -237,7 +244,7 @@ def train_dyna(
     env = surrogate_env(surrogate)
     model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
     if ppo.projection and not ppo.observer and saved is None:  # (resumed: it has its own)
-        _set_projection(model, buffer, ppo.projection)
+        _set_projection(model, buffer, config)
     if run.logger is not None:
         model.set_logger(run.logger)
     n, steps = _members(config.steps_per_collection, task.episode_steps)
@@ -303,7 +310,7 @@ def train_model_free(
             buffer = TransitionBuffer(run.task.n_obs, run.task.n_actions, capacity=0)
             act = _random_actions(config, run.task.n_actions, np.random.default_rng(seed))
             _collect(warmup, steps, act, buffer, warmup=True)
-            _set_projection(model, buffer, ppo.projection)
+            _set_projection(model, buffer, config)
     done = 0 if not resume else run.restore_model_free(run.latest_checkpoint(), model, env)
     while done < config.baseline_updates:
         chunk = min(config.eval_every, config.baseline_updates - done)

@@ -261,6 +261,12 @@ class Surrogate:
             if architecture not in ARCHITECTURES:
                 raise UnknownNameError("architecture", architecture, ARCHITECTURES)
             architecture = ARCHITECTURES[architecture]
+        if architecture.conserved_mean and (init != "instrumental" or epochs):
+            raise ValueError(
+                "a conserved mean is set by the instrumental initialisation and kept without "
+                f"gradient steps: it needs init='instrumental' and epochs=0, got {init!r} and "
+                f"{epochs}"
+            )
         self.architecture = architecture
         self.weights = weights or LossWeights()
         self.lr, self.batch_size, self.epochs, self.grad_clip = lr, batch_size, epochs, grad_clip

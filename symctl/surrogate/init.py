@@ -39,6 +39,14 @@ step 3 and 5:
 5. :math:`\Xi`: the same instrumental fit on the encoded data in the linear state and
    control terms, zero elsewhere.
 
+With ``Architecture(conserved_mean=True)`` (a system whose mean only the actions move, as
+Burgers on its periodic domain) the first state direction is the mean's
+(:func:`mean_direction`), the others the persistent directions orthogonal to it, and the
+first latent state keeps itself exactly, :math:`z_0' = z_0 + b^\top \hat u`, with only
+:math:`b` estimated (same instruments). Estimated freely, its persistence comes out below 1
+from noisy data (about 0.79 to 0.85 from 1,000 steps of Burgers' 48 noisy sensors), a model
+in which the mean leaks away.
+
 Everything is in the autoencoders' normalised units, so the latent coordinates have the
 scale of the data's leading directions (which keeps the threshold on :math:`|\Xi|`
 meaningful).
@@ -61,6 +69,7 @@ __all__ = [
     "init_linear",
     "init_predictive",
     "instrumental_fit",
+    "mean_direction",
     "persistent_directions",
 ]
 
@@ -75,7 +84,8 @@ def init_linear(ae: Autoencoder, directions: np.ndarray, gain: float = 0.5) -> N
     ``encode(x) ~ V (x - mu) / sigma`` and ``decode(z) ~ mu + sigma V^T z``: ``k`` hidden units
     of each network carry the ``k`` coordinates at slope ``gain`` (the sigmoid's linear range
     for coordinates of order 1); the other hidden units keep a tenth of their random weights
-    and start disconnected from the output.
+    and start disconnected from the output. With identity units the two maps are the
+    projection exactly (every other weight zero).
     """
     v = torch.as_tensor(np.asarray(directions), dtype=torch.float32)
     k = v.shape[0]
@@ -83,8 +93,10 @@ def init_linear(ae: Autoencoder, directions: np.ndarray, gain: float = 0.5) -> N
         raise ValueError(
             f"need at most {min(ae.n_latent, ae.n_hidden)} directions of width {ae.n_in}"
         )
-    if ae.activation != "sigmoid":
-        raise ValueError(f"the linear initialisation is for sigmoid units, not {ae.activation!r}")
+    if ae.activation not in ("sigmoid", "identity"):
+        raise ValueError(
+            f"the linear initialisation is for sigmoid or identity units, not {ae.activation!r}"
+        )
     e1, e2, d1, d2 = (
         cast(torch.nn.Linear, layer)
         for layer in (ae.encoder[0], ae.encoder[2], ae.decoder[0], ae.decoder[2])
@@ -92,6 +104,15 @@ def init_linear(ae: Autoencoder, directions: np.ndarray, gain: float = 0.5) -> N
     for layer in (e1, e2, d1, d2):
         layer.weight.mul_(0.1)
         layer.bias.mul_(0.1)
+    if ae.activation == "identity":  # the projection itself, exactly
+        for layer in (e1, e2, d1, d2):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        e1.weight[:k] = v
+        e2.weight[:k, :k] = torch.eye(k)
+        d1.weight[:k, :k] = torch.eye(k)
+        d2.weight[:, :k] = v.T
+        return
     # sigmoid(g s) ~ 1/2 + g s / 4, so (4 / g) (h - 1/2) recovers s
     e1.weight[:k], e1.bias[:k] = gain * v, 0.0
     e2.weight[:k] = 0.0
@@ -105,11 +126,36 @@ def init_linear(ae: Autoencoder, directions: np.ndarray, gain: float = 0.5) -> N
     d2.bias.copy_(-(2 / gain) * v.sum(dim=0))
 
 
-def persistent_directions(x: np.ndarray, x_next: np.ndarray, k: int) -> np.ndarray:
-    """The ``k`` leading eigenvectors (rows) of the symmetrised cross-covariance of x and x'."""
+def persistent_directions(
+    x: np.ndarray, x_next: np.ndarray, k: int, conserved: np.ndarray | None = None
+) -> np.ndarray:
+    """The ``k`` leading eigenvectors (rows) of the symmetrised cross-covariance of x and x'.
+
+    With a ``conserved`` direction (n,), the first row is that direction (normalised) and
+    the other ``k - 1`` are the leading eigenvectors within its orthogonal complement.
+    """
     c = (x - x.mean(0)).T @ (x_next - x_next.mean(0)) / len(x)
-    w, v = np.linalg.eigh((c + c.T) / 2)
-    return v[:, np.argsort(-w)[:k]].T
+    c = (c + c.T) / 2
+    if conserved is None:
+        w, v = np.linalg.eigh(c)
+        return v[:, np.argsort(-w)[:k]].T
+    first = np.asarray(conserved, dtype=np.float64)
+    first = first / np.linalg.norm(first)
+    # an orthonormal basis of the complement: the QR of [first, I] less its first column
+    basis = np.linalg.qr(np.c_[first, np.eye(len(first))])[0][:, 1:]
+    w, v = np.linalg.eigh(basis.T @ c @ basis)
+    return np.r_[first[None], (basis @ v[:, np.argsort(-w)[: k - 1]]).T]
+
+
+def mean_direction(scale: np.ndarray) -> np.ndarray:
+    r"""The direction of the raw mean in coordinates standardised by ``scale``: ``scale / |scale|``.
+
+    With :math:`\hat x = (x - \mu) / \sigma`, the mean of ``x`` is :math:`\bar\mu +
+    \sigma \cdot \hat x / n`, and the orthogonal projection onto :math:`\sigma` keeps it
+    exactly while every direction orthogonal to :math:`\sigma` carries none of it.
+    """
+    scale = np.asarray(scale, dtype=np.float64)
+    return scale / np.linalg.norm(scale)
 
 
 def instrumental_fit(
@@ -194,7 +240,8 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
     exogenous = buffer.is_warmup if buffer.is_warmup[train].any() else np.ones(len(buffer), bool)
     basis = train[exogenous[train]] if exogenous[train].sum() >= 2 else train
     x, x_next = buffer.observations[basis], buffer.next_observations[basis]
-    vx = persistent_directions((x - mean) / scale, (x_next - mean) / scale, kx)
+    conserved = mean_direction(scale) if arch.conserved_mean else None
+    vx = persistent_directions((x - mean) / scale, (x_next - mean) / scale, kx, conserved)
     init_linear(sx, vx)
     # pairs of consecutive transitions (t - 1, t): t - 1 instruments t (without any pairs,
     # every transition is its own instrument, which is least squares)
@@ -228,6 +275,9 @@ def init_instrumental(model: AESINDyC, buffer: TransitionBuffer, train: np.ndarr
     now, before = encoded(obs, actions), encoded(buffer.observations[prev], buffer.actions[prev])
     zxn = model.encode(torch.as_tensor(next_obs, dtype=torch.float32)).double().numpy()
     instruments = np.c_[before, now[:, kx:] * open_loop]
-    _set_linear_xi(
-        model, torch.as_tensor(instrumental_fit(now, zxn, instruments), dtype=torch.float32)
-    )
+    coef = instrumental_fit(now, zxn, instruments)
+    if arch.conserved_mean:  # z_0' = z_0 + (what the actions add), the same instruments
+        coef[:, 0] = 0.0
+        coef[0, 0] = 1.0
+        coef[kx:, 0] = instrumental_fit(now[:, kx:], zxn[:, :1] - now[:, :1], instruments)[:, 0]
+    _set_linear_xi(model, torch.as_tensor(coef, dtype=torch.float32))

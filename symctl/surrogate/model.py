@@ -27,7 +27,7 @@ __all__ = ["ARCHITECTURES", "AESINDyC", "Architecture"]
 
 @dataclass(frozen=True)
 class Architecture:
-    """Sizes and options of an :class:`AESINDyC` model.
+    r"""Sizes and options of an :class:`AESINDyC` model.
 
     Attributes
     ----------
@@ -43,6 +43,14 @@ class Architecture:
         Degrees of the polynomial library.
     cross_terms : bool
         Whether the library has state x control terms.
+    conserved_mean : bool
+        Whether latent state 0 is the observations' mean, conserved at zero action: its
+        column of :math:`\Xi` is fixed to itself plus linear control terms (the mask holds
+        that structure from the start, and thresholding leaves the column alone). Burgers on
+        its periodic domain conserves the mean of its field; only the forcing moves it. The
+        data-driven initialisation sets the encoder's first direction to the mean
+        (:func:`~symctl.surrogate.init.init_instrumental`); gradient steps would move both,
+        so such a model is kept as initialised (``epochs = 0``).
     """
 
     n_obs: int
@@ -55,6 +63,7 @@ class Architecture:
     state_degree: int = 3
     control_degree: int = 1
     cross_terms: bool = False
+    conserved_mean: bool = False
 
     def __post_init__(self) -> None:
         sizes = (
@@ -111,6 +120,21 @@ class AESINDyC(nn.Module):
         self.register_buffer("mask", torch.ones(d, a.n_latent_state))
         with torch.no_grad():  # start from the identity map on the linear state terms
             self.xi[: a.n_latent_state].copy_(torch.eye(a.n_latent_state))
+            if a.conserved_mean:  # z_0' = z_0 + (linear control terms)
+                exponents = self.library.exponents
+                state, control = exponents[:, : a.n_latent_state], exponents[:, a.n_latent_state :]
+                itself = (state[:, 0] == 1) & (state.sum(1) == 1) & (control.sum(1) == 0)
+                actuated = (state.sum(1) == 0) & (control.sum(1) == 1)
+                self.mask[:, 0] = torch.as_tensor(itself | actuated, dtype=torch.float32)
+                self.xi.mul_(self.mask)
+
+    @property
+    def fixed_columns(self) -> tuple[int, ...]:
+        r"""Columns of :math:`\Xi` whose structure is imposed, so thresholding leaves them alone.
+
+        The conserved mean's (``conserved_mean``), if any.
+        """
+        return (0,) if self.architecture.conserved_mean else ()
 
     @property
     def coefficients(self) -> torch.Tensor:

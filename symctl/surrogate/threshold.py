@@ -1,16 +1,18 @@
 r"""Sequential thresholding of the latent model (the sparse model is the model that is used).
 
 The paper only hid :math:`|\Xi_{ij}| < 0.15` when printing its equations. Here thresholding
-sets the model's mask: every coefficient below the threshold is zeroed and frozen at zero, the
-model is refit with the mask fixed, and the two steps repeat for a few rounds (or until the
-mask no longer changes), as in sequentially thresholded least squares. The result is the
-model that drives the surrogate env, the MPC and the analysis from then on. Terms removed
-stay removed: thresholding again at a lower value keeps the current mask (re-thresholding a
-finished run from its dense model is the job of the run directory). A surrogate of
-``epochs = 0`` (a data-driven initialisation kept as the model) has no gradient steps to
-refit with: its thresholding is one cut of the coefficients, the remaining ones as they
-were estimated on all terms. With ``warm_start_refits`` off, a later refit starts from the
-initialisation again, with every term (the Dyna loop thresholds after its last refit).
+sets the model's mask: every coefficient below the threshold is zeroed and frozen at zero,
+the model is refit with the mask fixed, and the two steps repeat for a few rounds (or until
+the mask no longer changes), as in sequentially thresholded least squares. The result is the
+model that drives the surrogate env, the MPC and the analysis from then on. Columns whose
+structure is imposed (the conserved mean's, ``Architecture(conserved_mean=True)``) keep
+their mask: they hold no term to discover. Terms removed stay removed: thresholding again at
+a lower value keeps the current mask (re-thresholding a finished run from its dense model is
+the job of the run directory). A surrogate of ``epochs = 0`` (a data-driven initialisation
+kept as the model) has no gradient steps to refit with: its thresholding is one cut of the
+coefficients, the remaining ones as they were estimated on all terms. With
+``warm_start_refits`` off, a later refit starts from the initialisation again, with every
+term (the Dyna loop thresholds after its last refit).
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ from symctl.errors import NotFittedError
 __all__ = ["ThresholdResult", "sparsity_mask", "threshold"]
 
 
-def sparsity_mask(coefficients: Any, threshold: float, mask: Any = None) -> np.ndarray:
+def sparsity_mask(
+    coefficients: Any, threshold: float, mask: Any = None, fixed_columns: tuple[int, ...] = ()
+) -> np.ndarray:
     """The mask that keeps coefficients with ``|xi| >= threshold`` (within an existing mask).
 
     Parameters
@@ -38,6 +42,9 @@ def sparsity_mask(coefficients: Any, threshold: float, mask: Any = None) -> np.n
         Non-negative threshold.
     mask : array_like of bool, shape (d, n), optional
         Terms already removed stay removed.
+    fixed_columns : tuple of int
+        Columns whose mask is kept as it is (an imposed structure,
+        :attr:`~symctl.surrogate.model.AESINDyC.fixed_columns`); they need ``mask``.
 
     Returns
     -------
@@ -47,7 +54,14 @@ def sparsity_mask(coefficients: Any, threshold: float, mask: Any = None) -> np.n
         raise ValueError(f"threshold must be >= 0, got {threshold}")
     xi = np.asarray(coefficients, dtype=np.float64)
     keep = np.abs(xi) >= threshold
-    return keep if mask is None else keep & np.asarray(mask, dtype=bool)
+    if mask is None:
+        if fixed_columns:
+            raise ValueError("fixed columns keep the existing mask: pass mask")
+        return keep
+    mask = np.asarray(mask, dtype=bool)
+    keep &= mask
+    keep[:, list(fixed_columns)] = mask[:, list(fixed_columns)]
+    return keep
 
 
 @dataclass(frozen=True)
@@ -68,8 +82,8 @@ class ThresholdResult:
     rollout_error_before, rollout_error_after : float or None
         Held-out rollout errors of the dense and of the sparse model.
     converged : bool
-        Whether every remaining coefficient is at least the threshold after the last refit
-        (otherwise the rounds ran out first).
+        Whether every remaining coefficient outside the fixed columns is at least the
+        threshold after the last refit (otherwise the rounds ran out first).
     """
 
     threshold: float
@@ -132,7 +146,9 @@ def threshold(
     active = [int(model.mask.sum())]
     done = 0
     for _ in range(rounds):
-        mask = sparsity_mask(model.coefficients.detach().numpy(), value, model.mask.numpy() > 0)
+        mask = sparsity_mask(
+            model.coefficients.detach().numpy(), value, model.mask.numpy() > 0, model.fixed_columns
+        )
         if done and int(mask.sum()) == active[-1]:
             break
         with torch.no_grad():
@@ -142,7 +158,9 @@ def threshold(
         active.append(int(mask.sum()))
         done += 1
     after = surrogate.held_out_errors(buffer)
-    remaining = model.coefficients.detach().numpy()[model.mask.numpy() > 0]
+    free = model.mask.numpy() > 0
+    free[:, list(model.fixed_columns)] = False
+    remaining = model.coefficients.detach().numpy()[free]
     return ThresholdResult(
         threshold=float(value),
         rounds=done,

@@ -56,7 +56,12 @@ def threshold_sweep(
         if refit:
             threshold(trial, buffer, value, rounds)
         else:
-            mask = sparsity_mask(model.coefficients.detach().numpy(), value, model.mask.numpy() > 0)
+            mask = sparsity_mask(
+                model.coefficients.detach().numpy(),
+                value,
+                model.mask.numpy() > 0,
+                model.fixed_columns,
+            )
             with torch.no_grad():
                 model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
         one_step, rollout = trial.held_out_errors(buffer)
