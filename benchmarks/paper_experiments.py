@@ -116,8 +116,8 @@ GROUPS = {
         f"{env}-residual": (f"{env}-baseline-residual", f"{env}-k5-residual")
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
-    **{  # the observed presets with the mean conserved
-        f"{env}-conserved": (f"{env}-k5-conserved",)
+    **{  # the observed presets without and with the mean conserved
+        f"{env}-conserved": (f"{env}-k5-observed", f"{env}-k5-conserved")
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
 }

@@ -16,7 +16,7 @@ runs are skipped, so it can be restarted)::
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants exploration \\
         --out runs/ablation --markdown reports/exploration-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants conserved \\
-        --out runs/conserved --markdown reports/conserved-ablation.md
+        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/conserved-ablation.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
@@ -179,6 +179,14 @@ VARIANTS = {  # (config, what it changes)
             "PO: the mean conserved (sigmoid autoencoder)",
         ),
         ("burgers-po-k5-conserved", "PO: both, the conserved preset"),
+        (
+            str(HERE / "ablations/po-k5-conserved-epochs10.toml"),
+            "PO: the conserved preset with 10 PPO epochs per update, not 30",
+        ),
+        (
+            str(HERE / "ablations/po-k5-conserved-std02.toml"),
+            "PO: the conserved preset exploring with std 0.2, not 1",
+        ),
         (
             str(HERE / "ablations/fo-k5-residual-conserved-identity.toml"),
             "FO: the residual preset with both",

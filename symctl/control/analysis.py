@@ -513,8 +513,9 @@ def analyse(
     if not found:
         reason = (
             f"no equilibrium of G(z, u*) = z in the region: {search.failures} of "
-            f"{n_starts} Sobol starts (and the target) did not converge, "
-            f"{search.outside} converged outside the region; linearised at the target"
+            f"{n_starts + 1} starts ({n_starts} Sobol points and the target) did not "
+            f"converge, {search.outside} converged outside the region; linearised at the "
+            "target"
         )
         logger.warning("%s", reason)
         fallback = analyse_equilibrium(plant, search.target, u_star, **options)
