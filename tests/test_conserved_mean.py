@@ -10,8 +10,11 @@ import torch
 from helpers import real_warmup
 
 from symctl.config import PRESETS, ConfigError, config_from_dict
+from symctl.control import LatentPlant, LQRController, linearise
+from symctl.controllers import ProportionalController
 from symctl.envs import make_task
-from symctl.rl.observer import fit_observer
+from symctl.evaluation import evaluate, evaluation_task
+from symctl.rl.observer import FilteredController, fit_observer
 from symctl.rl.policy import persistent_projection
 from symctl.surrogate import Architecture, Surrogate, threshold
 from symctl.surrogate.init import init_linear, mean_direction, persistent_directions
@@ -147,6 +150,23 @@ def test_the_filter_and_the_projection_keep_the_mean(warmup, clean_warmup):
         buffer.observations, buffer.next_observations, 2, conserved_mean=True
     )
     np.testing.assert_allclose(directions[0], mean_direction(scale))
+
+
+def test_the_lqr_of_a_conserved_model_behind_its_filter_beats_p():
+    # the model-based path of the conserved presets (benchmarks/conserved_control.py),
+    # here from a 1,000-step random warm-up alone
+    task, _ = make_task("burgers-po")
+    buffer = real_warmup(task, 1000, seed=0)
+    case = evaluation_task("burgers-po")
+    plant = LatentPlant.from_surrogate(_fit(PO, buffer).double(), case)
+    lin = linearise(plant, plant.latent_reference(0))
+    assert np.isclose(np.abs(np.linalg.eigvals(lin.A)).max(), 1.0, atol=1e-9)  # the mean
+    observer = fit_observer(buffer, 2, task.observation_noise_std, conserved_mean=True)
+    with pytest.warns(UserWarning, match="not an equilibrium"):  # the encoded zero field
+        lqr = FilteredController(LQRController(plant, lin), observer)
+    reward = evaluate(lqr, "burgers-po", task=case).windows["train"].per_step_mean
+    p = evaluate(ProportionalController.for_task(case), "burgers-po", task=case)
+    assert reward > p.windows["train"].per_step_mean / 1.5  # a third less cost than P's
 
 
 def test_conserved_mean_is_refused_where_it_cannot_hold():
