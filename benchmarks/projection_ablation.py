@@ -27,14 +27,14 @@ policy's output can be given on top of ``burgers-po-k5-observed`` (reward scalin
 privileged critic of :mod:`symctl.rl.privileged`, a smaller exploration noise, the residual
 on P), and the ``exploration`` variants carry the smaller exploration noise (and the best
 combination of the critic ablation) to the other cases; the ``conserved`` variants take the
-observations' mean as conserved (``conserved_mean``) and the autoencoder linear, one at a
-time and together, on ``burgers-po-k5-observed`` and on the residual presets; the ``ns``
-variants are ``ns-k5-projected`` and the TOML files one change away from it. Every point is
-what ``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table gives the
-final ``train``-window per-step reward, mean ± std (ddof 0, as ``symctl aggregate``) over
-the training seeds, and every seed's value, and the same for the ``extrapolation`` window
-(NS: its one 199-step ``episode`` window), and the surrogate episodes that diverged in each
-run.
+observations' mean as conserved (``conserved_mean``), the autoencoder linear and PPO's
+epochs per update fewer, one at a time and together, on ``burgers-po-k5-observed``, on the
+other cases and on the residual presets; the ``ns`` variants are ``ns-k5-projected`` and the
+TOML files one change away from it. Every point is what ``symctl train CONFIG --out
+OUT/NAME/seed-S --seed S`` writes; the table gives the final ``train``-window per-step
+reward, mean ± std (ddof 0, as ``symctl aggregate``) over the training seeds, and every
+seed's value, and the same for the ``extrapolation`` window (NS: its one 199-step
+``episode`` window), and the surrogate episodes that diverged in each run.
 """
 
 from __future__ import annotations
@@ -171,37 +171,85 @@ VARIANTS = {  # (config, what it changes)
             "PO at nu = 0.01, the residual, std 0.2, the privileged critic, scaled rewards",
         ),
     ],
-    "conserved": [  # conserved_mean and the linear autoencoder, apart and together
-        ("burgers-po-k5-observed", "PO: the observed preset"),
+    "conserved": [  # conserved_mean, the linear autoencoder and PPO's epochs, apart and together
+        ("burgers-po-k5-observed", "PO: the observed preset (30 PPO epochs per update)"),
         (str(HERE / "ablations/po-k5-observed-identity.toml"), "PO: a linear autoencoder"),
         (
             str(HERE / "ablations/po-k5-observed-conserved.toml"),
             "PO: the mean conserved (sigmoid autoencoder)",
         ),
-        ("burgers-po-k5-conserved", "PO: both, the conserved preset"),
+        (str(HERE / "ablations/po-k5-conserved-epochs30.toml"), "PO: both, with 30 PPO epochs"),
+        (str(HERE / "ablations/po-k5-conserved-epochs10.toml"), "PO: both, with 10 PPO epochs"),
+        (str(HERE / "ablations/po-k5-conserved-epochs3.toml"), "PO: both, with 3 PPO epochs"),
+        ("burgers-po-k5-conserved", "PO: both, with 1 PPO epoch: the conserved preset"),
         (
-            str(HERE / "ablations/po-k5-conserved-epochs10.toml"),
-            "PO: the conserved preset with 10 PPO epochs per update, not 30",
+            str(HERE / "ablations/po-k5-observed-epochs1.toml"),
+            "PO: the observed preset with 1 PPO epoch",
+        ),
+        (
+            str(HERE / "ablations/po-k5-conserved-epochs10-s4096.toml"),
+            "PO: both, 10 epochs of 4096 samples",
+        ),
+        (
+            str(HERE / "ablations/po-k5-conserved-epochs3-s4096.toml"),
+            "PO: both, 3 epochs of 4096 samples",
         ),
         (
             str(HERE / "ablations/po-k5-conserved-std02.toml"),
-            "PO: the conserved preset exploring with std 0.2, not 1",
+            "PO: both, 30 epochs, exploring with std 0.2, not 1",
+        ),
+        (
+            str(HERE / "ablations/po-k5-conserved-epochs10-std02.toml"),
+            "PO: both, 10 epochs, exploring with std 0.2",
+        ),
+        (str(HERE / "ablations/fo-k5-conserved-epochs30.toml"), "FO: both, with 30 PPO epochs"),
+        (str(HERE / "ablations/fo-k5-conserved-epochs3.toml"), "FO: both, with 3 PPO epochs"),
+        ("burgers-fo-k5-conserved", "FO: the conserved preset (1 epoch)"),
+        (
+            str(HERE / "ablations/fo-k5-observed-epochs1.toml"),
+            "FO: the observed preset with 1 PPO epoch",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-epochs30.toml"),
+            "FO at nu = 0.01: both, with 30 PPO epochs",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-epochs3.toml"),
+            "FO at nu = 0.01: both, with 3 PPO epochs",
+        ),
+        ("burgers-fo-nu001-k5-conserved", "FO at nu = 0.01: the conserved preset (1 epoch)"),
+        (
+            str(HERE / "ablations/fo-nu001-k5-observed-epochs1.toml"),
+            "FO at nu = 0.01: the observed preset with 1 PPO epoch",
+        ),
+        (
+            str(HERE / "ablations/po-nu001-k5-conserved-epochs30.toml"),
+            "PO at nu = 0.01: both, with 30 PPO epochs",
+        ),
+        (
+            str(HERE / "ablations/po-nu001-k5-conserved-epochs3.toml"),
+            "PO at nu = 0.01: both, with 3 PPO epochs",
+        ),
+        ("burgers-po-nu001-k5-conserved", "PO at nu = 0.01: the conserved preset (1 epoch)"),
+        (
+            str(HERE / "ablations/po-nu001-k5-observed-epochs1.toml"),
+            "PO at nu = 0.01: the observed preset with 1 PPO epoch",
         ),
         (
             str(HERE / "ablations/fo-k5-residual-conserved-identity.toml"),
-            "FO: the residual preset with both",
+            "FO: the residual preset with both (30 epochs)",
         ),
         (
             str(HERE / "ablations/po-k5-residual-conserved-identity.toml"),
-            "PO: the residual preset with both",
+            "PO: the residual preset with both (30 epochs)",
         ),
         (
             str(HERE / "ablations/fo-nu001-k5-residual-conserved-identity.toml"),
-            "FO at nu = 0.01: the residual preset with both",
+            "FO at nu = 0.01: the residual preset with both (30 epochs)",
         ),
         (
             str(HERE / "ablations/po-nu001-k5-residual-conserved-identity.toml"),
-            "PO at nu = 0.01: the residual preset with both",
+            "PO at nu = 0.01: the residual preset with both (30 epochs)",
         ),
     ],
     "ns": [

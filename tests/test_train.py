@@ -34,8 +34,9 @@ def test_presets_have_the_paper_budgets():
     assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
     observed = PRESETS["burgers-fo-k5-observed"]  # the k5 budget, a longer random warm-up
     assert observed.real_step_budget == 1000 + 7 * 200 == 2_400
-    conserved = PRESETS["burgers-po-nu001-k5-conserved"]  # the observed preset, two changes
+    conserved = PRESETS["burgers-po-nu001-k5-conserved"]  # the observed preset, 3 changes
     assert conserved.conserved_mean and conserved.surrogate.activation == "identity"
+    assert conserved.ppo.n_epochs == 1
     assert conserved.real_step_budget == 2_400
 
 

@@ -71,10 +71,11 @@ def _ns(
 
 
 def _conserved(config: TrainConfig) -> TrainConfig:
-    """``config`` with the mean conserved and a linear autoencoder (see PRESETS)."""
+    """``config`` with the mean conserved, a linear autoencoder, one PPO epoch (PRESETS)."""
     name = config.name.rsplit("-", 1)[0] + "-conserved"
     surrogate = replace(config.surrogate, activation="identity")
-    return replace(config, name=name, conserved_mean=True, surrogate=surrogate)
+    ppo = replace(config.ppo, n_epochs=1)
+    return replace(config, name=name, conserved_mean=True, surrogate=surrogate, ppo=ppo)
 
 
 def _residual(config: TrainConfig) -> TrainConfig:
@@ -218,7 +219,10 @@ with the observations' mean conserved at zero action by the surrogate, the proje
 the filter (``conserved_mean = true``: the first latent state is the mean and keeps itself,
 only the actuators' effect on it is estimated) and linear autoencoders (``[surrogate]
 activation = "identity"``: the projection exactly, where the sigmoid units of the
-instrumental initialisation bend large coordinates)."""
+instrumental initialisation bend large coordinates), and with one PPO epoch per update
+instead of the paper's 30 (``[ppo] n_epochs = 1``: on these surrogates the critic explains
+none of the returns, and every further epoch on the same batch fits its noise;
+reports/paper-experiments.md)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode
