@@ -220,8 +220,8 @@ the filter (``conserved_mean = true``: the first latent state is the mean and ke
 only the actuators' effect on it is estimated) and linear autoencoders (``[surrogate]
 activation = "identity"``: the projection exactly, where the sigmoid units of the
 instrumental initialisation bend large coordinates), and with one PPO epoch per update
-instead of the paper's 30 (``[ppo] n_epochs = 1``: on these surrogates the critic explains
-none of the returns, and every further epoch on the same batch fits its noise;
+instead of the paper's 30 (``[ppo] n_epochs = 1``: the critic explains none of the
+returns on Burgers, and fewer passes over each batch did better at every step from 30 to 1;
 reports/paper-experiments.md)."""
 
 
