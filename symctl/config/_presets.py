@@ -221,8 +221,8 @@ only the actuators' effect on it is estimated) and linear autoencoders (``[surro
 activation = "identity"``: the projection exactly, where the sigmoid units of the
 instrumental initialisation bend large coordinates), and with one PPO epoch per update
 instead of the paper's 30 (``[ppo] n_epochs = 1``: the critic explains none of the
-returns on Burgers, and fewer passes over each batch did better at every step from 30 to 1;
-reports/paper-experiments.md)."""
+returns on Burgers, and on PO fewer passes over each batch did better at every step from
+30 to 1; reports/paper-experiments.md)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode
