@@ -42,7 +42,11 @@ def clean_warmup():
 
 
 def _mean_steps(model, offset=0.1, action=0.0):
-    """The change of the decoded mean in one latent step from ``mean + offset``, at ``action``."""
+    """Decoded means one latent step on from the data's mean and from it + ``offset``.
+
+    Both at a uniform ``action``; the difference of the two is what the step kept of the
+    offset.
+    """
     x = torch.stack([model.state_ae.mean, model.state_ae.mean + offset])
     u = torch.full((2, model.architecture.n_actions), float(action))
     with torch.no_grad():
