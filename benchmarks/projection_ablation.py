@@ -17,6 +17,12 @@ runs are skipped, so it can be restarted)::
         --out runs/ablation --markdown reports/exploration-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants conserved \\
         --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/conserved-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants nu001 \\
+        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/nu001-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants warmup \\
+        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/warmup-ablation.md
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants warmup \\
+        --out runs/heldout --seeds 5,6,7,8,9 --markdown reports/warmup-heldout.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
@@ -29,12 +35,17 @@ on P), and the ``exploration`` variants carry the smaller exploration noise (and
 combination of the critic ablation) to the other cases; the ``conserved`` variants take the
 observations' mean as conserved (``conserved_mean``), the autoencoder linear and PPO's
 epochs per update fewer, one at a time and together, on ``burgers-po-k5-observed``, on the
-other cases and on the residual presets; the ``ns`` variants are ``ns-k5-projected`` and the
-TOML files one change away from it. Every point is what ``symctl train CONFIG --out
-OUT/NAME/seed-S --seed S`` writes; the table gives the final ``train``-window per-step
-reward, mean ± std (ddof 0, as ``symctl aggregate``) over the training seeds, and every
-seed's value, and the same for the ``extrapolation`` window (NS: its one 199-step
-``episode`` window), and the surrogate episodes that diverged in each run.
+other cases and on the residual presets; the ``nu001`` variants are one change each on
+``burgers-fo-nu001-k5-conserved`` (latent dimensions, samples per update, learning rate,
+exploration noise, the split of the real steps, the residual on P), and the ``warmup``
+variants split the same 2,400 real steps of every conserved preset into a longer random
+warm-up and fewer collections (run again on held-out training seeds); the ``ns``
+variants are ``ns-k5-projected`` and the TOML files one change away from it. Every
+point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table
+gives the final ``train``-window per-step reward, mean ± std (ddof 0, as ``symctl
+aggregate``) over the training seeds, and every seed's value, and the same for the
+``extrapolation`` window (NS: its one 199-step ``episode`` window), and the surrogate
+episodes that diverged in each run.
 """
 
 from __future__ import annotations
@@ -250,6 +261,59 @@ VARIANTS = {  # (config, what it changes)
         (
             str(HERE / "ablations/po-nu001-k5-residual-conserved-identity.toml"),
             "PO at nu = 0.01: the residual preset with both (30 epochs)",
+        ),
+    ],
+    "nu001": [  # one change at a time on the conserved preset of FO at nu = 0.01
+        ("burgers-fo-nu001-k5-conserved", "the conserved preset: 4 + 4 latent, 1 epoch"),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-lat2.toml"),
+            "2 + 2 latent dimensions and filter directions (those of nu = 1)",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-lat8.toml"),
+            "8 + 4 latent dimensions, 8 filter directions",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-s4096.toml"),
+            "4096 surrogate samples per PPO update, not 1024",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-lr3e4.toml"),
+            "the paper's learning rate 3e-4, not 1e-4",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-std02.toml"),
+            "exploring with std 0.2, not 1",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-warmup1400.toml"),
+            "1400 warm-up steps and 5 collections, not 1000 and 7",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-residual-conserved-epochs1.toml"),
+            "the policy a residual on P (gain 5)",
+        ),
+    ],
+    "warmup": [  # the split of the 2400 real steps between warm-up and collections
+        *(
+            entry
+            for case, label in (
+                ("fo", "FO"),
+                ("po", "PO"),
+                ("fo-nu001", "FO at nu = 0.01"),
+                ("po-nu001", "PO at nu = 0.01"),
+            )
+            for entry in (
+                (f"burgers-{case}-k5-conserved", f"{label}: the conserved preset (1000 + 7 x 200)"),
+                (
+                    str(HERE / f"ablations/{case}-k5-conserved-warmup1400.toml"),
+                    f"{label}: 1400 warm-up steps and 5 collections",
+                ),
+            )
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-conserved-warmup1800.toml"),
+            "FO at nu = 0.01: 1800 warm-up steps and 3 collections",
         ),
     ],
     "ns": [

@@ -8,4 +8,4 @@ bash scripts/system-packages.sh
 .venv/bin/ruff check symctl tests benchmarks notebooks
 .venv/bin/ruff format --check symctl tests benchmarks notebooks
 .venv/bin/mypy
-.venv/bin/python -m pytest -n 2 "$@"
+.venv/bin/python -m pytest -n 2 --durations=15 "$@"

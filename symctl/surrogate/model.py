@@ -85,9 +85,11 @@ ARCHITECTURES: dict[str, Architecture] = {
     "ns-lat4": Architecture(882, 1, 3, 1, 52, 4),
     "burgers-fo-lat4": Architecture(256, 8, 4, 4, 22, 4),
     "burgers-po-lat4": Architecture(48, 8, 4, 4, 10, 4),
+    "burgers-fo-lat8": Architecture(256, 8, 8, 4, 22, 4),
 }
 """The paper's widths per setting, and Burgers with a 4 + 4 latent space (for nu = 0.01,
-where more than the mean persists: the ``*-nu001-k5-observed`` presets)."""
+where more than the mean persists: the ``*-nu001-k5-observed`` presets) and, fully
+observed, an 8 + 4 one."""
 
 
 class AESINDyC(nn.Module):

@@ -31,8 +31,9 @@ def _batch(n=16, seed=0):
 def test_paper_architectures_have_the_library_sizes_of_the_paper():
     sizes = {name: AESINDyC(name).library.n_terms for name in ARCHITECTURES}
     paper = {"burgers-fo": 11, "burgers-po": 11, "ns-lat8": 85, "ns-lat4": 20}
-    # beyond the paper: 4 + 4 latent, C(4 + 3, 3) - 1 state monomials plus 4 control terms
-    assert sizes == {**paper, "burgers-fo-lat4": 38, "burgers-po-lat4": 38}
+    # beyond the paper: 4 + 4 latent, C(4 + 3, 3) - 1 state monomials plus 4 control terms,
+    # and 8 + 4 latent, C(8 + 3, 3) - 1 plus 4
+    assert sizes == {**paper, "burgers-fo-lat4": 38, "burgers-po-lat4": 38, "burgers-fo-lat8": 168}
     fo = AESINDyC("burgers-fo")
     assert fo.state_ae.encoder[0].in_features == 256 and fo.state_ae.encoder[0].out_features == 22
     assert fo.xi.shape == (11, 2)
