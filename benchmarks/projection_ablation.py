@@ -39,7 +39,8 @@ other cases and on the residual presets; the ``nu001`` variants are one change e
 ``burgers-fo-nu001-k5-conserved`` (latent dimensions, samples per update, learning rate,
 exploration noise, the split of the real steps, the residual on P), and the ``warmup``
 variants split the same 2,400 real steps of every conserved preset into a longer random
-warm-up and fewer collections (run again on held-out training seeds); the ``ns``
+warm-up and fewer collections, with the residual on P at FO nu = 0.01 (run again on
+held-out training seeds); the ``ns``
 variants are ``ns-k5-projected`` and the TOML files one change away from it. Every
 point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table
 gives the final ``train``-window per-step reward, mean ± std (ddof 0, as ``symctl
@@ -293,6 +294,10 @@ VARIANTS = {  # (config, what it changes)
             str(HERE / "ablations/fo-nu001-k5-residual-conserved-epochs1.toml"),
             "the policy a residual on P (gain 5)",
         ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-residual-conserved-warmup1400.toml"),
+            "the residual on P and 1400 warm-up steps",
+        ),
     ],
     "warmup": [  # the split of the 2400 real steps between warm-up and collections
         *(
@@ -314,6 +319,14 @@ VARIANTS = {  # (config, what it changes)
         (
             str(HERE / "ablations/fo-nu001-k5-conserved-warmup1800.toml"),
             "FO at nu = 0.01: 1800 warm-up steps and 3 collections",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-residual-conserved-epochs1.toml"),
+            "FO at nu = 0.01: the residual on P (gain 5)",
+        ),
+        (
+            str(HERE / "ablations/fo-nu001-k5-residual-conserved-warmup1400.toml"),
+            "FO at nu = 0.01: the residual on P and 1400 warm-up steps",
         ),
     ],
     "ns": [
