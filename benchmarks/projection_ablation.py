@@ -40,13 +40,12 @@ other cases and on the residual presets; the ``nu001`` variants are one change e
 exploration noise, the split of the real steps, the residual on P), and the ``warmup``
 variants split the same 2,400 real steps of every conserved preset into a longer random
 warm-up and fewer collections, with the residual on P at FO nu = 0.01 (run again on
-held-out training seeds); the ``ns``
-variants are ``ns-k5-projected`` and the TOML files one change away from it. Every
-point is what ``symctl train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table
-gives the final ``train``-window per-step reward, mean ± std (ddof 0, as ``symctl
-aggregate``) over the training seeds, and every seed's value, and the same for the
-``extrapolation`` window (NS: its one 199-step ``episode`` window), and the surrogate
-episodes that diverged in each run.
+held-out training seeds); the ``ns`` variants are ``ns-k5-projected`` and the TOML files
+one change away from it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S
+--seed S`` writes; the table gives the final ``train``-window per-step reward, mean ±
+std (ddof 0, as ``symctl aggregate``) over the training seeds, and every seed's value, and
+the same for the ``extrapolation`` window (NS: its one 199-step ``episode`` window), and
+the surrogate episodes that diverged in each run.
 """
 
 from __future__ import annotations
