@@ -23,6 +23,8 @@ runs are skipped, so it can be restarted)::
         --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/warmup-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants warmup \\
         --out runs/heldout --seeds 5,6,7,8,9 --markdown reports/warmup-heldout.md
+    .venv/bin/python benchmarks/projection_ablation.py --variants warmup --table-only \\
+        --out runs/conserved --pool runs/heldout --markdown reports/warmup-ten-seeds.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two
@@ -360,7 +362,8 @@ def _cells(runs: list[dict], window: str, digits: int) -> tuple[str, str]:
     return f"{mean:.{digits}f} ± {std:.{digits}f}", ", ".join(f"{v:.{digits}f}" for v in values)
 
 
-def table(out: Path, variants: str) -> list[str]:
+def table(outs: list[Path], variants: str) -> list[str]:
+    """The table of ``variants``, each row over the finished runs in every one of ``outs``."""
     ns = variants == "ns"  # NS has one 199-step window, and rewards per step of order 0.05
     windows, digits = (("episode",), 4) if ns else (("train", "extrapolation"), 1)
     names = {"train": "train-window reward per step", "episode": "episode reward per step"}
@@ -371,7 +374,8 @@ def table(out: Path, variants: str) -> list[str]:
     ]
     for config, change in VARIANTS[variants]:
         name = load_config(config).name
-        runs = [json.loads(p.read_text()) for p in sorted((out / name).glob("seed-*/metrics.json"))]
+        paths = [p for out in outs for p in sorted((out / name).glob("seed-*/metrics.json"))]
+        runs = [json.loads(p.read_text()) for p in paths]
         runs = [r for r in runs if not r["fast"]]
         if not runs:
             continue
@@ -388,11 +392,15 @@ def main() -> None:
     parser.add_argument("--markdown", type=Path)
     parser.add_argument("--variants", choices=sorted(VARIANTS), default="projected")
     parser.add_argument("--table-only", action="store_true")
+    parser.add_argument(
+        "--pool", default="", help="comma-separated further run directories the table pools"
+    )
     args = parser.parse_args()
     if not args.table_only:
         seeds = [int(s) for s in args.seeds.split(",")]
         run(args.out, [config for config, _ in VARIANTS[args.variants]], seeds, max_parallel=2)
-    lines = table(args.out, args.variants)
+    pooled = [Path(d) for d in args.pool.split(",") if d]
+    lines = table([args.out, *pooled], args.variants)
     print("\n".join(lines))
     if args.markdown:
         args.markdown.write_text("\n".join(lines) + "\n")
