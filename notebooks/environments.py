@@ -52,8 +52,11 @@ def space_time(controller_name: str, steps: int = STEPS) -> np.ndarray:
 
 
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
-for ax, name in zip(axes, ("zero", "p"), strict=True):
-    field = space_time(name)
+fields = {name: space_time(name) for name in ("zero", "p")}
+# zero control keeps the spatial mean, to rounding; the P controller moves it towards 0
+np.testing.assert_allclose(fields["zero"].mean(axis=1), fields["zero"][0].mean(), atol=1e-12)
+assert abs(fields["p"][-1].mean()) < abs(fields["zero"][-1].mean())
+for ax, (name, field) in zip(axes, fields.items(), strict=True):
     image = ax.imshow(
         field,
         aspect="auto",
@@ -75,10 +78,13 @@ fig.colorbar(image, ax=axes)
 
 # %%
 seeds = (42, 123) if FAST else (42, 123, 789, 2024, 5678)
+scores = {}
 for name in ("zero", "p"):
     task = evaluation_task("burgers-fo")
     result = evaluate(make_baseline(name, task), "burgers-fo", seeds, task=task)
     print(name, {w: round(s.per_step_mean, 3) for w, s in result.windows.items()})
+    scores[name] = result.windows
+assert all(scores["p"][w].per_step_mean > scores["zero"][w].per_step_mean for w in scores["p"])
 
 # %% [markdown]
 # ## Navier–Stokes: the lid-driven cavity under the open-loop schedule `3 - 5 t`
@@ -91,6 +97,7 @@ state = None
 for _ in range(20 if FAST else 199):
     action, state = controller.predict(obs, state)
     obs, reward, terminated, truncated, info = env.step(action)
+assert info["t"] == (20 if FAST else 199)  # the env counts its own steps
 u, v = info["state"][..., 0], info["state"][..., 1]
 grid = env.task.solver.grid
 fig, ax = plt.subplots(figsize=(4.5, 4))

@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import sympy
 
 from symctl.config import PRESETS
 from symctl.control import LatentNMPC, analyse
@@ -52,6 +53,7 @@ run_dir = Path(tempfile.mkdtemp()) / "burgers-fo-k5"
 result = train(PRESETS["burgers-fo-k5"], seed=0, fast=FAST)
 save_run(result, run_dir)
 print(result.fom_interactions, "real steps;", result.final["windows"]["train"])
+assert len(result.buffer) == result.fom_interactions  # every real step is a stored transition
 
 # %% [markdown]
 # ## 2. The latent model as equations
@@ -64,7 +66,10 @@ print(result.fom_interactions, "real steps;", result.final["windows"]["train"])
 equations = export_equations(run_dir)
 print(equations.label())
 print(equations.render("text"))
-to_sympy(equations.latent)
+expressions = to_sympy(equations.latent)
+# the printed equations are the deployed model: its nonzero coefficients, and sympy agrees
+assert equations.latent.active_terms == sum(len(sympy.Add.make_args(e)) for e in expressions if e)
+expressions  # noqa: B018 (the cell shows the sympy matrix)
 
 # %% [markdown]
 # ## 3. The plant, its equilibria and their stability
@@ -83,6 +88,7 @@ for point in result_analysis.equilibria or [result_analysis.fallback]:
 # %%
 task = evaluation_task("burgers-fo")
 nmpc = LatentNMPC(plant, horizon=10 if FAST else 20)
+train_scores = {}
 for name, controller in [
     ("nmpc", nmpc),
     ("zero", make_baseline("zero", task)),
@@ -90,7 +96,9 @@ for name, controller in [
 ]:
     scores = evaluate(controller, "burgers-fo", SEEDS, task=task).windows
     print(f"{name:5s} train {scores['train'].per_step_mean:9.4g}")
+    train_scores[name] = scores["train"].per_step_mean
 print("NMPC solves", nmpc.n_solves, "failures", nmpc.n_failures)
+assert nmpc.n_solves == len(SEEDS) * task.episode_steps  # one solve per control step
 
 # %% [markdown]
 # ## 5. The stages that write files: analysis, benchmark, report
@@ -100,6 +108,10 @@ analyze_run(run_dir, n_starts=16 if FAST else 64)
 benchmark = benchmark_run(run_dir, ["ppo", "nmpc", "zero", "p"], SEEDS, 10 if FAST else 20)
 report = write_report(run_dir)
 print(sorted(p.name for p in report.iterdir()))
+# the benchmark stage scores the controllers of section 4 as they scored there
+for name, score in train_scores.items():
+    windows = benchmark["controllers"][name]["cases"]["nominal"]["windows"]
+    assert windows["train"]["per_step_mean"] == score, name
 
 # %%
 image = plt.imread(report / "xi.png")

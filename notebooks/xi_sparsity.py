@@ -69,6 +69,8 @@ for d, info in runs.items():
         f"{deployed[d].coefficients.size} terms deployed; largest dense |Ξ| "
         f"{np.abs(dense[d].coefficients).max():.3g}"
     )
+    # the count is the one training recorded when it thresholded the dense model
+    assert deployed[d].active_terms == info.metrics["threshold"]["active_terms"][-1]
 for preset in PRESET_NAMES:
     first = next(d for d, info in runs.items() if info.config.name == preset)
     plot_coefficients(deployed[first], title=f"{preset}, seed {runs[first].seed}")
@@ -87,6 +89,9 @@ for d, info in runs.items():
         load_surrogate(d, dense=True), n_fits=info.metrics["threshold"]["dense_fits"]
     )
     points = threshold_sweep(surrogate, load_buffer(d), THRESHOLDS)
+    # hiding without a refit keeps exactly the dense coefficients at least the threshold
+    hidden = [int((np.abs(dense[d].coefficients) >= p["threshold"]).sum()) for p in points]
+    assert [p["active_terms"] for p in points] == hidden
     label = f"{info.config.name} s{info.seed}"
     left.plot(
         [p["threshold"] for p in points], [p["active_terms"] for p in points], "o-", label=label
@@ -164,3 +169,5 @@ for preset in PRESET_NAMES:
             overlap(dense[a], dense[b], threshold) for a, b in itertools.combinations(members, 2)
         ]
         print(f"{preset:16s} threshold {threshold:<6g} Jaccard overlap {np.mean(values):.2f}")
+        assert all(0 <= v <= 1 for v in values)
+        assert all(overlap(dense[a], dense[a], threshold) == 1 for a in members)

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Create the project's virtual environment (.venv) if missing and install symctl with its
-# development tools. constraints.txt makes pip take the CPU build of PyTorch.
+# development tools, every package at the release constraints.txt pins (the CPU build of
+# PyTorch among them). PIP_CONSTRAINT also reaches pip's isolated build of symctl itself.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
     "$python" -m venv .venv
 fi
-.venv/bin/python -m pip install --quiet --constraint constraints.txt --editable ".[dev]"
+PIP_CONSTRAINT="$PWD/constraints.txt" .venv/bin/python -m pip install --quiet --editable ".[dev]"

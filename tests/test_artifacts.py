@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import copy_run
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -35,9 +36,7 @@ from symctl.artifacts import (
     atomic_write_bytes,
     atomic_write_text,
 )
-from symctl.config import PRESETS
 from symctl.data import TransitionBuffer
-from symctl.rl import train
 from symctl.runs import load_run, read_run, save_run, verify_run
 from symctl.surrogate import load_model
 from symctl.symbolic import LatentModel
@@ -61,21 +60,9 @@ TRAIN_FILES = {
 }
 
 
-@pytest.fixture(scope="module")
-def trained():
-    return train(PRESETS["burgers-po-k5"], seed=0, fast=True)
-
-
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory, trained):
-    out = tmp_path_factory.mktemp("artifacts") / "run"
-    save_run(trained, out)
-    return out
-
-
 @pytest.fixture
-def run_copy(run_dir, tmp_path):
-    return shutil.copytree(run_dir, tmp_path / "run")
+def run_copy(po_run, tmp_path):
+    return copy_run(po_run, tmp_path)
 
 
 def _reseal(directory: Path, *names: str) -> None:
@@ -151,20 +138,20 @@ def test_a_process_killed_in_the_middle_of_a_save_leaves_the_old_file(tmp_path):
 # -- the manifest ----------------------------------------------------------------------------
 
 
-def test_a_fast_run_verifies_and_its_manifest_lists_every_artifact(run_dir):
-    manifest = verify_run(run_dir)
+def test_a_fast_run_verifies_and_its_manifest_lists_every_artifact(po_run):
+    manifest = verify_run(po_run)
     assert set(manifest.files) == TRAIN_FILES
     assert manifest.preset == "burgers-po-k5" and manifest.symctl_version
-    stored = json.loads((run_dir / MANIFEST).read_text())
+    stored = json.loads((po_run / MANIFEST).read_text())
     assert (stored["schema"], stored["schema_version"]) == ("symctl-run", 1)
     for name, record in manifest.files.items():
-        assert record.size == (run_dir / name).stat().st_size and record.stage == "train"
+        assert record.size == (po_run / name).stat().st_size and record.stage == "train"
     for name in ("config.json", "versions.json", "metrics.json", "policy.json"):
-        data = json.loads((run_dir / name).read_text())
+        data = json.loads((po_run / name).read_text())
         assert (data["format"], data["format_version"]) == runs.JSON_SCHEMAS[name]
-    info = read_run(run_dir)
+    info = read_run(po_run)
     assert "format" not in info.metrics and info.metrics["preset"] == "burgers-po-k5"
-    assert load_run(run_dir).surrogate is not None
+    assert load_run(po_run).surrogate is not None
 
 
 def test_the_schema_table_documents_every_file():
@@ -203,13 +190,13 @@ def test_a_damaged_artifact_is_refused_naming_the_file(run_copy, name, damage):
     assert "train the run again" in str(caught.value)
 
 
-def test_a_save_that_fails_midway_leaves_an_unfinished_run(trained, tmp_path, monkeypatch):
+def test_a_save_that_fails_midway_leaves_an_unfinished_run(po_trained, tmp_path, monkeypatch):
     def fail(model, directory):
         raise OSError("disk full")
 
     monkeypatch.setattr(runs, "save_model", fail)
     with pytest.raises(OSError, match="disk full"):
-        save_run(trained, tmp_path / "run")
+        save_run(po_trained, tmp_path / "run")
     assert (tmp_path / "run" / "config.json").is_file()  # some files were written ...
     with pytest.raises(UnfinishedRunError, match="did not finish"):  # ... the manifest not
         read_run(tmp_path / "run")
@@ -502,8 +489,8 @@ def npz_mutations(valid: bytes) -> st.SearchStrategy[bytes]:
     return ops.map(change)
 
 
-def test_fuzz_latent_model_from_json(run_dir):
-    valid = LatentModel.from_model(load_model(run_dir / "surrogate"), run="run").to_json()
+def test_fuzz_latent_model_from_json(po_run):
+    valid = LatentModel.from_model(load_model(po_run / "surrogate"), run="run").to_json()
     cases = st.one_of(
         byte_mutations(valid.encode()), json_mutations(json.loads(valid)), st.text(max_size=64)
     )
@@ -515,8 +502,8 @@ def test_fuzz_latent_model_from_json(run_dir):
     _fuzz("LatentModel.from_json", cases, load)
 
 
-def test_fuzz_load_model(run_dir, tmp_path):
-    source = run_dir / "surrogate"
+def test_fuzz_load_model(po_run, tmp_path):
+    source = po_run / "surrogate"
     names = ("surrogate.json", "surrogate.pt")
     valid = {name: (source / name).read_bytes() for name in names}
     description = json.loads(valid["surrogate.json"])
@@ -537,8 +524,8 @@ def test_fuzz_load_model(run_dir, tmp_path):
     _fuzz("load_model", cases, load)
 
 
-def test_fuzz_buffer_load(run_dir, tmp_path):
-    valid = (run_dir / "buffer.npz").read_bytes()
+def test_fuzz_buffer_load(po_run, tmp_path):
+    valid = (po_run / "buffer.npz").read_bytes()
     cases = st.one_of(byte_mutations(valid), npz_mutations(valid))
     path = tmp_path / "buffer.npz"
 
@@ -549,9 +536,9 @@ def test_fuzz_buffer_load(run_dir, tmp_path):
     _fuzz("TransitionBuffer.load", cases, load)
 
 
-def _run_cases(run_dir: Path) -> st.SearchStrategy:
+def _run_cases(run: Path) -> st.SearchStrategy:
     names = [*sorted(TRAIN_FILES), MANIFEST]
-    raw = {name: (run_dir / name).read_bytes() for name in names}
+    raw = {name: (run / name).read_bytes() for name in names}
     per_file = []
     for name in names:
         per_file.append(st.tuples(st.just(name), byte_mutations(raw[name]), st.booleans()))
@@ -580,8 +567,8 @@ def _mutated_run(directory: Path, case) -> contextlib.AbstractContextManager:
     return mutated()
 
 
-def test_fuzz_read_run_and_verify_run(run_dir, tmp_path):
-    directory = shutil.copytree(run_dir, tmp_path / "run")
+def test_fuzz_read_run_and_verify_run(po_run, tmp_path):
+    directory = copy_run(po_run, tmp_path)
 
     def load_verify(case):
         with _mutated_run(directory, case):
@@ -591,8 +578,8 @@ def test_fuzz_read_run_and_verify_run(run_dir, tmp_path):
         with _mutated_run(directory, case):
             read_run(directory)
 
-    _fuzz("verify_run", _run_cases(run_dir), load_verify)
-    _fuzz("read_run", _run_cases(run_dir), load_read)
+    _fuzz("verify_run", _run_cases(po_run), load_verify)
+    _fuzz("read_run", _run_cases(po_run), load_read)
     verify_run(directory)  # every mutation was undone
 
 
@@ -605,9 +592,9 @@ def test_fuzz_read_run_and_verify_run(run_dir, tmp_path):
     ],
 )
 def test_an_edited_surrogate_description_is_refused_before_anything_is_built(
-    run_dir, tmp_path, change
+    po_run, tmp_path, change
 ):
-    directory = shutil.copytree(run_dir / "surrogate", tmp_path / "surrogate")
+    directory = shutil.copytree(po_run / "surrogate", tmp_path / "surrogate")
     description = json.loads((directory / "surrogate.json").read_text())
     description["architecture"].update(change)
     (directory / "surrogate.json").write_text(json.dumps(description))

@@ -14,16 +14,16 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 import torch
+from helpers import KNOWN_ARCH, known_surrogate, known_system_buffer
 from stable_baselines3 import PPO
 
 from symctl.data import TransitionBuffer
-from symctl.data.synthetic import known_system_buffer
 from symctl.envs import PDEEnv, PDETask, make_env, make_task
 from symctl.envs.rewards import quadratic_reward
 from symctl.envs.vec import PDEVecEnv
 from symctl.errors import DataError, InitialStateError
 from symctl.rl import RescaleActions
-from symctl.surrogate import AESINDyC, Architecture, LossWeights, Surrogate
+from symctl.surrogate import AESINDyC, Architecture, Surrogate
 from symctl.surrogate.env import SurrogateTask, surrogate_env, surrogate_vec_env
 
 # ---- a diverging PDE state -------------------------------------------------------------------
@@ -174,13 +174,9 @@ def test_a_broken_surrogate_is_refused_before_an_episode():
 
 # ---- a surrogate fit whose loss becomes non-finite ------------------------------------------
 
-_ARCH = Architecture(64, 2, 2, 2, hidden_state=16, hidden_control=4, activation="tanh")
-
 
 def _surrogate(**kwargs) -> Surrogate:
-    weights = LossWeights(sparsity=1e-3, consistency=1.0, multistep=1.0, horizon=5)
-    settings = {"weights": weights, "lr": 3e-3, "batch_size": 128}
-    return Surrogate(_ARCH, **(settings | {"epochs": 4, "seed": 0} | kwargs))
+    return known_surrogate(**({"epochs": 4} | kwargs))
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +206,7 @@ def test_a_huge_learning_rate_restores_the_starting_weights(data, caplog):
     assert s.result_.validation == {} and "non-finite" in caplog.text
     with torch.random.fork_rng():
         torch.manual_seed(0)
-        initial = AESINDyC(_ARCH)
+        initial = AESINDyC(KNOWN_ARCH)
     assert torch.equal(s.model_.xi, initial.xi)  # the seeded initial weights, untouched
 
 

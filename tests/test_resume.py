@@ -8,39 +8,54 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers import timeless
 
 from symctl.config import PRESETS, config_to_dict
 from symctl.rl import train
 from symctl.rl.checkpoint import CheckpointError, latest_checkpoint
 
+# ``symctl`` that stops itself (SIGSTOP) once its first checkpoint is complete, so that the
+# test kills it there and nowhere else, however loaded the machine is
+_STOPS_AT_THE_FIRST_CHECKPOINT = """
+import os, signal, sys
+import symctl.rl._run as run
 
-def _symctl(*args: str) -> subprocess.Popen:
+write = run.write_checkpoint
+
+def write_then_stop(directory, done, *args, **kwargs):
+    path = write(directory, done, *args, **kwargs)
+    if done == 1:
+        os.kill(os.getpid(), signal.SIGSTOP)
+    return path
+
+run.write_checkpoint = write_then_stop
+from symctl.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+TIMEOUT_S = 600
+
+
+def _symctl(log: Path, *args: str, stop_at_first_checkpoint: bool = False) -> subprocess.Popen:
+    """``symctl args`` in a new process; its stderr goes to the file ``log``, never a pipe."""
     env = {**os.environ, "PYTHONHASHSEED": "0"}
-    return subprocess.Popen(
-        [sys.executable, "-m", "symctl.cli", *args],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    code = ["-c", _STOPS_AT_THE_FIRST_CHECKPOINT] if stop_at_first_checkpoint else ["-m"]
+    command = [sys.executable, *code, *([] if stop_at_first_checkpoint else ["symctl.cli"])]
+    with log.open("w") as stderr:
+        return subprocess.Popen(
+            [*command, *args], env=env, stdout=subprocess.DEVNULL, stderr=stderr, text=True
+        )
 
 
-def _comparable(data):
-    """metrics.json without what a clock measures."""
-    if isinstance(data, dict):
-        clock = ("wall_time_s", "predict_time_s")
-        return {k: _comparable(v) for k, v in data.items() if k not in clock}
-    if isinstance(data, list):
-        return [_comparable(v) for v in data]
-    return data
+def _finished(process: subprocess.Popen, log: Path) -> None:
+    assert process.wait(timeout=TIMEOUT_S) == 0, log.read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "preset",
     [
@@ -54,25 +69,22 @@ def _comparable(data):
 def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
     args = ["train", preset, "--fast", "--seed", "5"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
-    done = _symctl(*args, "--out", str(whole))
-    victim = _symctl(*args, "--out", str(killed))
-    marker = killed / "checkpoint-00001" / "state.json"
-    deadline = time.monotonic() + 300
-    while not marker.exists():
-        assert victim.poll() is None, f"the run ended before its first checkpoint: {victim.stderr}"
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
-    alive = victim.poll() is None
+    done = _symctl(tmp_path / "whole.log", *args, "--out", str(whole))
+    victim = _symctl(
+        tmp_path / "killed.log", *args, "--out", str(killed), stop_at_first_checkpoint=True
+    )
+    _, status = os.waitpid(victim.pid, os.WUNTRACED)  # returns once it stopped (or ended)
+    assert os.WIFSTOPPED(status), (tmp_path / "killed.log").read_text()
+    assert (killed / "checkpoint-00001" / "state.json").is_file()
     victim.send_signal(signal.SIGKILL)
-    victim.wait()
-    assert alive, "the run finished before it could be killed; the test proves nothing"
+    victim.wait(timeout=TIMEOUT_S)
     assert not (killed / "metrics.json").exists()  # killed mid-way: no finished run
-    assert done.wait() == 0, done.stderr.read() if done.stderr else ""
-    resumed = _symctl(*args, "--out", str(killed), "--resume")
-    assert resumed.wait() == 0, resumed.stderr.read() if resumed.stderr else ""
+    _finished(done, tmp_path / "whole.log")
+    resumed = _symctl(tmp_path / "resumed.log", *args, "--out", str(killed), "--resume")
+    _finished(resumed, tmp_path / "resumed.log")
     a = json.loads((whole / "metrics.json").read_text())
     b = json.loads((killed / "metrics.json").read_text())
-    assert _comparable(a) == _comparable(b)
+    assert timeless(a) == timeless(b)
     names = ["policy.pt"]
     if PRESETS[preset].method == "dyna":
         names += ["surrogate/surrogate.pt", "surrogate-dense/surrogate.pt"]

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from helpers import timeless
 
 from symctl.errors import UnknownNameError
 from symctl.rl import train
@@ -30,15 +31,8 @@ SPEC = {"presets": ["burgers-po-k5"], "seeds": [0, 1], "fast": True, "pipeline":
 NAMES = ["burgers-po-k5/seed-0", "burgers-po-k5/seed-1"]
 
 
-def _timeless(data):
-    """A run's results without what a clock measures."""
-    if isinstance(data, dict):
-        return {k: _timeless(v) for k, v in data.items() if not k.endswith("time_s")}
-    return [_timeless(v) for v in data] if isinstance(data, list) else data
-
-
 def _final(directory):
-    return _timeless(read_run(directory).metrics["final"])
+    return timeless(read_run(directory).metrics["final"])
 
 
 def _numbers(group):

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from helpers import reloads_the_same
+from helpers import reloads_the_same, timeless
 
 from symctl.cli import main
 from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
@@ -59,9 +59,9 @@ def test_every_preset_trains_fast_and_writes_valid_metrics(preset, tmp_path):
     assert (out / "surrogate").is_dir() == (config.method == "dyna")
 
 
-def test_interaction_count_equals_the_real_steps_taken():
+def test_interaction_count_equals_the_real_steps_taken(po_trained):
     config = PRESETS["burgers-po-k5"].fast()
-    result = train(PRESETS["burgers-po-k5"], seed=0, fast=True)
+    result = po_trained
     assert (
         result.fom_interactions
         == config.warmup_steps + config.n_collections * config.steps_per_collection
@@ -124,11 +124,6 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
 
 
 def test_two_seeded_fast_runs_give_identical_metrics():
-    def timeless(data):  # wall times (of the run, of fits, of predict calls) aside
-        if isinstance(data, dict):
-            return {k: timeless(v) for k, v in data.items() if not k.endswith("time_s")}
-        return [timeless(v) for v in data] if isinstance(data, list) else data
-
     a = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
     b = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
     assert a == b
@@ -136,8 +131,8 @@ def test_two_seeded_fast_runs_give_identical_metrics():
     assert c["final"] != a["final"]
 
 
-def test_a_run_directory_reloads_and_evaluates_without_retraining(tmp_path):
-    result = train(PRESETS["burgers-po-k5"], seed=0, fast=True)
+def test_a_run_directory_reloads_and_evaluates_without_retraining(po_trained, tmp_path):
+    result = po_trained
     run = reloads_the_same(result, tmp_path / "run", "burgers-po")
     assert run.config == result.config and run.fast and run.surrogate is not None
     (tmp_path / "run" / "policy.pt").write_bytes(b"not a tensor file")
@@ -191,10 +186,8 @@ def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
         load_config("burgers-fo-k6")
 
 
-def test_a_trained_run_evaluates_from_the_command_line(tmp_path, capsys):
-    out = tmp_path / "run"
-    main(["train", "burgers-po-baseline", "--out", str(out), "--fast"])
-    capsys.readouterr()
+def test_a_trained_run_evaluates_from_the_command_line(po_baseline_run, tmp_path, capsys):
+    out = po_baseline_run
     assert (
         main(
             ["evaluate", "--policy", str(out), "--seeds", "42", "--json", str(tmp_path / "e.json")]

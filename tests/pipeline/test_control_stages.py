@@ -4,40 +4,29 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 
 import numpy as np
 import pytest
+from helpers import copy_run
 
 from symctl.cli import BENCHMARK_CONTROLLERS, main
-from symctl.config import PRESETS
 from symctl.pipeline.control import CONTROLLERS
-from symctl.rl import train
-from symctl.runs import save_run
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("runs")
-    save_run(train(PRESETS["burgers-po-k5"], seed=1, fast=True), root / "dyna")
-    save_run(train(PRESETS["burgers-po-baseline"], seed=1, fast=True), root / "baseline")
-    return root
-
-
-def test_stages_say_which_command_to_run_first(runs, tmp_path, capsys):
-    run = shutil.copytree(runs / "dyna", tmp_path / "run")
+def test_stages_say_which_command_to_run_first(po_run, po_baseline_run, tmp_path, capsys):
+    run = copy_run(po_run, tmp_path)
     assert main(["analyze", str(run)]) == 2
     assert f"run `symctl equations {run}` first" in capsys.readouterr().err
     assert main(["equations", str(run)]) == 0
     assert main(["benchmark", str(run), "--seeds", "42"]) == 2
     assert f"run `symctl analyze {run}` first" in capsys.readouterr().err
-    assert main(["analyze", str(runs / "baseline")]) == 2
+    assert main(["analyze", str(po_baseline_run)]) == 2
     assert "model-free run" in capsys.readouterr().err
 
 
-def test_analyze_then_benchmark_every_controller(runs, tmp_path, capsys):
+def test_analyze_then_benchmark_every_controller(po_run, po_baseline_run, tmp_path, capsys):
     assert BENCHMARK_CONTROLLERS == CONTROLLERS
-    run = shutil.copytree(runs / "dyna", tmp_path / "run")
+    run = copy_run(po_run, tmp_path)
     assert main(["equations", str(run)]) == 0
     assert main(["analyze", str(run)]) == 0
     analysis = json.loads((run / "analysis.json").read_text())
@@ -51,7 +40,7 @@ def test_analyze_then_benchmark_every_controller(runs, tmp_path, capsys):
     assert loop["stable"] == (radius < 1)
     names = "ppo,nmpc,lmpc,lqr,zero,p,baseline-ppo"
     args = ["benchmark", str(run), "--controllers", names, "--seeds", "42,123", "--horizon", "5"]
-    assert main([*args, "--baseline", str(runs / "baseline")]) == 0
+    assert main([*args, "--baseline", str(po_baseline_run)]) == 0
     printed = capsys.readouterr().out
     data = json.loads((run / "benchmark.json").read_text())
     assert list(data["controllers"]) == names.split(",")
@@ -73,11 +62,8 @@ def test_analyze_then_benchmark_every_controller(runs, tmp_path, capsys):
     assert "did you mean 'nmpc'" in capsys.readouterr().err
 
 
-def test_navier_stokes_benchmark_has_its_baselines(tmp_path):
-    run = tmp_path / "ns"
-    save_run(train(PRESETS["ns-k5-lat4"], seed=0, fast=True), run)
-    assert main(["equations", str(run)]) == 0
-    assert main(["analyze", str(run), "--starts", "8"]) == 0
+def test_navier_stokes_benchmark_has_its_baselines(ns_pipeline, tmp_path):
+    run = copy_run(ns_pipeline, tmp_path)
     args = ["benchmark", str(run), "--controllers", "ppo,lqr,constant,open-loop"]
     assert main([*args, "--seeds", "42", "--horizon", "3"]) == 0
     data = json.loads((run / "benchmark.json").read_text())

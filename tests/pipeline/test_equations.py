@@ -10,29 +10,21 @@ import subprocess
 import numpy as np
 import pytest
 import torch
+from helpers import copy_run
 
 from symctl import cli
 from symctl.cli import main
-from symctl.config import PRESETS
 from symctl.pipeline.equations import FORMATS, export_equations, rethreshold
-from symctl.rl import train
-from symctl.runs import load_surrogate, read_run, save_run
+from symctl.runs import load_surrogate, read_run
 from symctl.surrogate import load_model
 from symctl.symbolic import LatentModel, to_latex_document
 from symctl.symbolic.to_casadi import evaluate, generate_c, latent_jacobians, latent_map
 
 
-@pytest.fixture(scope="module")
-def dyna_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dyna") / "run"
-    save_run(train(PRESETS["burgers-po-k5"], seed=3, fast=True), out)
-    return out
-
-
 @pytest.fixture
-def run_copy(dyna_run, tmp_path):
+def run_copy(po_run, tmp_path):
     """A private copy: the stage writes into the run directory."""
-    return shutil.copytree(dyna_run, tmp_path / "run")
+    return copy_run(po_run, tmp_path)
 
 
 def test_deployed_model_is_written_with_its_provenance(run_copy):
@@ -49,7 +41,7 @@ def test_deployed_model_is_written_with_its_provenance(run_copy):
         "deployed",
         "surrogate",
         "burgers-po-k5",
-        3,
+        0,
     )
     assert p["one_step_error_sparse"] == metrics["one_step_error_after"]
     tex = (run_copy / "equations.tex").read_text()
@@ -57,15 +49,15 @@ def test_deployed_model_is_written_with_its_provenance(run_copy):
     assert "\\begin{align}" in tex and "$$" in (run_copy / "equations.md").read_text()
 
 
-def test_refit_at_the_runs_threshold_repeats_training_exactly(dyna_run):
-    model, result = rethreshold(read_run(dyna_run), 0.15)
-    saved = load_surrogate(dyna_run).state_dict()
+def test_refit_at_the_runs_threshold_repeats_training_exactly(po_run):
+    model, result = rethreshold(read_run(po_run), 0.15)
+    saved = load_surrogate(po_run).state_dict()
     for name, tensor in model.state_dict().items():
         assert torch.equal(tensor, saved[name]), name
     assert result.threshold == 0.15
 
 
-def test_another_threshold_refits_and_says_so(run_copy, dyna_run):
+def test_another_threshold_refits_and_says_so(run_copy, po_run):
     result = export_equations(run_copy, threshold_value=0.01)
     assert result.mode == "refit"
     assert result.latent.provenance["surrogate"] == "surrogate-threshold-0.01"
@@ -82,7 +74,7 @@ def test_another_threshold_refits_and_says_so(run_copy, dyna_run):
     # the deployed surrogate is untouched
     np.testing.assert_array_equal(
         load_surrogate(run_copy).xi.detach().numpy(),
-        load_surrogate(dyna_run).xi.detach().numpy(),
+        load_surrogate(po_run).xi.detach().numpy(),
     )
 
 
@@ -113,10 +105,10 @@ def test_cli_prints_every_format(run_copy, capsys):
             assert "z_{x,1}(t+1)" in out
 
 
-def test_cli_rejects_a_model_free_run_and_bad_arguments(tmp_path, capsys, run_copy):
-    out = tmp_path / "baseline"
-    save_run(train(PRESETS["burgers-po-baseline"], seed=0, fast=True), out)
-    assert main(["equations", str(out)]) == 2
+def test_cli_rejects_a_model_free_run_and_bad_arguments(
+    po_baseline_run, tmp_path, capsys, run_copy
+):
+    assert main(["equations", str(po_baseline_run)]) == 2
     assert "model-free run" in capsys.readouterr().err
     assert main(["equations", str(run_copy), "--display-only"]) == 2
     assert "needs a threshold" in capsys.readouterr().err

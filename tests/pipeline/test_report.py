@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -10,23 +11,18 @@ from pathlib import Path
 
 import matplotlib
 import matplotlib.image
+import numpy as np
 import pytest
+from helpers import copy_run
 
 from symctl.cli import main
 from symctl.pipeline.report import SECTIONS
 from symctl.symbolic import LatentModel
+from symctl.symbolic.expressions import term_name
 
 ARTIFACTS = Path(
     os.environ.get("SYMCTL_TEST_ARTIFACTS", Path(__file__).resolve().parents[2] / "test-artifacts")
 )
-
-
-@pytest.fixture(scope="module")
-def burgers_run(tmp_path_factory):
-    matplotlib.use("Agg")
-    out = tmp_path_factory.mktemp("pipeline") / "run"
-    assert main(["run", "burgers-po-k5", "--fast", "--out", str(out), "--seed", "2"]) == 0
-    return out
 
 
 def _check_report(run: Path) -> None:
@@ -44,21 +40,21 @@ def _check_report(run: Path) -> None:
     assert "<script" not in page and "http" not in page.replace("http-equiv", "")
 
 
-def test_the_fast_pipeline_writes_every_stage_and_section(burgers_run):
+def test_the_fast_pipeline_writes_every_stage_and_section(po_pipeline):
     for name in ("metrics.json", "latent_model.json", "equations.tex", "analysis.json"):
-        assert (burgers_run / name).is_file(), name
-    data = json.loads((burgers_run / "benchmark.json").read_text())
+        assert (po_pipeline / name).is_file(), name
+    data = json.loads((po_pipeline / "benchmark.json").read_text())
     assert {"ppo", "nmpc", "lmpc", "lqr", "zero", "p"} == set(data["controllers"])
-    _check_report(burgers_run)
+    _check_report(po_pipeline)
 
 
-def test_the_html_report_renders_offline_in_chromium(burgers_run):
+def test_the_html_report_renders_offline_in_chromium(po_pipeline):
     from playwright.sync_api import sync_playwright
 
     chromium = shutil.which("chromium")
     assert chromium, "Chromium missing: scripts/system-packages.sh installs it"
-    latent = LatentModel.from_json((burgers_run / "latent_model.json").read_text())
-    page_path = burgers_run / "report" / "index.html"
+    latent = LatentModel.from_json((po_pipeline / "latent_model.json").read_text())
+    page_path = po_pipeline / "report" / "index.html"
     flags = ["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
     flags += ["--disable-component-update", "--disable-sync", "--no-first-run"]
     with sync_playwright() as pw:
@@ -98,18 +94,153 @@ def test_the_html_report_renders_offline_in_chromium(burgers_run):
     assert (ARTIFACTS / "report-burgers.png").stat().st_size > 10_000
 
 
-def test_navier_stokes_pipeline_has_the_velocity_field(tmp_path):
-    matplotlib.use("Agg")
-    out = tmp_path / "ns"
-    assert main(["run", "ns-k5-lat4", "--fast", "--out", str(out)]) == 0
-    _check_report(out)
-    assert (out / "report" / "velocity-ppo.png").is_file()
+def test_navier_stokes_pipeline_has_the_velocity_field(ns_pipeline):
+    _check_report(ns_pipeline)
+    assert (ns_pipeline / "report" / "velocity-ppo.png").is_file()
 
 
-def test_run_refuses_model_free_presets_and_missing_stages(tmp_path, capsys, burgers_run):
+def test_run_refuses_model_free_presets_and_missing_stages(tmp_path, capsys, po_pipeline):
     assert main(["run", "burgers-po-baseline", "--fast", "--out", str(tmp_path / "x")]) == 2
     assert "model-free preset" in capsys.readouterr().err
-    partial = shutil.copytree(burgers_run, tmp_path / "partial")
+    partial = copy_run(po_pipeline, tmp_path, "partial")
     (partial / "benchmark.json").unlink()
     assert main(["report", str(partial)]) == 2
     assert f"run `symctl benchmark {partial}`" in capsys.readouterr().err
+
+
+# -- every number the report prints is the one its JSON holds ------------------------------
+
+
+def _prints(text: str, value: float | None) -> bool:
+    """Whether ``text`` is ``value`` rounded to the significant digits ``text`` shows."""
+    if value is None or text == "n/a":
+        return text == "n/a" and (value is None or not math.isfinite(value))
+    mantissa = re.sub(r"e[+-]?\d+$", "", text.lstrip("-"))
+    digits = len(mantissa.replace(".", "").lstrip("0")) or 1
+    return float(text) == float(f"{value:.{digits}g}")
+
+
+def _section(md: str, number: int) -> str:
+    return md.split(f"\n## {number}. ")[1].split("\n## ")[0]
+
+
+def _table(section: str) -> list[list[str]]:
+    lines = [line for line in section.splitlines() if line.startswith("|")]
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[2:]]
+
+
+def _check_benchmark_table(md: str, benchmark: dict) -> None:
+    rows = _table(_section(md, 6))
+    expected = [
+        (name, case, window)
+        for name, entry in benchmark["controllers"].items()
+        for case, result in entry.get("cases", {}).items()
+        for window in result["windows"]
+    ]
+    assert [tuple(row[:3]) for row in rows] == expected  # every row, once, in order
+    for name, case, window, reward, diverged, failures, latency in rows:
+        entry = benchmark["controllers"][name]
+        result = entry["cases"][case]
+        w = result["windows"][window]
+        mean, std = reward.split(" ± ")
+        assert _prints(mean, w["per_step_mean"]) and _prints(std, w["per_step_std"]), reward
+        assert diverged == f"{result['diverged']}/{len(result['seeds'])}"
+        assert failures == str(entry["failures"])
+        median, p95 = re.fullmatch(r"(\S+) \((\S+)\)", latency).groups()
+        assert _prints(median, entry["latency_ms"]["median"]), latency
+        assert _prints(p95, entry["latency_ms"]["p95"]), latency
+    head = _section(md, 6).split("\n\n")[1]
+    assert f"seeds {', '.join(map(str, benchmark['seeds']))};" in head
+    assert f"MPC horizon {benchmark['horizon']})" in head
+
+
+def _check_analysis_table(md: str, analysis: dict) -> None:
+    section = _section(md, 5)
+    points = analysis["equilibria"] or [analysis["fallback"]]
+    rows = _table(section)
+    assert len(rows) == len(points)
+    for row, e in zip(rows, points, strict=True):
+        z = row[1].strip("[]").split(", ")
+        assert len(z) == len(e["z"]) and all(map(_prints, z, e["z"])), row[1]
+        assert _prints(row[2], e.get("residual")) and _prints(row[3], e["spectral_radius"])
+        assert row[4] == str(e["stable"]).lower()
+        assert row[5:7] == [f"{e['ctrb_rank']}/{len(e['z'])}", f"{e['obsv_rank']}/{len(e['z'])}"]
+        if e.get("lqr_gain") is None:
+            assert row[7].startswith("n/a")
+        else:
+            gain = [r.split(", ") for r in row[7].split("; ")]
+            assert np.shape(gain) == np.shape(e["lqr_gain"])
+            assert all(map(_prints, np.ravel(gain), np.ravel(e["lqr_gain"]))), row[7]
+        assert _prints(row[8], e.get("closed_loop_spectral_radius"))
+    loop = analysis["ppo_closed_loop"]
+    radius = re.search(r"linearised at the first point: spectral radius (\S+) \((\w+)\)", section)
+    assert radius and _prints(radius.group(1), loop["spectral_radius"])
+    assert radius.group(2) == ("stable" if loop["stable"] else "unstable")
+
+
+def _check_equations(md: str, latent: LatentModel) -> None:
+    section = _section(md, 2)
+    p = latent.provenance
+    head = re.search(r"threshold (\S+): (\d+) active of (\d+) coefficients", section)
+    assert head and float(head.group(1)) == p["threshold"]
+    assert (int(head.group(2)), int(head.group(3))) == (
+        latent.active_terms,
+        latent.coefficients.size,
+    )
+    errors = re.search(r"one-step error (\S+) against the dense model's (\S+);", section)
+    assert errors and _prints(errors.group(1), p["one_step_error_sparse"])
+    assert _prints(errors.group(2), p["one_step_error_dense"])
+    names = [term_name(row, latent.n_state, "(t)", " ") for row in latent.exponents]
+    equations = re.findall(r"\$\$\nz_\{x,(\d+)\}\(t\+1\) = (.*)\n\$\$", section)
+    assert [int(j) for j, _ in equations] == list(range(1, latent.n_state + 1))
+    for j, rhs in equations:
+        column = latent.coefficients[:, int(j) - 1]
+        expected = {n: round(float(c), 3) for n, c in zip(names, column, strict=True) if c != 0}
+        assert _printed_terms(rhs) == expected, rhs
+
+
+def _printed_terms(rhs: str) -> dict[str, float]:
+    """``{term: coefficient}`` of one printed right-hand side, such as
+    ``-0.240\\, z_{u,1}(t) + 1.000\\, z_{x,1}(t)`` (``0`` has no terms)."""
+    terms = {}
+    for part in [] if rhs == "0" else re.split(r" (?=[+-] )", rhs):
+        match = re.fullmatch(r"([+-] |-)?(\d+\.\d+)\\, (.+)", part)
+        assert match, part
+        sign, value, name = match.groups()
+        terms[name] = -float(value) if sign and sign.startswith("-") else float(value)
+    return terms
+
+
+@pytest.mark.parametrize("fixture", ["po_pipeline", "ns_pipeline"])
+def test_every_number_the_report_prints_is_its_jsons(fixture, request):
+    run = request.getfixturevalue(fixture)
+    md = (run / "report" / "report.md").read_text()
+    benchmark = json.loads((run / "benchmark.json").read_text())
+    analysis = json.loads((run / "analysis.json").read_text())
+    latent = LatentModel.from_json((run / "latent_model.json").read_text())
+    metrics = json.loads((run / "metrics.json").read_text())
+    run_table = dict(_table(_section(md, 1)))
+    assert run_table["real-env interactions for training"] == f"{metrics['fom_interactions']:,}"
+    assert run_table["wall time"] == f"{metrics['wall_time_s']:.1f} s"
+    assert (
+        run_table["training seed"] == str(metrics["seed"])
+        and run_table["preset"] == metrics["preset"]
+    )
+    _check_equations(md, latent)
+    _check_analysis_table(md, analysis)
+    _check_benchmark_table(md, benchmark)
+    page = (run / "report" / "index.html").read_text()
+    for name, case, window, reward, *_ in _table(_section(md, 6)):
+        assert f"<td>{reward}</td>" in page, (name, case, window)  # the HTML holds the same
+
+
+def test_the_report_checks_see_a_changed_number(po_pipeline):
+    md = (po_pipeline / "report" / "report.md").read_text()
+    benchmark = json.loads((po_pipeline / "benchmark.json").read_text())
+    row = _table(_section(md, 6))[0]
+    mean = row[3].split(" ± ")[0]
+    changed = mean[:-1] + str((int(mean[-1]) + 1) % 10)  # the last digit, one up
+    with pytest.raises(AssertionError):
+        _check_benchmark_table(
+            md.replace(f"| {row[3]} |", f"| {changed} ± {row[3].split(' ± ')[1]} |", 1), benchmark
+        )

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from known_system import known_system_buffer, make_surrogate
+from helpers import known_surrogate, known_system_buffer
 
 from symctl.data import TransitionBuffer
 from symctl.surrogate import Surrogate
@@ -16,4 +16,4 @@ def known_buffer() -> TransitionBuffer:
 
 @pytest.fixture(scope="session")
 def fitted(known_buffer) -> Surrogate:
-    return make_surrogate().fit(known_buffer)
+    return known_surrogate().fit(known_buffer)

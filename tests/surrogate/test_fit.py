@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 import torch
+from helpers import known_surrogate, known_system_buffer
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from known_system import known_system_buffer, make_surrogate
 
 from symctl.data import TransitionBuffer
 from symctl.errors import NotFittedError
@@ -39,10 +39,10 @@ def test_recovers_a_known_latent_system(fitted):
 
 def test_two_seeded_fits_give_bitwise_equal_coefficients(known_buffer):
     small = known_buffer  # the session buffer; fits of 5 epochs keep this quick
-    a = make_surrogate(epochs=5).fit(small)
-    b = make_surrogate(epochs=5).fit(small)
+    a = known_surrogate(epochs=5).fit(small)
+    b = known_surrogate(epochs=5).fit(small)
     assert torch.equal(a.model_.xi, b.model_.xi)
-    c = make_surrogate(epochs=5, seed=1).fit(small)
+    c = known_surrogate(epochs=5, seed=1).fit(small)
     assert not torch.equal(a.model_.xi, c.model_.xi)
 
 
@@ -60,13 +60,13 @@ def test_the_split_keeps_every_episode_on_its_side_as_the_buffer_grows(known_buf
 
 def test_a_single_episode_is_split_by_transitions():
     one = known_system_buffer(1, seed=0)
-    s = make_surrogate(epochs=2, weights=None).fit(one)
+    s = known_surrogate(epochs=2, weights=None).fit(one)
     assert s.result_.n_train + s.result_.n_validation == 20 and s.result_.n_validation > 0
     assert s.score(one)["rollout_error"] is not None
 
 
 def test_refit_warm_starts_from_the_current_weights(known_buffer):
-    s = make_surrogate(epochs=3).fit(known_buffer)
+    s = known_surrogate(epochs=3).fit(known_buffer)
     first = s.model_.xi.detach().clone()
     loss_before = s.history_[-1]["validation"]["total"]
     s.fit(known_buffer)
@@ -76,7 +76,7 @@ def test_refit_warm_starts_from_the_current_weights(known_buffer):
 
 
 def test_bad_input_gets_clear_errors(known_buffer):
-    s = make_surrogate(epochs=1)
+    s = known_surrogate(epochs=1)
     with pytest.raises(NotFittedError, match="fit"):
         s.predict(np.zeros((1, 64)), np.zeros((1, 2)))
     with pytest.raises(ValueError, match="width 8.*expects 64"):
@@ -106,7 +106,7 @@ def test_a_larger_threshold_never_leaves_more_terms(xi, low, gap):
 
 
 def test_sequential_thresholding_fixes_the_mask_and_refits(known_buffer):
-    s = make_surrogate(epochs=40).fit(known_buffer)
+    s = known_surrogate(epochs=40).fit(known_buffer)
     result = threshold(s, known_buffer, value=0.05, rounds=3)
     model = s.model_
     mask = model.mask.numpy() > 0

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import sympy
 import torch
+from helpers import KNOWN_ARCH, known_system_buffer
 
-from symctl.surrogate import AESINDyC, Architecture
+from symctl.surrogate import AESINDyC, Architecture, Surrogate
 from symctl.symbolic import LatentModel, symbols, to_latex, to_markdown, to_sympy, to_text
 from symctl.symbolic.to_casadi import evaluate, latent_jacobians, latent_map, sympy_to_casadi
 
@@ -172,13 +173,10 @@ def test_exported_encoders_and_decoders_match_the_torch_mlps(activation):
 
 
 def test_the_threshold_sweep_is_monotone_and_leaves_the_surrogate_alone(tmp_path):
-    from symctl.data.synthetic import known_system_buffer
-    from symctl.surrogate import Surrogate
     from symctl.symbolic.sweep import coefficient_table, threshold_sweep
 
     buffer = known_system_buffer(20, seed=0)
-    arch = Architecture(64, 2, 2, 2, 16, 4, activation="tanh")
-    surrogate = Surrogate(arch, epochs=5, seed=0).fit(buffer)
+    surrogate = Surrogate(KNOWN_ARCH, epochs=5, seed=0).fit(buffer)
     before = surrogate.model_.xi.detach().clone()
     thresholds = [0.0, 0.01, 0.05, 0.1, 0.3, 1.0, 10.0]
     for refit in (False, True):
