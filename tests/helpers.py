@@ -1,5 +1,6 @@
 """What several test modules share: run copies, clock-free metrics, warm-up data, the known
-system's surrogate settings, a scalar plant, a reload check."""
+system's surrogate settings, a linear task and its exact model, a scalar plant, a reload
+check."""
 
 from __future__ import annotations
 
@@ -8,21 +9,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from symctl.data import TransitionBuffer
 from symctl.data.synthetic import known_system_buffer
+from symctl.envs import PDETask
+from symctl.envs.rewards import quadratic_reward
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import evaluate, evaluation_task
 from symctl.runs import LoadedRun, load_run, save_run
-from symctl.surrogate import Architecture, LossWeights, Surrogate
+from symctl.surrogate import AESINDyC, Architecture, LossWeights, Surrogate
 
 __all__ = [
     "KNOWN_ARCH",
     "KNOWN_WEIGHTS",
+    "LinearTask",
     "ScalarPlant",
     "copy_run",
     "known_surrogate",
     "known_system_buffer",
+    "linear_model",
     "real_warmup",
     "reloads_the_same",
     "timeless",
@@ -88,3 +94,47 @@ def reloads_the_same(result, directory, case) -> LoadedRun:
     original = evaluate(result.controller, case, seeds=(42,), task=task)
     np.testing.assert_array_equal(again.rewards, original.rewards)
     return run
+
+
+class LinearTask(PDETask):
+    """``x' = A x + B u``, fully observed, cost ``|x|^2 + 0.1 |u|^2``: a stand-in real task."""
+
+    def __init__(self, a: Any, b: Any, bound: float, episode_steps: int) -> None:
+        self.a, self.b = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float))
+        self.solver = self
+        n = len(self.a)
+        self.state_shape, self.n_obs, self.episode_steps = (n,), n, episode_steps
+        self.action_low, self.action_high = np.array([-bound]), np.array([bound])
+
+    def step(self, state, action):
+        return state @ self.a.T + action @ self.b.T
+
+    def observe(self, state):
+        return state.copy()
+
+    def reward(self, state, action, t):
+        return quadratic_reward(state, action, 1.0, 0.1)
+
+    def observation_reward(self, obs, action, t):
+        return quadratic_reward(obs, action, 1.0, 0.1)
+
+    def sample_initial_state(self, rng):
+        return rng.uniform(-1, 1, self.n_obs)
+
+
+def linear_model(a: Any, b: Any, decoder_scale: float = 1.0) -> AESINDyC:
+    """Identity autoencoders and the latent map ``z' = A z + B u`` (Ξ's linear terms only);
+    ``decoder_scale`` scales the state decoder's output."""
+    a, b = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float))
+    n, m = b.shape
+    model = AESINDyC(Architecture(n, m, n, m, n, m, activation="identity"))
+    with torch.no_grad():
+        for ae in (model.state_ae, model.control_ae):
+            for layer in (*ae.encoder[::2], *ae.decoder[::2]):
+                layer.weight.copy_(torch.eye(layer.weight.shape[0]))
+                layer.bias.zero_()
+        model.state_ae.decoder[2].weight.mul_(decoder_scale)
+        model.xi.zero_()
+        model.xi[:n] = torch.tensor(a.T, dtype=torch.float32)  # the terms z_1 .. z_n
+        model.xi[-m:] = torch.tensor(b.T, dtype=torch.float32)  # the terms u_1 .. u_m
+    return model

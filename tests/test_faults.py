@@ -14,16 +14,15 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 import torch
-from helpers import KNOWN_ARCH, known_surrogate, known_system_buffer
+from helpers import KNOWN_ARCH, LinearTask, known_surrogate, known_system_buffer, linear_model
 from stable_baselines3 import PPO
 
 from symctl.data import TransitionBuffer
-from symctl.envs import PDEEnv, PDETask, make_env, make_task
-from symctl.envs.rewards import quadratic_reward
+from symctl.envs import PDEEnv, make_env, make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.errors import DataError, InitialStateError
 from symctl.rl import RescaleActions
-from symctl.surrogate import AESINDyC, Architecture, Surrogate
+from symctl.surrogate import AESINDyC, Surrogate
 from symctl.surrogate.env import SurrogateTask, surrogate_env, surrogate_vec_env
 
 # ---- a diverging PDE state -------------------------------------------------------------------
@@ -75,43 +74,14 @@ def test_vector_envs_count_divergences_and_keep_the_other_members():
 # ---- a diverging surrogate rollout -----------------------------------------------------------
 
 
-class _LinearTask(PDETask):
+def _linear_task(episode_steps: int = 20) -> LinearTask:
     """x' = 0.9 x + u, fully observed, quadratic cost (a stand-in for a real task)."""
-
-    def __init__(self, episode_steps: int = 20) -> None:
-        self.solver = self
-        self.state_shape, self.n_obs, self.episode_steps = (2,), 2, episode_steps
-        self.action_low, self.action_high = np.array([-1.0]), np.array([1.0])
-
-    def step(self, state, action):
-        return 0.9 * state + action
-
-    def observe(self, state):
-        return state.copy()
-
-    def reward(self, state, action, t):
-        return quadratic_reward(state, action, 1.0, 0.1)
-
-    def observation_reward(self, obs, action, t):
-        return quadratic_reward(obs, action, 1.0, 0.1)
-
-    def sample_initial_state(self, rng):
-        return rng.uniform(-1, 1, 2)
+    return LinearTask(0.9 * np.eye(2), np.ones((2, 1)), 1.0, episode_steps)
 
 
 def _model(gain: float, decoder_scale: float = 1.0) -> AESINDyC:
     """Identity autoencoders and the latent map z' = gain z + u (Xi's linear terms)."""
-    model = AESINDyC(Architecture(2, 1, 2, 1, 2, 1, activation="identity"))
-    with torch.no_grad():
-        for ae in (model.state_ae, model.control_ae):
-            for layer in (*ae.encoder[::2], *ae.decoder[::2]):
-                layer.weight.copy_(torch.eye(layer.weight.shape[0]))
-                layer.bias.zero_()
-        model.state_ae.decoder[2].weight.mul_(decoder_scale)
-        model.xi.zero_()
-        model.xi[:2] = gain * torch.eye(2)  # the library's terms: z1, z2, z1^2, ..., u
-        model.xi[-1] = 1.0
-    return model
+    return linear_model(gain * np.eye(2), np.ones((2, 1)), decoder_scale)
 
 
 _POOL = np.array([[0.5, -0.5], [1.0, 0.2], [-0.8, 0.9]])
@@ -130,7 +100,7 @@ def test_a_diverging_surrogate_rollout_ends_the_episode_without_nan(
     gain, decoder_scale, bound_factor, why
 ):
     model = _model(gain, decoder_scale)
-    venv = surrogate_vec_env(model, _LinearTask(), _POOL, num_envs=3, bound_factor=bound_factor)
+    venv = surrogate_vec_env(model, _linear_task(), _POOL, num_envs=3, bound_factor=bound_factor)
     venv.seed(0)
     obs = venv.reset()
     ended = np.zeros(3, dtype=bool)
@@ -147,7 +117,7 @@ def test_a_diverging_surrogate_rollout_ends_the_episode_without_nan(
 
 
 def test_ppo_trains_on_a_diverging_surrogate_and_the_divergences_are_counted():
-    venv = surrogate_vec_env(_model(1e30), _LinearTask(), _POOL, num_envs=4)
+    venv = surrogate_vec_env(_model(1e30), _linear_task(), _POOL, num_envs=4)
     env = RescaleActions(venv)
     model = PPO("MlpPolicy", env, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(64)
@@ -161,15 +131,15 @@ def test_a_broken_surrogate_is_refused_before_an_episode():
     with torch.no_grad():
         broken.state_ae.encoder[0].weight.fill_(np.nan)
     with pytest.raises(InitialStateError, match="non-finite latent states"):
-        SurrogateTask(broken, _LinearTask(), _POOL)
+        SurrogateTask(broken, _linear_task(), _POOL)
     overflowing = _model(1.0, decoder_scale=1e38)  # decodes |z| >= 3.4 to inf
     with pytest.raises(InitialStateError, match="decodes"):
-        SurrogateTask(overflowing, _LinearTask(), _POOL * 10)
-    env = surrogate_env(_model(1.0), _LinearTask(), _POOL, bound_factor=2.0)
+        SurrogateTask(overflowing, _linear_task(), _POOL * 10)
+    env = surrogate_env(_model(1.0), _linear_task(), _POOL, bound_factor=2.0)
     with pytest.raises(InitialStateError, match="beyond the surrogate's bound"):
         env.reset(options={"initial_state": [5.0, 0.0]})
     with pytest.raises(ValueError, match="bound_factor"):
-        SurrogateTask(_model(1.0), _LinearTask(), _POOL, bound_factor=0.0)
+        SurrogateTask(_model(1.0), _linear_task(), _POOL, bound_factor=0.0)
 
 
 # ---- a surrogate fit whose loss becomes non-finite ------------------------------------------
@@ -287,7 +257,7 @@ def test_empty_or_unusable_data_are_refused_before_fitting(data):
 def test_an_env_built_on_the_surrogate_of_a_diverged_fit_runs(data):
     s = _surrogate(lr=1e3).fit(data)
     assert s.result_.diverged
-    task = _KnownTask()
+    task = _known_task()
     env = PDEEnv(SurrogateTask(s.model_, task, data.observations[:8]))
     obs, _ = env.reset(seed=0)
     for _ in range(5):
@@ -295,10 +265,8 @@ def test_an_env_built_on_the_surrogate_of_a_diverged_fit_runs(data):
         assert np.all(np.isfinite(obs)) and np.isfinite(reward)
 
 
-class _KnownTask(_LinearTask):
+def _known_task() -> LinearTask:
     """The widths of the known system (64 observations, 2 actions) for a surrogate env."""
-
-    def __init__(self) -> None:
-        super().__init__(episode_steps=5)
-        self.n_obs, self.state_shape = 64, (64,)
-        self.action_low, self.action_high = -np.ones(2), np.ones(2)
+    task = LinearTask(0.9 * np.eye(64), np.ones((64, 2)), 1.0, episode_steps=5)
+    task.action_low, task.action_high = -np.ones(2), np.ones(2)
+    return task

@@ -185,6 +185,7 @@ def test_restart_skips_finished_points_and_leaves_their_files_untouched(local_sw
         assert record[earlier.name]["cpu_s"] == earlier.cpu_s
 
 
+@pytest.mark.slow
 def test_ray_engine_gives_bitwise_the_local_numbers(local_sweep, tmp_path):
     import ray  # the dev extra installs it: this test is never skipped
 
@@ -204,6 +205,7 @@ def test_ray_engine_gives_bitwise_the_local_numbers(local_sweep, tmp_path):
     assert _numbers(remote["groups"]["burgers-po-k5"]) == _numbers(local["groups"]["burgers-po-k5"])
 
 
+@pytest.mark.slow
 def test_a_failing_point_is_recorded_a_crashed_one_redone_and_the_pipeline_run(tmp_path):
     bad = tmp_path / "bad-nu.toml"  # a valid config whose env fails when it is built
     bad.write_text('preset = "burgers-po-k5"\n\n[env_overrides]\nnu = -1.0\n')

@@ -123,6 +123,7 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
             config_from_dict({"preset": "burgers-fo-k5-projected", "surrogate": surrogate})
 
 
+@pytest.mark.slow
 def test_two_seeded_fast_runs_give_identical_metrics():
     a = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
     b = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())

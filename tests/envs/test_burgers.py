@@ -79,6 +79,97 @@ def test_compat_mode_reproduces_controlgym_lag_and_rewards(ref, case, n_sensors)
         assert not terminated and truncated == (t == 19)
 
 
+def _controlgym_noise(seed: int, n_sensors: int, n_state: int = 256, steps: int = 20):
+    """ControlGym's sensor noise, rows as in ``obs{n}``: std 0.5 from ``default_rng(seed)``.
+
+    Its reset draws ``n_sensors`` normals; each step first draws ``n_state`` normals for the
+    process noise (covariance 0, so they are multiplied away) and then ``n_sensors``.
+    """
+    rng = np.random.default_rng(seed)
+    rows = [rng.standard_normal(n_sensors)]
+    for _ in range(steps):
+        rng.standard_normal(n_state)
+        rows.append(rng.standard_normal(n_sensors))
+    return 0.5 * np.array(rows)
+
+
+# row t of obs{n} observes states[PRE_STEP[t]]: the reset and step 0 both observe the initial state
+PRE_STEP = np.r_[0, np.arange(20)]
+
+
+@pytest.mark.golden
+@pytest.mark.parametrize("n_sensors", [48, 256])
+@pytest.mark.parametrize("case", ["A", "B"])
+def test_stored_noisy_observations_replay_controlgym_noise(ref, case, n_sensors):
+    """``obs{n}`` is rebuilt exactly from the states, ``C{n}`` and ``reset_seed``.
+
+    This pins down ControlGym's noise convention: observation ``t + 1`` (from step ``t``) is
+    ``C @ states[t]``, the state before the step, plus noise of std 0.5 drawn in the order
+    of :func:`_controlgym_noise`.
+    """
+    c, states = ref[f"C{n_sensors}"], ref[f"{case}_states"]
+    noise = _controlgym_noise(int(ref["reset_seed"]), n_sensors)
+    expected = states[PRE_STEP] @ c.T + noise
+    np.testing.assert_array_equal(ref[f"{case}_obs{n_sensors}"], expected)
+    residual = ref[f"{case}_obs{n_sensors}"] - ref[f"{case}_obs{n_sensors}_noisefree"][PRE_STEP]
+    assert residual.std() == pytest.approx(0.5, abs=0.05) and abs(residual.mean()) < 0.1
+    # against the state *after* step 0 the residual is much more than the noise: that step
+    # damps case A's uniform initial state and moves case B's bell (measured 0.74 to 1.5)
+    after = ref[f"{case}_obs{n_sensors}"][1] - ref[f"{case}_obs{n_sensors}_noisefree"][1]
+    assert after.std() > 0.7
+
+
+@pytest.mark.golden
+@pytest.mark.parametrize("n_sensors", [48, 256])
+@pytest.mark.parametrize("case", ["A", "B"])
+def test_compat_mode_noise_matches_controlgym_offset_and_distribution(ref, case, n_sensors):
+    """symctl's sensor noise in compatibility mode, against the stored noisy observations.
+
+    Gymnasium's ``np_random`` of a seed is the same generator as ``default_rng(seed)``
+    (PCG64 on ``SeedSequence(seed)``), so the observation of ``reset(seed=reset_seed)``
+    equals ControlGym's bit for bit. The later rows cannot: symctl draws only the
+    ``n_sensors`` sensor normals per step, while ControlGym first draws ``n_state = 256``
+    normals per step for its process noise, whose covariance is 0, and throws them away.
+    From step 0 on the two streams are at different positions of the same generator (and
+    the states themselves agree only to ~1e-10 relative); drawing and dropping 256 normals
+    before the sensor noise of every step would align them. So the test checks the rest by
+    convention: symctl's rows are the pre-step state plus ``0.5 *`` its own draws, and both
+    symctl's and the stored rows sit noise of std 0.5 away from the same pre-step
+    observations, with independent noise from step 0 on.
+    """
+    seed = int(ref["reset_seed"])
+    env = make_env(
+        "burgers-fo", n_sensors=n_sensors, nu=float(ref[f"{case}_nu"]), controlgym_compat=True
+    )
+    assert env.task.observation_noise_std == 0.5
+    obs, info = env.reset(seed=seed, options={"initial_state": ref[f"{case}_x0"]})
+    stored = ref[f"{case}_obs{n_sensors}"]
+    np.testing.assert_array_equal(obs, stored[0])
+
+    own = np.random.default_rng(seed)  # symctl's stream: n_sensors normals per row, no skips
+    sensors = env.task.sensors
+    np.testing.assert_array_equal(
+        obs, info["state"][sensors] + 0.5 * own.standard_normal(n_sensors)
+    )
+    rows, before = [obs], info["state"]
+    for action in ref[f"{case}_actions"]:
+        obs, _, _, _, info = env.step(action)
+        np.testing.assert_array_equal(obs, before[sensors] + 0.5 * own.standard_normal(n_sensors))
+        rows.append(obs)
+        before = info["state"]
+    rows = np.array(rows)
+
+    noisefree = ref[f"{case}_obs{n_sensors}_noisefree"][PRE_STEP]
+    ours, theirs = rows - noisefree, stored - noisefree
+    for residual in (ours, theirs):
+        assert residual.std() == pytest.approx(0.5, abs=0.05) and abs(residual.mean()) < 0.1
+    assert ours.std() == pytest.approx(theirs.std(), rel=0.1)
+    # the streams part after the reset row: no later row coincides
+    assert not any(np.array_equal(ours[t], theirs[t]) for t in range(1, 21))
+    # and the difference of two independent noises has std 0.5 * sqrt(2)
+    assert (ours[1:] - theirs[1:]).std() == pytest.approx(0.5 * np.sqrt(2), rel=0.1)
+
+
 @pytest.mark.golden
 def test_default_semantics_observe_and_reward_the_state_after_the_action(ref):
     env = make_env("burgers-po", nu=1.0, sensor_noise_std=0.0)

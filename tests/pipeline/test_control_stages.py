@@ -24,6 +24,7 @@ def test_stages_say_which_command_to_run_first(po_run, po_baseline_run, tmp_path
     assert "model-free run" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_analyze_then_benchmark_every_controller(po_run, po_baseline_run, tmp_path, capsys):
     assert BENCHMARK_CONTROLLERS == CONTROLLERS
     run = copy_run(po_run, tmp_path)

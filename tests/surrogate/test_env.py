@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+from helpers import LinearTask, linear_model
 
-from symctl.envs import PDEEnv, PDETask, make_task
-from symctl.envs.rewards import quadratic_reward
+from symctl.envs import PDEEnv, make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.surrogate import AESINDyC, Architecture
+from symctl.surrogate import AESINDyC
 from symctl.surrogate.env import (
     SurrogateTask,
     initial_observations,
@@ -24,48 +24,17 @@ A = np.array([[0.9, 0.1, 0.0], [-0.1, 0.8, 0.1], [0.0, 0.2, 0.7]])
 B = np.array([[1.0], [0.0], [0.5]])
 
 
-class _LinearSolver:
-    def step(self, state, action):
-        return state @ A.T + action @ B.T
-
-
-class LinearTask(PDETask):
-    """x' = A x + B u, fully observed, quadratic cost."""
-
-    def __init__(self, episode_steps=10):
-        self.solver = _LinearSolver()
-        self.state_shape, self.n_obs, self.episode_steps = (3,), 3, episode_steps
-        self.action_low, self.action_high = np.array([-2.0]), np.array([2.0])
-
-    def observe(self, state):
-        return state.copy()
-
-    def reward(self, state, action, t):
-        return quadratic_reward(state, action, 1.0, 0.1)
-
-    def observation_reward(self, obs, action, t):
-        return quadratic_reward(obs, action, 1.0, 0.1)
-
-    def sample_initial_state(self, rng):
-        return rng.uniform(-1, 1, 3)
+def linear_task(episode_steps=10) -> LinearTask:
+    return LinearTask(A, B, 2.0, episode_steps)
 
 
 def perfect_model() -> AESINDyC:
     """Identity autoencoders and the latent map z' = A z + B u: the linear system exactly."""
-    model = AESINDyC(Architecture(3, 1, 3, 1, 3, 1, activation="identity"))
-    with torch.no_grad():
-        for ae in (model.state_ae, model.control_ae):
-            for layer in (*ae.encoder[::2], *ae.decoder[::2]):
-                layer.weight.copy_(torch.eye(layer.weight.shape[0]))
-                layer.bias.zero_()
-        model.xi.zero_()
-        model.xi[:3] = torch.tensor(A.T, dtype=torch.float32)
-        model.xi[-1] = torch.tensor(B[:, 0], dtype=torch.float32)
-    return model
+    return linear_model(A, B)
 
 
 def test_a_perfect_model_earns_the_real_rewards():
-    task = LinearTask()
+    task = linear_task()
     real = PDEEnv(task)
     pool = np.random.default_rng(0).uniform(-1, 1, (8, 3))
     surrogate = surrogate_env(perfect_model(), task, pool)
@@ -83,7 +52,7 @@ def test_a_perfect_model_earns_the_real_rewards():
 
 
 def test_the_surrogate_adds_the_sensor_noise_it_is_given_and_not_to_the_reward():
-    task = LinearTask(episode_steps=2000)
+    task = linear_task(episode_steps=2000)
     pool = np.random.default_rng(0).uniform(-1, 1, (8, 3))
     x0 = np.array([0.5, -0.3, 0.8])
     envs = [surrogate_env(perfect_model(), task, pool, observation_noise_std=s) for s in (0, 0.3)]
@@ -142,7 +111,7 @@ def test_a_prediction_that_leaves_the_bound_ends_the_episode():
     model = perfect_model()
     with torch.no_grad():
         model.xi[:3] *= 50.0  # a violently unstable latent map
-    task = LinearTask()
+    task = linear_task()
     env = surrogate_env(model, task, np.ones((1, 3)), bound_factor=10.0)
     env.reset(seed=0)
     for _ in range(5):
@@ -154,7 +123,7 @@ def test_a_prediction_that_leaves_the_bound_ends_the_episode():
 
 
 def test_mismatched_models_and_pools_are_rejected():
-    task = LinearTask()
+    task = linear_task()
     with pytest.raises(ValueError, match="maps 3 observations"):
         SurrogateTask(perfect_model(), make_task("burgers-po")[0], np.zeros((1, 48)))
     with pytest.raises(ValueError, match="shape"):
