@@ -1,6 +1,6 @@
 """What several test modules share: run copies, clock-free metrics, warm-up data, the known
 system's surrogate settings, a linear task and its exact model, a scalar plant, a reload
-check."""
+check, and the closed loop of a policy behind a filter composed from its parts."""
 
 from __future__ import annotations
 
@@ -25,12 +25,17 @@ __all__ = [
     "KNOWN_WEIGHTS",
     "LinearTask",
     "ScalarPlant",
+    "assert_linearises_the_real_loop",
+    "central_jacobian",
     "copy_run",
+    "filtered_loop",
     "known_surrogate",
     "known_system_buffer",
     "linear_model",
     "real_warmup",
     "reloads_the_same",
+    "scalar_steady_gain",
+    "settled_covariance",
     "timeless",
 ]
 
@@ -138,3 +143,118 @@ def linear_model(a: Any, b: Any, decoder_scale: float = 1.0) -> AESINDyC:
         model.xi[:n] = torch.tensor(a.T, dtype=torch.float32)  # the terms z_1 .. z_n
         model.xi[-m:] = torch.tensor(b.T, dtype=torch.float32)  # the terms u_1 .. u_m
     return model
+
+
+# -- the real closed loop, composed from its parts, to check the analysis's linearisation --
+
+
+def settled_covariance(observer):
+    """The filter's covariance (1, k, k) after a long episode, reached by the filter itself.
+
+    The covariance does not depend on the data, so the filter is run on zeros until it stops
+    changing; its gain is then the steady gain the analysis linearises with.
+    """
+    n_obs, n_actions = len(observer.mean), observer.b.shape[1]
+    state = observer.start(np.zeros((1, n_obs)))
+    for _ in range(10_000):
+        covariance = state[1]
+        state = observer.advance(state, np.zeros((1, n_actions)), np.zeros((1, n_obs)))
+        if np.allclose(state[1], covariance, rtol=1e-14, atol=0):
+            break
+    else:
+        raise AssertionError("the filter's covariance did not settle")
+    prior = observer.a @ state[1][0] @ observer.a.T + observer.q
+    gain = prior @ np.linalg.inv(prior + observer.r)
+    np.testing.assert_allclose(gain, observer.steady_gain(), rtol=1e-9, atol=1e-12)
+    return state[1]
+
+
+def filtered_loop(plant, policy, observer, residual=None):
+    """One step of the closed loop of a policy behind a filter, as a map of its state.
+
+    The state is ``x = (z, y_hat)``: the latent state and the filter's estimate after the
+    observation of ``z``. The policy (``policy(estimates (1, k)) -> commands (1, n_u)``, in
+    physical units) answers the estimate, the feedback ``residual`` (if any) adds the command
+    for the noise-free observation of ``z`` and clips, the plant steps with the applied
+    command, and the filter advances with it and the observation of the next state, at the
+    covariance it settles to (:func:`settled_covariance`). What
+    :class:`~symctl.rl.observer.ObservedController` does in a step, without sensor noise.
+    """
+    g = plant.step()
+    covariance = settled_covariance(observer)
+
+    def step(x):
+        x = np.asarray(x, np.float64)
+        n = len(x) - observer.n_states
+        z, estimate = x[:n], x[n:]
+        seen = plant.decode(z)[None]
+        u = np.asarray(policy(estimate[None]), np.float64).reshape(1, -1)
+        if residual is not None:
+            u = residual(seen, u)
+        z_next = np.asarray(g(z, u[0]), np.float64).ravel()
+        state = observer.advance((estimate[None], covariance), u, plant.decode(z_next)[None])
+        return np.r_[z_next, state[0][0]]
+
+    return step
+
+
+def central_jacobian(f, x, step):
+    """Central differences of ``f`` at ``x``: coordinate ``i`` moves by ``step * max(1, |x_i|)``."""
+    x = np.asarray(x, np.float64)
+    columns = []
+    for i, h in enumerate(step * np.maximum(1.0, np.abs(x))):
+        e = np.zeros_like(x)
+        e[i] = h
+        columns.append((f(x + e) - f(x - e)) / (2 * h))
+    return np.stack(columns, axis=1)
+
+
+def scalar_steady_gain(a, q, r):
+    """The steady Kalman gain of ``y' = a y + w``, ``w ~ N(0, q)``, seen with noise variance ``r``.
+
+    The positive root of the scalar Riccati equation ``p = a^2 p r / (p + r) + q`` (the prior
+    variance), written out: ``p^2 + (r - a^2 r - q) p - q r = 0``.
+    """
+    beta = r - a * a * r - q
+    p = (-beta + np.sqrt(beta * beta + 4 * q * r)) / 2
+    return p / (p + r)
+
+
+def assert_linearises_the_real_loop(loop, plant, controller):
+    """A run's ``ppo_closed_loop`` is the Jacobian of the run's own closed loop.
+
+    ``loop`` is the entry of ``analysis.json``, ``controller`` the run's
+    :class:`ObservedController`. Its closed loop (:func:`filtered_loop` with the controller's
+    policy, filter and feedback) is differenced here, independently of the analysis:
+
+    - at the analysis's own relative step the differences take the same points, and they
+      agree to float64 rounding (1e-9 against entries of order 0.01 to 1) only if the
+      analysis steps the same map;
+    - at half that step they agree to ``tol`` only if it is that map's derivative. The float32
+      network rounds its commands, of size ``c`` (physical units), to a few times 6e-8 c;
+      through ``dG/du``, whose rows sum to about 3 here, and over ``2h = 5e-3`` that is below
+      1e-3 c, and the truncation error of central differences, ``h^2 / 6`` times the third
+      derivative, is below 1e-6: ``tol = 1e-6 + 1e-3 c`` (on the fast runs about 6e-6,
+      against errors of 1e-7 to 4e-7).
+
+    The block through which the estimate drives the plant (the policy's share) and, with a
+    feedback, the feedback's share must be far above ``tol``: a Jacobian without either, or
+    with either of the wrong sign, fails.
+    """
+    observer, policy, residual = controller.observer, controller.policy, controller.residual
+    x0, jac = np.asarray(loop["z"]), np.asarray(loop["jacobian"])
+    n = len(x0) - observer.n_states
+    # the point: a latent state and the filter's estimate at its noise-free observation
+    measured = observer.measure(plant.decode(x0[:n])[None])[0]
+    np.testing.assert_allclose(x0[n:], measured, rtol=0, atol=1e-12)
+    real = filtered_loop(plant, lambda y: policy.predict(y)[0], observer, residual)
+    np.testing.assert_allclose(jac, central_jacobian(real, x0, loop["step"]), rtol=0, atol=1e-9)
+    c = np.abs(policy.predict(x0[None, n:])[0]).max()
+    tol = 1e-6 + 1e-3 * c
+    derivative = central_jacobian(real, x0, loop["step"] / 2)
+    np.testing.assert_allclose(jac, derivative, rtol=0, atol=tol)
+    assert np.abs(jac[:n, n:]).max() > 100 * tol, "the policy barely acts: the check is void"
+    if residual is not None:
+        alone = filtered_loop(plant, lambda y: policy.predict(y)[0], observer)
+        share = np.abs(central_jacobian(alone, x0, loop["step"] / 2) - jac).max()
+        assert share > 100 * tol, "the feedback barely acts: the check is void"

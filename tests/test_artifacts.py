@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import ast
 import collections
 import contextlib
 import io
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -296,19 +296,114 @@ def test_stages_update_the_manifest_and_an_unfinished_stage_is_refused(run_copy,
 
 
 def test_no_loader_unpickles_arbitrary_objects():
-    """Every np.load passes allow_pickle=False and every torch.load weights_only=True."""
-    calls = 0
+    """Every np.load passes allow_pickle=False and every torch.load weights_only=True.
+
+    The package's files are parsed, not searched as text (a text search misreads a call over
+    several lines or with nested parentheses). Every call of numpy's or torch's ``load``,
+    however it was imported, passes the keyword as the constant itself (not a variable, not
+    through ``**kwargs``) and neither is referenced uncalled; nothing imports pickle,
+    cloudpickle or dill or calls their loaders, and nothing calls ``PPO.load`` (SB3's zip holds
+    cloudpickled objects). The scanner is first shown to reject what it should.
+    """
+    needed = {"numpy.load": ("allow_pickle", False), "torch.load": ("weights_only", True)}
+    unpicklers = {"pickle", "cloudpickle", "dill"}
+
+    def scan(source):
+        """The loads of numpy and torch in ``source``, counted, and what is wrong."""
+        nodes = list(ast.walk(ast.parse(source)))
+        names = {"np": "numpy"}  # what a name stands for, from the imports
+        problems = []
+        for node in nodes:
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    top = alias.name.split(".")[0]
+                    names[alias.asname or top] = alias.name if alias.asname else top
+                    if top in unpicklers:
+                        problems.append(f"line {node.lineno}: import {alias.name}")
+            elif isinstance(node, ast.ImportFrom):
+                module = "." * node.level + (node.module or "")
+                for alias in node.names:
+                    names[alias.asname or alias.name] = f"{module}.{alias.name}"
+                star = any(alias.name == "*" for alias in node.names)  # hides what it binds
+                top = module.split(".")[0]
+                if top in unpicklers or (star and top in ("numpy", "torch")):
+                    problems.append(f"line {node.lineno}: from {module} import ...")
+
+        def dotted(node):
+            if isinstance(node, ast.Name):
+                return names.get(node.id, node.id)
+            if isinstance(node, ast.Attribute):
+                base = dotted(node.value)
+                return None if base is None else f"{base}.{node.attr}"
+            return None
+
+        counts = dict.fromkeys(needed, 0)
+        calls = [node for node in nodes if isinstance(node, ast.Call)]
+        for call in calls:
+            name, text = dotted(call.func) or "", f"line {call.lineno}: {ast.unparse(call)}"
+            parts = name.split(".")
+            if name in needed:
+                counts[name] += 1
+                keyword, value = needed[name]
+                given = [k.value for k in call.keywords if k.arg == keyword]
+                if not (given and isinstance(given[0], ast.Constant) and given[0].value is value):
+                    problems.append(f"{text} (needs {keyword}={value})")
+            elif parts[-1] in ("load", "loads", "Unpickler") and unpicklers & set(parts):
+                problems.append(f"{text} (unpickles)")
+            elif parts[-1] == "load" and ("PPO" in parts or parts[0] == "stable_baselines3"):
+                problems.append(f"{text} (SB3's zip unpickles)")
+        called = {id(call.func) for call in calls}
+        for node in nodes:
+            if isinstance(node, ast.Name | ast.Attribute) and id(node) not in called:
+                if dotted(node) in needed:
+                    problems.append(f"line {node.lineno}: {ast.unparse(node)} is not called")
+        return counts, problems
+
+    # the scanner: a call over several lines with nested parentheses passes, ...
+    accepted = """
+        import numpy as np
+        from torch import load as read
+        with np.load(
+            open_file(name(path)),
+            mmap_mode=None,
+            allow_pickle=False,
+        ) as data:
+            state = read(io.BytesIO(data["x"].tobytes()), map_location="cpu", weights_only=True)
+        TransitionBuffer.load(path), json.loads(text), tomllib.load(handle)
+    """
+    assert scan(textwrap.dedent(accepted)) == ({"numpy.load": 1, "torch.load": 1}, [])
+    # ... and each of these fails
+    rejected = [
+        "np.load(path)",
+        "np.load(\n    path,\n    allow_pickle=True,\n)",
+        "np.load(path, None, False)",
+        "np.load(path, allow_pickle=0)",
+        "np.load(path, **options)",
+        "torch.load(path, weights_only=flag)",
+        "torch.load(path)  # weights_only=True",
+        "keep(np.load(path), allow_pickle=False)",
+        "import numpy as onp\nonp.load(path)",
+        "from numpy import load\nload(path)",
+        "from torch import *",
+        "import torch.serialization\ntorch.load(path)",
+        "read = np.load",
+        "import pickle",
+        "import dill as d",
+        "from cloudpickle import loads",
+        "pickle.loads(data)",
+        "PPO.load(path)",
+        "from stable_baselines3 import SAC as Agent\nAgent.load(path)",
+    ]
+    for source in rejected:
+        assert len(scan(source)[1]) == 1, f"the scanner misjudges {source!r}"
+
+    counts, problems = collections.Counter(), []
     for path in sorted((ROOT / "symctl").rglob("*.py")):
-        text = path.read_text()
-        for match in re.finditer(r"\b(np\.load|numpy\.load|torch\.load)\(", text):
-            calls += 1
-            end = text.index("\n", text.index(")", match.end()))
-            call = text[match.start() : end]
-            needed = "weights_only=True" if "torch" in match.group(1) else "allow_pickle=False"
-            assert needed in call, f"{path.relative_to(ROOT)}: {call}"
-        assert not re.search(r"^\s*(import|from) (pickle|cloudpickle|dill)\b", text, re.M), path
-        assert "PPO.load(" not in text, path
-    assert calls >= 3
+        found, wrong = scan(path.read_text())
+        counts.update(found)
+        problems += [f"{path.relative_to(ROOT)}, {problem}" for problem in wrong]
+    assert not problems, "\n".join(problems)
+    assert counts["numpy.load"] >= 1 and counts["torch.load"] >= 1 and counts.total() >= 3
 
 
 # -- fuzzing ---------------------------------------------------------------------------------

@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import scipy.linalg
-from helpers import ScalarPlant, real_warmup, reloads_the_same
+from helpers import (
+    ScalarPlant,
+    assert_linearises_the_real_loop,
+    central_jacobian,
+    filtered_loop,
+    real_warmup,
+    reloads_the_same,
+    scalar_steady_gain,
+)
 
 from symctl.config import PRESETS, ConfigError, config_from_dict
 from symctl.controllers import ProportionalController
@@ -13,7 +24,7 @@ from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import evaluate, evaluation_task
-from symctl.pipeline.control import analyze_run
+from symctl.pipeline.control import analyze_run, run_plant
 from symctl.pipeline.equations import export_equations
 from symctl.rl import RescaleActions, train
 from symctl.rl.observer import (
@@ -23,6 +34,7 @@ from symctl.rl.observer import (
     ObserverVecEnv,
     fit_observer,
 )
+from symctl.rl.wrappers import Residual
 from symctl.runs import RunFileError, load_run
 
 
@@ -219,6 +231,7 @@ def test_an_observed_run_saves_reloads_and_evaluates_the_same(tmp_path):
     export_equations(tmp_path / "run")
     loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
     assert loop["with_observer"] and np.shape(loop["jacobian"]) == (4, 4)  # 2 latent, 2 filter
+    assert_linearises_the_real_loop(loop, run_plant(tmp_path / "run").plant, run.controller)
     (tmp_path / "run" / "observer.npz").unlink()
     with pytest.raises(RunFileError, match="observer.npz"):
         load_run(tmp_path / "run")
@@ -239,6 +252,60 @@ def test_the_filtered_closed_loop_has_the_separation_principles_eigenvalues():
     expected = sorted([0.7, 0.9 * (1 - gain)])
     np.testing.assert_allclose(sorted(loop.eigenvalues.real), expected, atol=1e-8)
     assert loop.jacobian.shape == (2, 2) and loop.stable
+    # z' = 0.9 z - 0.2 y and y' = 0.7 y + K (z' - 0.7 y), the matrix itself; and the
+    # differences of the filtered loop composed from the parts (a linear map: no truncation
+    # error, rounding about 1e-16 / 1e-5)
+    exact = [[0.9, -0.2], [0.9 * gain, 0.7 - 0.9 * gain]]
+    assert gain == pytest.approx(scalar_steady_gain(0.9, 0.01, 0.25), rel=1e-12)
+    np.testing.assert_allclose(loop.jacobian, exact, rtol=0, atol=1e-9)
+    real = filtered_loop(ScalarPlant(), lambda y: -2 * y, observer)
+    np.testing.assert_allclose(central_jacobian(real, loop.z, 1e-5), exact, rtol=0, atol=1e-9)
+
+
+def test_the_filtered_closed_loop_is_linearised_with_the_filters_own_model():
+    from symctl.control.analysis import closed_loop_jacobian
+
+    # a filter whose model is not the plant's, a nonlinear policy, away from the origin
+    a, b, c, q, r = 0.8, 0.15, 0.05, 0.01, 0.25
+    observer = _scalar_observer(mean=[0.2], scale=[2.0], a=[[a]], b=[[b]], c=[c], q=[[q]])
+    policy = lambda y: 3 * np.tanh(y)  # noqa: E731
+    loop = closed_loop_jacobian(ScalarPlant(), policy, [0.5], observer=observer)
+    y = (0.5 - 0.2) / 2  # the estimate at the noise-free measurement
+    np.testing.assert_allclose(loop.z, [0.5, y], rtol=0, atol=1e-15)
+    # z' = 0.9 z + 0.1 u with u = 3 tanh(y), and y' = (1 - K) (a y + b u + c) + K (z' - 0.2) / 2
+    gain, du = scalar_steady_gain(a, q, r), 3 / np.cosh(y) ** 2
+    exact = [
+        [0.9, 0.1 * du],
+        [gain * 0.9 / 2, (1 - gain) * (a + b * du) + gain * 0.1 * du / 2],
+    ]
+    # float64 throughout: the default step (6e-6) leaves an error of about 1e-10
+    np.testing.assert_allclose(loop.jacobian, exact, rtol=0, atol=1e-8)
+    real = filtered_loop(ScalarPlant(), policy, observer)
+    np.testing.assert_allclose(central_jacobian(real, loop.z, 1e-5), exact, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(loop.residual, np.linalg.norm(real(loop.z) - loop.z), rtol=1e-12)
+
+
+def test_the_composed_loop_steps_as_the_observed_controller_does():
+    # the map the Jacobians are checked against is the controller's own closed loop
+    observer = _scalar_observer(mean=[0.2], scale=[2.0], a=[[0.8]], b=[[0.15]], c=[0.05])
+    feedback = Residual(SimpleNamespace(act=lambda obs: -2 * obs), np.array([-10.0]), [10.0])
+
+    class Tanh:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return 3 * np.tanh(obs), None
+
+    controller, plant = ObservedController(Tanh(), observer, feedback), ScalarPlant()
+    real = filtered_loop(plant, lambda y: 3 * np.tanh(y), observer, feedback)
+    z, state, states = np.array([1.0]), None, []
+    for step in range(400):  # the filter's covariance settles long before step 390
+        if step == 390:
+            z = np.array([4.0])  # a kick: the steps compared are a transient, not a fixed point
+        u, state = controller.predict(plant.decode(z)[None], state)
+        states.append(np.r_[z, state[0][0][0]])  # the latent state and the filter's estimate
+        z = plant.step()(z, u[0])
+    for before, after in pairwise(states[390:]):
+        np.testing.assert_allclose(real(before), after, rtol=0, atol=1e-12)
+    assert np.ptp(np.array(states[390:]), axis=0).min() > 0.1
 
 
 def test_a_filtered_controller_acts_on_the_reconstruction_of_the_estimate():

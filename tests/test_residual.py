@@ -4,17 +4,30 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import ScalarPlant, real_warmup, reloads_the_same
+from helpers import (
+    ScalarPlant,
+    assert_linearises_the_real_loop,
+    central_jacobian,
+    filtered_loop,
+    real_warmup,
+    reloads_the_same,
+    scalar_steady_gain,
+)
 
 from symctl.config import PRESETS, ConfigError, config_from_dict
 from symctl.controllers import ProportionalController, ZeroController
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
-from symctl.pipeline.control import analyze_run
+from symctl.pipeline.control import analyze_run, run_plant
 from symctl.pipeline.equations import export_equations
 from symctl.rl import RescaleActions, train
-from symctl.rl.observer import ObservedController, ObserverVecEnv, fit_observer
+from symctl.rl.observer import (
+    LinearObserver,
+    ObservedController,
+    ObserverVecEnv,
+    fit_observer,
+)
 from symctl.rl.wrappers import FeedbackVecEnv, Residual, ResidualController, residual_for
 
 
@@ -90,6 +103,7 @@ def test_a_residual_run_acts_with_the_feedback_and_reloads_the_same(preset, tmp_
         export_equations(tmp_path / "run")
         loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
         assert loop["with_observer"] and np.shape(loop["jacobian"]) == (4, 4)
+        assert_linearises_the_real_loop(loop, run_plant(tmp_path / "run").plant, run.controller)
 
 
 def test_the_closed_loop_of_a_zero_residual_is_the_feedbacks():
@@ -100,6 +114,49 @@ def test_the_closed_loop_of_a_zero_residual_is_the_feedbacks():
     direct = closed_loop_jacobian(ScalarPlant(), lambda y: -2 * y, [0.0])
     np.testing.assert_allclose(zero.jacobian, direct.jacobian, atol=1e-9)
     np.testing.assert_allclose(zero.eigenvalues.real, [0.7], atol=1e-8)
+    np.testing.assert_allclose(zero.jacobian, [[0.9 - 0.1 * 2]], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("z", [0.5, -8.0])  # the feedback inside its bounds, and clipped
+def test_the_closed_loop_with_a_filter_and_a_feedback_is_that_loops_derivative(z):
+    from symctl.control.analysis import closed_loop_jacobian
+
+    # the plant z' = 0.9 z + 0.1 u, a filter with a model of its own, u = clip(-2 z + 3 tanh(y))
+    a, b, c, q, r = 0.8, 0.15, 0.05, 0.01, 0.25
+    observer = LinearObserver(
+        directions=[[1.0]],
+        mean=[0.2],
+        scale=[2.0],
+        a=[[a]],
+        b=[[b]],
+        c=[c],
+        r=[[r]],
+        q=[[q]],
+        y0=[0.0],
+        p0=[[0.5]],
+    )
+    residual = Residual(_Gain(-2.0), np.array([-10.0]), np.array([10.0]))
+    policy = lambda y: 3 * np.tanh(y)  # noqa: E731
+    loop = closed_loop_jacobian(ScalarPlant(), policy, [z], observer=observer, feedback=residual)
+    y = (z - 0.2) / 2  # the estimate at the noise-free measurement
+    u = -2 * z + 3 * np.tanh(y)
+    # the command's derivatives, zero where the bound is active (z = -8: u = 13 > 10)
+    du_dz, du_dy = (-2.0, 3 / np.cosh(y) ** 2) if abs(u) < 10 else (0.0, 0.0)
+    # y' = (1 - K) (a y + b u + c) + K (z' - 0.2) / 2 with z' = 0.9 z + 0.1 u
+    gain = scalar_steady_gain(a, q, r)
+    exact = [
+        [0.9 + 0.1 * du_dz, 0.1 * du_dy],
+        [
+            (1 - gain) * b * du_dz + gain * (0.9 + 0.1 * du_dz) / 2,
+            (1 - gain) * (a + b * du_dy) + gain * 0.1 * du_dy / 2,
+        ],
+    ]
+    # float64 throughout: the default step (6e-6, times |z| = 8 for the clipped point) leaves
+    # an error of about 1e-10
+    np.testing.assert_allclose(loop.jacobian, exact, rtol=0, atol=1e-8)
+    real = filtered_loop(ScalarPlant(), policy, observer, residual)
+    np.testing.assert_allclose(central_jacobian(real, loop.z, 1e-5), exact, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(loop.u, [np.clip(u, -10, 10)], rtol=0, atol=1e-12)
 
 
 class _Gain:
