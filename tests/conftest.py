@@ -9,13 +9,12 @@ against its manifest, so a test that wrote into one fails the session loudly.
 from __future__ import annotations
 
 import os
-import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import matplotlib
 import pytest
-from filelock import FileLock
+from helpers import built_once
 from hypothesis import settings
 
 from symctl.cli import main
@@ -46,21 +45,8 @@ def _symctl(*argv: str) -> None:
 def _shared(
     factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]
 ) -> Iterator[Path]:
-    """The directory ``name`` built once by ``build(path)`` for the whole session.
-
-    Under pytest-xdist every worker has its own base temporary directory below a common
-    parent; the first worker to ask builds there, under a lock, and the others wait for it.
-    """
-    base = factory.getbasetemp()
-    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    path = root / "shared" / name
-    with FileLock(str(root / f"shared-{name}.lock")):
-        if not (path.parent / f"{name}.done").exists():
-            if path.exists():
-                shutil.rmtree(path)  # a build that failed half-way
-            path.parent.mkdir(parents=True, exist_ok=True)
-            build(path)
-            (path.parent / f"{name}.done").touch()
+    """:func:`helpers.built_once`, then checked at the end: no test may write into it."""
+    path = built_once(factory, name, build)
     files = sorted(str(p.relative_to(path)) for p in path.rglob("*"))
     yield path
     after = sorted(str(p.relative_to(path)) for p in path.rglob("*"))

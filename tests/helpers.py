@@ -4,6 +4,10 @@ check, and the closed loop of a policy behind a filter composed from its parts."
 
 from __future__ import annotations
 
+import html
+import math
+import os
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -258,3 +262,80 @@ def assert_linearises_the_real_loop(loop, plant, controller):
         alone = filtered_loop(plant, lambda y: policy.predict(y)[0], observer)
         share = np.abs(central_jacobian(alone, x0, loop["step"] / 2) - jac).max()
         assert share > 100 * tol, "the feedback barely acts: the check is void"
+
+
+def built_once(factory: Any, name: str, build: Any) -> Path:
+    """The directory ``name`` built by ``build(path)`` once for the whole test session.
+
+    Under pytest-xdist every worker has its own base temporary directory below a common
+    parent; the first worker to ask builds there, under a file lock, and the others wait.
+    ``factory`` is pytest's ``tmp_path_factory``.
+    """
+    from filelock import FileLock
+
+    base = factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    path = root / "shared" / name
+    with FileLock(str(root / f"shared-{name}.lock")):
+        if not (path.parent / f"{name}.done").exists():
+            if path.exists():
+                shutil.rmtree(path)  # a build that failed half-way
+            path.parent.mkdir(parents=True, exist_ok=True)
+            build(path)
+            (path.parent / f"{name}.done").touch()
+    return path
+
+
+def prints(text: str, value: float | None) -> bool:
+    """Whether ``text`` is ``value`` rounded to the significant digits ``text`` shows
+    (``n/a`` stands for a missing or non-finite value)."""
+    if value is None or text == "n/a":
+        return text == "n/a" and (value is None or not math.isfinite(value))
+    mantissa = re.sub(r"e[+-]?\d+$", "", text.lstrip("-"))
+    digits = len(mantissa.replace(".", "").lstrip("0")) or 1
+    return float(text) == float(f"{value:.{digits}g}")
+
+
+def report_section(md: str, number: int) -> str:
+    """Section ``number`` of a run's ``report.md``, without its heading."""
+    return md.split(f"\n## {number}. ")[1].split("\n## ")[0]
+
+
+def report_table(section: str) -> list[list[str]]:
+    """The cells of the table in ``section``, its header and rule left out."""
+    lines = [line for line in section.splitlines() if line.startswith("|")]
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[2:]]
+
+
+def check_benchmark_table(md: str, benchmark: dict[str, Any], page: str | None = None) -> None:
+    """The report's benchmark table (section 6) holds ``benchmark.json``'s numbers: a row per
+    controller, case and window in its order (one for an unavailable controller), each
+    number that value rounded; ``page``, the HTML report, holds the same rows."""
+    rows = report_table(report_section(md, 6))
+    expected = [
+        (name, case, window)
+        for name, entry in benchmark["controllers"].items()
+        for case, result in entry.get("cases", {"": {"windows": [""]}}).items()
+        for window in result["windows"]
+    ]
+    assert [tuple(row[:3]) for row in rows] == expected  # every row, once, in order
+    for name, case, window, reward, diverged, failures, latency in rows:
+        entry = benchmark["controllers"][name]
+        if page is not None:
+            cells = (name, case, window, reward, diverged, failures, latency)
+            assert "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) in page
+        if not case:
+            assert reward == f"unavailable: {entry['unavailable']}"
+            continue
+        result = entry["cases"][case]
+        w = result["windows"][window]
+        mean, std = reward.split(" ± ")
+        assert prints(mean, w["per_step_mean"]) and prints(std, w["per_step_std"]), reward
+        assert diverged == f"{result['diverged']}/{len(result['seeds'])}"
+        assert failures == str(entry["failures"])
+        median, p95 = re.fullmatch(r"(\S+) \((\S+)\)", latency).groups()
+        assert prints(median, entry["latency_ms"]["median"]), latency
+        assert prints(p95, entry["latency_ms"]["p95"]), latency
+    head = report_section(md, 6).split("\n\n")[1]
+    assert f"seeds {', '.join(map(str, benchmark['seeds']))};" in head
+    assert f"MPC horizon {benchmark['horizon']})" in head

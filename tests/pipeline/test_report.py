@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
@@ -13,7 +12,7 @@ import matplotlib
 import matplotlib.image
 import numpy as np
 import pytest
-from helpers import copy_run
+from helpers import check_benchmark_table, copy_run, prints, report_section, report_table
 
 from symctl.cli import main
 from symctl.pipeline.report import SECTIONS
@@ -111,58 +110,15 @@ def test_run_refuses_model_free_presets_and_missing_stages(tmp_path, capsys, po_
 # -- every number the report prints is the one its JSON holds ------------------------------
 
 
-def _prints(text: str, value: float | None) -> bool:
-    """Whether ``text`` is ``value`` rounded to the significant digits ``text`` shows."""
-    if value is None or text == "n/a":
-        return text == "n/a" and (value is None or not math.isfinite(value))
-    mantissa = re.sub(r"e[+-]?\d+$", "", text.lstrip("-"))
-    digits = len(mantissa.replace(".", "").lstrip("0")) or 1
-    return float(text) == float(f"{value:.{digits}g}")
-
-
-def _section(md: str, number: int) -> str:
-    return md.split(f"\n## {number}. ")[1].split("\n## ")[0]
-
-
-def _table(section: str) -> list[list[str]]:
-    lines = [line for line in section.splitlines() if line.startswith("|")]
-    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[2:]]
-
-
-def _check_benchmark_table(md: str, benchmark: dict) -> None:
-    rows = _table(_section(md, 6))
-    expected = [
-        (name, case, window)
-        for name, entry in benchmark["controllers"].items()
-        for case, result in entry.get("cases", {}).items()
-        for window in result["windows"]
-    ]
-    assert [tuple(row[:3]) for row in rows] == expected  # every row, once, in order
-    for name, case, window, reward, diverged, failures, latency in rows:
-        entry = benchmark["controllers"][name]
-        result = entry["cases"][case]
-        w = result["windows"][window]
-        mean, std = reward.split(" ± ")
-        assert _prints(mean, w["per_step_mean"]) and _prints(std, w["per_step_std"]), reward
-        assert diverged == f"{result['diverged']}/{len(result['seeds'])}"
-        assert failures == str(entry["failures"])
-        median, p95 = re.fullmatch(r"(\S+) \((\S+)\)", latency).groups()
-        assert _prints(median, entry["latency_ms"]["median"]), latency
-        assert _prints(p95, entry["latency_ms"]["p95"]), latency
-    head = _section(md, 6).split("\n\n")[1]
-    assert f"seeds {', '.join(map(str, benchmark['seeds']))};" in head
-    assert f"MPC horizon {benchmark['horizon']})" in head
-
-
 def _check_analysis_table(md: str, analysis: dict) -> None:
-    section = _section(md, 5)
+    section = report_section(md, 5)
     points = analysis["equilibria"] or [analysis["fallback"]]
-    rows = _table(section)
+    rows = report_table(section)
     assert len(rows) == len(points)
     for row, e in zip(rows, points, strict=True):
         z = row[1].strip("[]").split(", ")
-        assert len(z) == len(e["z"]) and all(map(_prints, z, e["z"])), row[1]
-        assert _prints(row[2], e.get("residual")) and _prints(row[3], e["spectral_radius"])
+        assert len(z) == len(e["z"]) and all(map(prints, z, e["z"])), row[1]
+        assert prints(row[2], e.get("residual")) and prints(row[3], e["spectral_radius"])
         assert row[4] == str(e["stable"]).lower()
         assert row[5:7] == [f"{e['ctrb_rank']}/{len(e['z'])}", f"{e['obsv_rank']}/{len(e['z'])}"]
         if e.get("lqr_gain") is None:
@@ -170,16 +126,16 @@ def _check_analysis_table(md: str, analysis: dict) -> None:
         else:
             gain = [r.split(", ") for r in row[7].split("; ")]
             assert np.shape(gain) == np.shape(e["lqr_gain"])
-            assert all(map(_prints, np.ravel(gain), np.ravel(e["lqr_gain"]))), row[7]
-        assert _prints(row[8], e.get("closed_loop_spectral_radius"))
+            assert all(map(prints, np.ravel(gain), np.ravel(e["lqr_gain"]))), row[7]
+        assert prints(row[8], e.get("closed_loop_spectral_radius"))
     loop = analysis["ppo_closed_loop"]
     radius = re.search(r"linearised at the first point: spectral radius (\S+) \((\w+)\)", section)
-    assert radius and _prints(radius.group(1), loop["spectral_radius"])
+    assert radius and prints(radius.group(1), loop["spectral_radius"])
     assert radius.group(2) == ("stable" if loop["stable"] else "unstable")
 
 
 def _check_equations(md: str, latent: LatentModel) -> None:
-    section = _section(md, 2)
+    section = report_section(md, 2)
     p = latent.provenance
     head = re.search(r"threshold (\S+): (\d+) active of (\d+) coefficients", section)
     assert head and float(head.group(1)) == p["threshold"]
@@ -188,8 +144,8 @@ def _check_equations(md: str, latent: LatentModel) -> None:
         latent.coefficients.size,
     )
     errors = re.search(r"one-step error (\S+) against the dense model's (\S+);", section)
-    assert errors and _prints(errors.group(1), p["one_step_error_sparse"])
-    assert _prints(errors.group(2), p["one_step_error_dense"])
+    assert errors and prints(errors.group(1), p["one_step_error_sparse"])
+    assert prints(errors.group(2), p["one_step_error_dense"])
     names = [term_name(row, latent.n_state, "(t)", " ") for row in latent.exponents]
     equations = re.findall(r"\$\$\nz_\{x,(\d+)\}\(t\+1\) = (.*)\n\$\$", section)
     assert [int(j) for j, _ in equations] == list(range(1, latent.n_state + 1))
@@ -219,7 +175,7 @@ def test_every_number_the_report_prints_is_its_jsons(fixture, request):
     analysis = json.loads((run / "analysis.json").read_text())
     latent = LatentModel.from_json((run / "latent_model.json").read_text())
     metrics = json.loads((run / "metrics.json").read_text())
-    run_table = dict(_table(_section(md, 1)))
+    run_table = dict(report_table(report_section(md, 1)))
     assert run_table["real-env interactions for training"] == f"{metrics['fom_interactions']:,}"
     assert run_table["wall time"] == f"{metrics['wall_time_s']:.1f} s"
     assert (
@@ -228,19 +184,16 @@ def test_every_number_the_report_prints_is_its_jsons(fixture, request):
     )
     _check_equations(md, latent)
     _check_analysis_table(md, analysis)
-    _check_benchmark_table(md, benchmark)
-    page = (run / "report" / "index.html").read_text()
-    for name, case, window, reward, *_ in _table(_section(md, 6)):
-        assert f"<td>{reward}</td>" in page, (name, case, window)  # the HTML holds the same
+    check_benchmark_table(md, benchmark, (run / "report" / "index.html").read_text())
 
 
 def test_the_report_checks_see_a_changed_number(po_pipeline):
     md = (po_pipeline / "report" / "report.md").read_text()
     benchmark = json.loads((po_pipeline / "benchmark.json").read_text())
-    row = _table(_section(md, 6))[0]
+    row = report_table(report_section(md, 6))[0]
     mean = row[3].split(" ± ")[0]
     changed = mean[:-1] + str((int(mean[-1]) + 1) % 10)  # the last digit, one up
     with pytest.raises(AssertionError):
-        _check_benchmark_table(
+        check_benchmark_table(
             md.replace(f"| {row[3]} |", f"| {changed} ± {row[3].split(' ± ')[1]} |", 1), benchmark
         )
