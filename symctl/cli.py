@@ -468,7 +468,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("spec", type=Path, help="a sweep spec (TOML; see symctl.sweep)")
     sw.add_argument("--out", type=Path, required=True, help="directory of the sweep's runs")
     sw.add_argument("--engine", choices=("local", "ray"), default="local")
-    sw.add_argument("--address", help="Ray cluster address (ray://host:10001 or auto)")
+    sw.add_argument(
+        "--address",
+        help="Ray cluster address: HOST:PORT of the head, auto, or ray://HOST:10001 (Ray Client, "
+        "needs ray[client])",
+    )
     sw.add_argument(
         "--max-parallel", type=int, help="local processes at once (default: the CPU count)"
     )

@@ -26,8 +26,11 @@ each point as a Ray task (``pip install 'symctl[ray]'``; Ray is imported only th
     ray start --head --port=6379                 # on the head node
     ray start --address=HEAD:6379                # on every other node
     symctl sweep sweep.toml --out /shared/sweep --engine ray --address auto      # on a node
+    symctl sweep sweep.toml --out /shared/sweep --engine ray --address HEAD:6379
+                                                 # the head by its address, as ray start says
     symctl sweep sweep.toml --out /shared/sweep --engine ray --address ray://HEAD:10001
-                                                 # from a machine outside the cluster
+                                 # Ray Client, from a machine outside the cluster: needs
+                                 # pip install 'ray[client]' (symctl's extras install plain ray)
 
 Every node needs the same symctl installed (or ``resources={"runtime_env": {...}}``, any of
 ``ray.remote``'s options: ``num_cpus`` (default 1), ``memory``, ``num_gpus``, ...), and the

@@ -208,7 +208,8 @@ def run_sweep(
         ``local``: a process pool of ``max_parallel`` spawned workers (default: every core).
         ``ray``: one Ray task per point.
     address : str, optional
-        Ray only: the cluster to connect to (``"auto"``, ``"ray://host:10001"``); by default
+        Ray only: the cluster to connect to (``"HOST:PORT"`` of its head, ``"auto"``, or
+        ``"ray://host:10001"`` through Ray Client, which needs ``ray[client]``); by default
         a Ray instance already initialised in this process, else a new local one.
     max_parallel : int, optional
         Points running at once (Ray: tasks in flight; by default as many as the cluster
