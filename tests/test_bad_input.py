@@ -1000,8 +1000,7 @@ _NS_STATES = st.one_of(
         100.0,
         arrays(np.float64, _NS_FIELD, elements=st.floats(-100.0, 100.0), fill=st.floats(-99, 99)),
         [
-            # not 0-d: NavierStokesTask.initial_state takes len() of it, a TypeError
-            (_other_shapes(_NS_FIELD, 1, 3, 22, exclude=[(3,)]), "shape", None),
+            (_other_shapes(_NS_FIELD, 0, 3, 22, exclude=[(3,)]), "shape", None),
             (
                 st.lists(_NOT_NUMBERS, min_size=3, max_size=3),
                 "numeric",

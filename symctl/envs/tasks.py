@@ -266,8 +266,8 @@ class NavierStokesTask(PDETask):
         if isinstance(value, Sequence | np.ndarray) and not isinstance(value, str):
             try:
                 constants = len(value) == 3 and np.shape(value) == (3,)
-            except ValueError:  # a ragged sequence: the base class reports it
-                constants = False
+            except (TypeError, ValueError):  # a 0-d array or a ragged sequence: the base
+                constants = False  # class reports it
             if constants:
                 value = np.broadcast_to(
                     _as_float_array(value, InitialStateError, "initial_state", (3,)),
