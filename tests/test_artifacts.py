@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from helpers import copy_run
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -445,7 +446,7 @@ def _fuzz(name: str, cases: st.SearchStrategy, load) -> None:
         nonlocal tried
         tried += 1
         try:
-            with _time_limit(20):
+            with _time_limit(60):  # a hang, named with its input; a load takes milliseconds
                 load(case)
         except ValueError:
             pass
@@ -687,17 +688,24 @@ def test_fuzz_read_run_and_verify_run(po_run, tmp_path):
     ],
 )
 def test_an_edited_surrogate_description_is_refused_before_anything_is_built(
-    po_run, tmp_path, change
+    po_run, tmp_path, change, monkeypatch
 ):
+    from symctl.surrogate import io as surrogate_io
+
     directory = shutil.copytree(po_run / "surrogate", tmp_path / "surrogate")
     description = json.loads((directory / "surrogate.json").read_text())
     description["architecture"].update(change)
     (directory / "surrogate.json").write_text(json.dumps(description))
-    with (
-        _time_limit(5),
-        pytest.raises(ValueError, match="malformed description|weights do not match"),
-    ):
+    build, devices = surrogate_io.AESINDyC, []
+
+    def recording(architecture):  # on the meta device a model allocates nothing
+        devices.append(torch.get_default_device().type)
+        return build(architecture)
+
+    monkeypatch.setattr(surrogate_io, "AESINDyC", recording)
+    with pytest.raises(ValueError, match="malformed description|weights do not match"):
         load_model(directory)
+    assert set(devices) <= {"meta"}, "a model was built from the edited description"
 
 
 def test_fuzz_npz_reader_refuses_zip_tricks(tmp_path):
