@@ -408,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     eq.add_argument("directory", type=Path, help="a run directory written by `symctl train`")
     eq.add_argument(
         "--threshold",
-        type=_number(),
+        type=_number(0.0),
         help="another threshold than the run's: refit the run's dense model on its buffer",
     )
     eq.add_argument(

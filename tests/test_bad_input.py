@@ -193,8 +193,6 @@ USER_ERRORS = [  # main prints one line "symctl: error: ..." and returns 2
     ),
     ("equations _", "{run}", "{missing}", "missing " + NOT_A_RUN),
     ("equations _", "{run}", "{file}", r"a-file is not a run directory"),
-    # equations checks its threshold's sign itself (the parser takes any finite number)
-    ("equations {run} --threshold _", "0.2", "-1", r"error: threshold must be >= 0, got -1\.0$"),
     ("equations {run} _", "--threshold 0.2 --display-only", "--display-only", "needs a threshold"),
     ("analyze _", "{pipeline}", "{dir}", NO_MANIFEST),
     ("benchmark _", "{pipeline}", "{missing}", "missing " + NOT_A_RUN),
@@ -300,7 +298,13 @@ ARGPARSE_ERRORS = [  # argparse prints the usage and "symctl COMMAND: error: ...
         "equations {run} --threshold _",
         "0.2",
         "inf",
-        r"argument --threshold: must be a finite number, got 'inf'$",
+        r"argument --threshold: must be a finite number >= 0, got 'inf'$",
+    ),
+    (
+        "equations {run} --threshold _",
+        "0.2",
+        "-1",
+        r"argument --threshold: must be a finite number >= 0, got '-1'$",
     ),
     ("equations {run} --precision _", "5", "-3", r"argument --precision: must be >= 0, got -3$"),
     (

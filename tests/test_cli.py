@@ -253,6 +253,7 @@ def test_equations_threshold_refits_the_dense_model_with_the_mask_of_that_thresh
         p = latent.provenance
         assert printed["mode"] == p["mode"] == "refit"
         assert p["threshold"] == value and p["surrogate"] == f"surrogate-threshold-{value:g}"
+        assert f"equations.md, {p['surrogate']} in {run}" in done.err  # it says what it wrote
         assert printed["label"].startswith(f"model refit of run at threshold {value:g}")
         assert len(printed["terms"]) == latent.active_terms
         refit = load_model(run / p["surrogate"])

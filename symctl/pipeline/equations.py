@@ -62,6 +62,8 @@ class EquationsResult:
     precision : int
         Decimals of the printed coefficients.
     files : list of Path
+        What the stage wrote: the model, the equations, the refit surrogate's directory and
+        the C code's (where written).
     """
 
     latent: LatentModel
@@ -225,7 +227,7 @@ def export_equations(
     names = [f.name for f in files] + [n for n in (refit_name,) if n] + (["c"] if c_code else [])
     with recording_stage(info.directory, "equations", lambda: names):
         if refit_name is not None:
-            save_model(model, info.directory / refit_name)
+            files.append(save_model(model, info.directory / refit_name))
         atomic_write_text(files[0], latent.to_json() + "\n")
         atomic_write_text(files[1], out.render("latex") + "\n")
         atomic_write_text(files[2], f"# Latent equations\n\n{out.render('markdown')}\n")

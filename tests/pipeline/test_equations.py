@@ -112,7 +112,9 @@ def test_cli_rejects_a_model_free_run_and_bad_arguments(
     assert "model-free run" in capsys.readouterr().err
     assert main(["equations", str(run_copy), "--display-only"]) == 2
     assert "needs a threshold" in capsys.readouterr().err
-    assert main(["equations", str(run_copy), "--threshold", "-1"]) == 2
+    with pytest.raises(SystemExit, match="2"):  # argparse refuses it before any work
+        main(["equations", str(run_copy), "--threshold", "-1"])
+    assert "argument --threshold: must be a finite number >= 0" in capsys.readouterr().err
     assert main(["equations", str(tmp_path / "missing")]) == 2
     assert "is not a run directory" in capsys.readouterr().err
     (run_copy / "surrogate-dense" / "surrogate.json").unlink()
