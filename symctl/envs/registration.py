@@ -35,6 +35,8 @@ ENV_PRESETS: MappingProxyType[str, tuple[type[PDETask], dict[str, Any]]] = Mappi
     {
         "burgers-fo": (BurgersTask, {"n_sensors": 256}),
         "burgers-po": (BurgersTask, {"n_sensors": 48}),
+        "burgers-fo-nu001": (BurgersTask, {"n_sensors": 256, "nu": 0.01}),
+        "burgers-po-nu001": (BurgersTask, {"n_sensors": 48, "nu": 0.01}),
         "burgers-fo-bell": (
             BurgersTask,
             {"n_sensors": 256, "nu": 0.01, "initial_condition": "bell"},

@@ -1,23 +1,51 @@
-"""The evaluation protocol shared by every controller."""
+"""The evaluation protocol shared by every controller, and the statistics of its results."""
 
 from symctl.evaluation.protocol import (
     CASES,
     PROTOCOLS,
+    SEED_SETS,
     SEEDS,
+    TEST_ENTROPY,
+    TEST_SIZES,
     EvaluationCase,
     EvaluationResult,
     WindowStats,
     evaluate,
     evaluation_task,
+    held_out_generators,
+)
+from symctl.evaluation.stats import (
+    Summary,
+    holm_adjust,
+    holm_verdicts,
+    paired_difference,
+    paired_two_level,
+    separated,
+    summarize,
+    two_level_summary,
+    verdict,
 )
 
 __all__ = [
     "CASES",
     "PROTOCOLS",
     "SEEDS",
+    "SEED_SETS",
+    "TEST_ENTROPY",
+    "TEST_SIZES",
     "EvaluationCase",
     "EvaluationResult",
+    "Summary",
     "WindowStats",
     "evaluate",
     "evaluation_task",
+    "held_out_generators",
+    "holm_adjust",
+    "holm_verdicts",
+    "paired_difference",
+    "paired_two_level",
+    "separated",
+    "summarize",
+    "two_level_summary",
+    "verdict",
 ]

@@ -6,14 +6,25 @@ each window: the per-step mean and the episode sum, mean and std over the seeds.
 
 Cases (corrected protocol, the default):
 
-==================  =====================================  ===============================
-case                episode                                windows (controlled steps)
-==================  =====================================  ===============================
-burgers-fo/-po      100 steps (5 s), uniform IC, nu = 1     train 0-19, extrapolation 20-99
-burgers-fo/po-bell  20 zero-action steps, then 100 steps,   train 0-19, extrapolation 20-99
-                    bell IC, nu = 0.01
-ns                  199 steps, random constant fields       episode 0-198
-==================  =====================================  ===============================
+===================  =====================================  ===============================
+case                 episode                                windows (controlled steps)
+===================  =====================================  ===============================
+burgers-fo/-po       100 steps (5 s), uniform IC, nu = 1     train 0-19, extrapolation 20-99
+burgers-fo/po-nu001  100 steps (5 s), uniform IC, nu = 0.01  train 0-19, extrapolation 20-99
+burgers-fo/po-bell   20 zero-action steps, then 100 steps,   train 0-19, extrapolation 20-99
+                     bell IC, nu = 0.01
+ns                   199 steps, random constant fields       episode 0-198
+===================  =====================================  ===============================
+
+Initial conditions come in two named sets (``seeds="dev"`` or ``"test"``), or as any
+integer seeds. ``dev`` is :data:`SEEDS`, the paper's five seeds: everything may be tuned on
+them. ``test`` is held out: :data:`TEST_SIZES` members per case (100 for Burgers, 50 for
+Navier-Stokes), each with its own generator spawned from one :class:`numpy.random.SeedSequence`
+tagged :data:`TEST_ENTROPY` (:func:`held_out_generators`), so no training seed, which seeds a
+generator with a plain integer, can draw them. Member ``i`` of a set draws its initial
+condition and then its sensor noise from its own generator, so every controller evaluated
+on a set sees the same initial conditions and the same noise: paired differences between
+controllers are exact (common random numbers).
 
 The paper protocol (``protocol="paper"``) reproduces the paper scripts: ControlGym's
 pre-step semantics, one initial condition (drawn from the first seed) shared by all seeds,
@@ -47,14 +58,22 @@ __all__ = [
     "CASES",
     "PROTOCOLS",
     "SEEDS",
+    "SEED_SETS",
+    "TEST_ENTROPY",
+    "TEST_SIZES",
     "EvaluationCase",
     "EvaluationResult",
     "WindowStats",
     "evaluate",
     "evaluation_task",
+    "held_out_generators",
 ]
 
 SEEDS: tuple[int, ...] = (42, 123, 789, 2024, 5678)
+SEED_SETS = ("dev", "test")
+TEST_ENTROPY = 0x7E57_5E7  # the tag of the held-out `test` set's SeedSequence
+TEST_SIZES = {"burgers": 100, "ns": 50}
+_FAMILIES = {"burgers": 1, "ns": 2}  # the spawn key of each system's test set
 PROTOCOLS = ("corrected", "paper")
 _BURGERS_WINDOWS = {"train": (0, 20), "extrapolation": (20, 100)}
 _PAPER_WINDOWS = {"train": (1, 20), "extrapolation": (20, 99)}
@@ -89,6 +108,8 @@ class EvaluationCase:
 CASES: dict[str, EvaluationCase] = {
     "burgers-fo": EvaluationCase("burgers-fo", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS),
     "burgers-po": EvaluationCase("burgers-po", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS),
+    "burgers-fo-nu001": EvaluationCase("burgers-fo-nu001", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS),
+    "burgers-po-nu001": EvaluationCase("burgers-po-nu001", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS),
     "burgers-fo-bell": EvaluationCase("burgers-fo-bell", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS, 20),
     "burgers-po-bell": EvaluationCase("burgers-po-bell", 100, _BURGERS_WINDOWS, _PAPER_WINDOWS, 20),
     "ns": EvaluationCase("ns", 199, {"episode": (0, 199)}),
@@ -118,6 +139,10 @@ class EvaluationResult:
         Number of episodes that diverged.
     predict_time_s : float
         Median wall time of one batched ``predict`` call.
+    seeds : tuple of int
+        The integer seeds; for the ``test`` set the members' indices.
+    seed_set : {"dev", "test", "custom"}
+        Which set of initial conditions (``custom``: integer seeds other than ``dev``).
     """
 
     env: str
@@ -128,6 +153,7 @@ class EvaluationResult:
     diverged: int
     rewards: NDArray[np.float64] = field(repr=False)
     predict_time_s: float = float("nan")
+    seed_set: str = "custom"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (without the per-step rewards)."""
@@ -135,6 +161,7 @@ class EvaluationResult:
             "env": self.env,
             "controller": self.controller,
             "protocol": self.protocol,
+            "seed_set": self.seed_set,
             "seeds": list(self.seeds),
             "diverged": self.diverged,
             "windows": {name: asdict(w) for name, w in self.windows.items()},
@@ -152,6 +179,29 @@ def _stats(rewards: NDArray[np.float64], start: int, stop: int) -> WindowStats:
     return WindowStats(
         float(means.mean()), float(means.std()), float(sums.mean()), float(sums.std()), stop - start
     )
+
+
+def held_out_generators(env: str, n: int | None = None) -> list[np.random.Generator]:
+    """The generators of the held-out ``test`` set of case ``env``, fresh at every call.
+
+    Member ``i`` is child ``i`` of ``SeedSequence(TEST_ENTROPY, spawn_key=(family,))``, one
+    family per system (every Burgers case shares its members, as do their ``dev`` seeds).
+
+    Parameters
+    ----------
+    env : str
+        A key of :data:`CASES`.
+    n : int, optional
+        The first ``n`` members (default: all :data:`TEST_SIZES` of the system).
+    """
+    if env not in CASES:
+        raise UnknownNameError("evaluation case", env, CASES)
+    family = "ns" if CASES[env].preset.startswith("ns") else "burgers"
+    size = TEST_SIZES[family] if n is None else int(n)
+    if not 1 <= size <= TEST_SIZES[family]:
+        raise ValueError(f"the {family} test set has {TEST_SIZES[family]} members, asked {n}")
+    root = np.random.SeedSequence(TEST_ENTROPY, spawn_key=(_FAMILIES[family],))
+    return [np.random.Generator(np.random.PCG64(child)) for child in root.spawn(size)]
 
 
 def evaluation_task(env: str, **env_overrides: Any) -> PDETask:
@@ -173,7 +223,7 @@ def evaluation_task(env: str, **env_overrides: Any) -> PDETask:
 def evaluate(
     controller: Controller,
     env: str,
-    seeds: Sequence[int] = SEEDS,
+    seeds: Sequence[int] | str = SEEDS,
     protocol: str = "corrected",
     controller_name: str | None = None,
     task: PDETask | None = None,
@@ -187,8 +237,9 @@ def evaluate(
         Anything with SB3's ``predict``; it receives the observations of all seeds at once.
     env : str
         A key of :data:`CASES`.
-    seeds : sequence of int
-        Evaluation seeds; seed ``s`` seeds the initial condition and sensor noise of its member.
+    seeds : sequence of int, or {"dev", "test"}
+        Evaluation seeds (seed ``s`` seeds the initial condition and sensor noise of its
+        member), or a named set of initial conditions (see the module docstring).
     protocol : {"corrected", "paper"}
         See the module docstring.
     controller_name : str, optional
@@ -216,12 +267,27 @@ def evaluate(
         if case.paper_windows is None:
             raise ValueError(f"the paper protocol is defined for the Burgers cases, not {env!r}")
         windows = case.paper_windows
+    generators = None
+    if isinstance(seeds, str):
+        if seeds not in SEED_SETS:
+            raise UnknownNameError("seed set", seeds, SEED_SETS)
+        seed_set = seeds
+        if seeds == "test":
+            generators = held_out_generators(env)
+            seeds = range(len(generators))
+        else:
+            seeds = SEEDS
     seeds = tuple(int(s) for s in seeds)
+    if generators is None:
+        seed_set = "dev" if seeds == SEEDS else "custom"
     if not seeds:
         raise ValueError("need at least one evaluation seed")
     n = len(seeds)
     batch = BatchedPDE(task, n, controlgym_compat=protocol == "paper")
-    batch.seed(seeds)
+    if generators is None:
+        batch.seed(seeds)
+    else:
+        batch.rngs = generators
     # the paper protocol: one initial condition (drawn with the first seed) for every seed
     shared = task.sample_initial_state(batch.rngs[0]) if protocol == "paper" else None
     obs = batch.reset(initial_state=shared)
@@ -268,4 +334,5 @@ def evaluate(
         diverged=int(n - active.sum()),
         rewards=rewards,
         predict_time_s=float(np.median(timings)) if timings else float("nan"),
+        seed_set=seed_set,
     )
