@@ -11,18 +11,34 @@ from symctl.controllers.classical import (
     ProportionalController,
     ZeroController,
 )
+from symctl.controllers.physics import (
+    BurgersLinearisation,
+    KalmanState,
+    PhysicsLQG,
+    PhysicsLQR,
+    burgers_linearisation,
+    initial_prior,
+    lqr_gain,
+)
 from symctl.envs import BurgersTask, NavierStokesTask, PDETask
 from symctl.errors import UnknownNameError
 
 __all__ = [
     "BASELINES",
+    "BurgersLinearisation",
     "ConstantController",
     "Controller",
+    "KalmanState",
     "OpenLoopController",
+    "PhysicsLQG",
+    "PhysicsLQR",
     "ProportionalController",
     "StatelessController",
     "ZeroController",
     "as_batch",
+    "burgers_linearisation",
+    "initial_prior",
+    "lqr_gain",
     "make_baseline",
 ]
 
