@@ -26,6 +26,7 @@ from symctl.evaluation import (
     evaluation_task,
     held_out_generators,
     paired_difference,
+    tune_proportional,
 )
 
 
@@ -280,3 +281,22 @@ def test_common_random_numbers_make_paired_differences_exact(tmp_path, capsys):
         evaluate(p, "burgers-po", "tests", task=task)
     with pytest.raises(ValueError, match="has 50 members"):
         held_out_generators("ns", 51)
+
+
+def test_the_tuned_p_gain_is_the_best_of_its_grid_on_dev_only():
+    tuned = tune_proportional("burgers-po", gains=(1.0, 5.0, 20.0))
+    task = evaluation_task("burgers-po")
+    for gain, score in tuned.scores.items():  # each score is that gain's evaluation on dev
+        again = evaluate(
+            ProportionalController.for_task(task, gain), "burgers-po", SEEDS, task=task
+        )
+        assert score == again.windows["train"].per_step_mean
+    assert tuned.gain == max(tuned.scores, key=tuned.scores.get) and tuned.seeds == "dev"
+    assert len(set(tuned.scores.values())) == 3  # the grid tells its gains apart
+    assert tuned.to_dict()["grid"][1] == {"gain": 5.0, "per_step_mean": tuned.scores[5.0]}
+    with pytest.raises(ValueError, match="not on the held-out test set"):
+        tune_proportional("burgers-po", seeds="test")
+    with pytest.raises(UnknownNameError, match="Burgers evaluation case"):
+        tune_proportional("ns")
+    with pytest.raises(ValueError, match="positive"):
+        tune_proportional("burgers-po", gains=(0.0, 1.0))

@@ -25,9 +25,11 @@ from symctl.evaluation.stats import (
     two_level_summary,
     verdict,
 )
+from symctl.evaluation.tuning import GAINS, TunedGain, tune_proportional
 
 __all__ = [
     "CASES",
+    "GAINS",
     "PROTOCOLS",
     "SEEDS",
     "SEED_SETS",
@@ -36,6 +38,7 @@ __all__ = [
     "EvaluationCase",
     "EvaluationResult",
     "Summary",
+    "TunedGain",
     "WindowStats",
     "evaluate",
     "evaluation_task",
@@ -46,6 +49,7 @@ __all__ = [
     "paired_two_level",
     "separated",
     "summarize",
+    "tune_proportional",
     "two_level_summary",
     "verdict",
 ]
