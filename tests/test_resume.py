@@ -121,8 +121,13 @@ def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path
     state_file.write_text(json.dumps(state))
     with pytest.raises(CheckpointError, match="not one this version reads"):
         latest_checkpoint(Path(tmp_path), config.fast(), 1, True)
+    finished = tmp_path / "finished"  # a run whose checkpoints are gone: its log is kept
+    finished.mkdir()
+    (finished / "progress.csv").write_text("time/iterations\n1\n")
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
-        train(config, seed=1, fast=True, log_dir=tmp_path / "empty", resume=True)
+        train(config, seed=1, fast=True, log_dir=finished, resume=True)
+    assert sorted(p.name for p in finished.iterdir()) == ["progress.csv"]
+    assert (finished / "progress.csv").read_text() == "time/iterations\n1\n"
     (tmp_path / "checkpoint-00002" / "state.json").unlink()  # interrupted while writing
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
         latest_checkpoint(Path(tmp_path), config.fast(), 1, True)

@@ -99,6 +99,9 @@ class _Run:
         self.log_dir = log_dir
         if resume and log_dir is None:
             raise ValueError("resume needs the run directory (log_dir) holding the checkpoints")
+        self._resume_from: Checkpoint | None = None
+        if resume and log_dir is not None:  # refused here, before any file is touched
+            self._resume_from = latest_checkpoint(log_dir, config, seed, fast)
         if resume and log_dir is not None and (log_dir / "progress.csv").exists():
             # SB3's CSV logger truncates the file it opens: keep the earlier part
             parts = sorted(log_dir.glob("progress.before-resume-*.csv"))
@@ -124,8 +127,11 @@ class _Run:
             self.logger = configure(str(log_dir), formats)
 
     def latest_checkpoint(self) -> Checkpoint:
-        assert self.log_dir is not None  # checked in __init__
-        return latest_checkpoint(self.log_dir, self.config, self.seed, self.fast)
+        """The checkpoint a resumed run continues from (found and checked at construction)."""
+        if self._resume_from is None:
+            assert self.log_dir is not None  # checked in __init__
+            self._resume_from = latest_checkpoint(self.log_dir, self.config, self.seed, self.fast)
+        return self._resume_from
 
     def _state(self, model: PPO, generators: list[np.random.Generator]) -> dict[str, Any]:
         """What both loops checkpoint: the run's position, SB3's counters, the generators."""
