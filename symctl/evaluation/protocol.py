@@ -267,19 +267,15 @@ def evaluate(
         if case.paper_windows is None:
             raise ValueError(f"the paper protocol is defined for the Burgers cases, not {env!r}")
         windows = case.paper_windows
-    generators = None
-    if isinstance(seeds, str):
-        if seeds not in SEED_SETS:
-            raise UnknownNameError("seed set", seeds, SEED_SETS)
-        seed_set = seeds
-        if seeds == "test":
-            generators = held_out_generators(env)
-            seeds = range(len(generators))
-        else:
-            seeds = SEEDS
+    generators = held_out_generators(env) if seeds == "test" else None
+    if generators is not None:
+        seeds = range(len(generators))  # the members' indices
+    elif seeds == "dev":
+        seeds = SEEDS
+    elif isinstance(seeds, str):
+        raise UnknownNameError("seed set", seeds, SEED_SETS)
     seeds = tuple(int(s) for s in seeds)
-    if generators is None:
-        seed_set = "dev" if seeds == SEEDS else "custom"
+    seed_set = "test" if generators is not None else "dev" if seeds == SEEDS else "custom"
     if not seeds:
         raise ValueError("need at least one evaluation seed")
     n = len(seeds)

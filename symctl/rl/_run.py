@@ -129,8 +129,7 @@ class _Run:
     def latest_checkpoint(self) -> Checkpoint:
         """The checkpoint a resumed run continues from (found and checked at construction)."""
         if self._resume_from is None:
-            assert self.log_dir is not None  # checked in __init__
-            self._resume_from = latest_checkpoint(self.log_dir, self.config, self.seed, self.fast)
+            raise ValueError("this run was not built to resume (resume=False)")
         return self._resume_from
 
     def _state(self, model: PPO, generators: list[np.random.Generator]) -> dict[str, Any]:
