@@ -12,6 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from symctl.artifacts import atomic_write_text
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import (
@@ -26,7 +27,7 @@ from symctl.evaluation import (
 
 __all__ = ["format_benchmark", "format_table", "main"]
 
-CONTROLLERS = ("zero", "p", "constant", "open-loop")
+CONTROLLERS = ("zero", "p", "constant", "open-loop", "reference-lid")
 FORMATS = ("latex", "text", "markdown", "json")  # symctl.pipeline.equations.FORMATS
 BENCHMARK_CONTROLLERS = (  # symctl.pipeline.control.CONTROLLERS
     "ppo",
@@ -37,6 +38,7 @@ BENCHMARK_CONTROLLERS = (  # symctl.pipeline.control.CONTROLLERS
     "p",
     "constant",
     "open-loop",
+    "reference-lid",
     "baseline-ppo",
 )
 
@@ -191,6 +193,38 @@ def _cmd_baselines(args: argparse.Namespace) -> int:
         Path(args.markdown).write_text(text)
     if args.json:
         Path(args.json).write_text(json.dumps([r.to_dict() for r in results], indent=2) + "\n")
+    return 0
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from symctl.pipeline.leaderboard import (
+        headline_table,
+        read_leaderboard,
+        render_leaderboard,
+        run_leaderboard,
+        with_headline,
+        write_leaderboard,
+    )
+
+    if args.source is not None:
+        if args.runs or args.cases or args.members or args.out:
+            raise ValueError("--from re-renders a leaderboard: it takes only --readme")
+        data = read_leaderboard(args.source)
+        print(f"wrote {render_leaderboard(args.source)}", file=sys.stderr)
+    else:
+        if args.out is None:
+            raise ValueError("the leaderboard needs --out DIR (or --from FILE to re-render one)")
+        cases = None if args.cases is None else [c for text in args.cases for c in text.split(",")]
+        data = run_leaderboard(
+            args.runs or (), cases, args.members, say=lambda line: print(line, file=sys.stderr)
+        )
+        path = write_leaderboard(data, args.out, ["symctl", *args.argv])
+        data = read_leaderboard(path)
+        print(f"wrote {path} and {path.with_suffix('.md')}", file=sys.stderr)
+    if args.readme is not None:
+        atomic_write_text(args.readme, with_headline(args.readme.read_text(), data))
+        print(f"updated the headline table of {args.readme}", file=sys.stderr)
+    print(headline_table(data), end="")
     return 0
 
 
@@ -500,6 +534,37 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--full-only", action="store_true", help="leave out --fast runs")
     ag.set_defaults(func=_cmd_aggregate)
 
+    lb = sub.add_parser(
+        "leaderboard",
+        help="every controller on the held-out test set of every case: leaderboard.json and .md",
+    )
+    lb.add_argument(
+        "--runs",
+        nargs="+",
+        type=Path,
+        help="run directories, or directories of runs (a sweep's); one preset's runs are its "
+        "training seeds",
+    )
+    lb.add_argument(
+        "--cases", nargs="+", help="evaluation cases, from " + ",".join(CASES) + " (default: all)"
+    )
+    lb.add_argument("--out", type=_output_directory, help="directory to write the leaderboard to")
+    lb.add_argument(
+        "--members",
+        type=_integer(1),
+        help="only the first N initial conditions of each test set (a quick look)",
+    )
+    lb.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        help="re-render leaderboard.md (and --readme) from this leaderboard.json",
+    )
+    lb.add_argument(
+        "--readme", type=Path, help="also update the headline table of this README in place"
+    )
+    lb.set_defaults(func=_cmd_leaderboard)
+
     bl = sub.add_parser("baselines", help="evaluate every classical baseline on every case")
     common(bl)
     bl.add_argument("--markdown", type=_output_file, help="also write the table as Markdown")
@@ -515,7 +580,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argparse rejects exits with 2 (``SystemExit``). Any other exception is a bug and keeps
     its traceback.
     """
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # the command line, for the provenance of what it writes
     try:
         return int(args.func(args))
     except (UnknownNameError, ValueError, OSError) as err:  # TOMLDecodeError is a ValueError

@@ -154,7 +154,7 @@ USER_ERRORS = [  # main prints one line "symctl: error: ..." and returns 2
         "evaluate --env ns --controller _",
         "zero",
         "p",
-        r"unknown baseline for \w+ 'p'; known: constant, open-loop, zero$",
+        r"unknown baseline for \w+ 'p'; known: constant, open-loop, reference-lid, zero$",
     ),
     ("evaluate --env ns _", "--controller zero", "", ONE_OF),
     ("evaluate --env burgers-po --policy {run} _", "", "--controller zero", ONE_OF),

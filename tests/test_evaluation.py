@@ -26,6 +26,7 @@ from symctl.evaluation import (
     evaluation_task,
     held_out_generators,
     paired_difference,
+    tune_constant,
     tune_proportional,
 )
 
@@ -140,6 +141,24 @@ def test_navier_stokes_open_loop_beats_zero_lid_velocity():
     open_loop = evaluate(make_baseline("open-loop", task), "ns", seeds=(1, 2))
     assert open_loop.windows["episode"].steps == 199
     assert open_loop.windows["episode"].per_step_mean > zero.windows["episode"].per_step_mean
+
+
+def test_the_reference_lid_reproduces_the_reference_flow_from_its_first_field():
+    from symctl.envs._base import BatchedPDE
+
+    task = evaluation_task("ns")
+    controller = make_baseline("reference-lid", task)
+    batch = BatchedPDE(task, 1)
+    start = np.zeros(task.state_shape)
+    start[..., :2] = task.velocity_ref[0]
+    obs, state = batch.reset(initial_state=start), None
+    for k in range(task.episode_steps):
+        action, state = controller.predict(obs, state)
+        assert action[0, 0] == pytest.approx(4.0 - 10.0 * (k + 1) * task.solver.dt, abs=1e-12)
+        out = batch.step(action, np.array([0]))
+        obs = out["obs"]
+        # no tracking error: the reward is the action cost alone
+        assert out["reward"][0] == pytest.approx(-0.05 * (action[0, 0] - 2.0) ** 2, abs=1e-12)
 
 
 def test_cli_evaluate_writes_the_documented_json(tmp_path, capsys):
@@ -291,12 +310,31 @@ def test_the_tuned_p_gain_is_the_best_of_its_grid_on_dev_only():
             ProportionalController.for_task(task, gain), "burgers-po", SEEDS, task=task
         )
         assert score == again.windows["train"].per_step_mean
-    assert tuned.gain == max(tuned.scores, key=tuned.scores.get) and tuned.seeds == "dev"
+    assert tuned.value == max(tuned.scores, key=tuned.scores.get) and tuned.seeds == "dev"
     assert len(set(tuned.scores.values())) == 3  # the grid tells its gains apart
     assert tuned.to_dict()["grid"][1] == {"gain": 5.0, "per_step_mean": tuned.scores[5.0]}
+    assert tuned.real_steps == 3 * len(SEEDS) * 100
     with pytest.raises(ValueError, match="not on the held-out test set"):
         tune_proportional("burgers-po", seeds="test")
     with pytest.raises(UnknownNameError, match="Burgers evaluation case"):
         tune_proportional("ns")
     with pytest.raises(ValueError, match="positive"):
         tune_proportional("burgers-po", gains=(0.0, 1.0))
+
+
+def test_the_tuned_lid_is_the_best_constant_of_its_grid_on_dev():
+    tuned = tune_constant(lids=(0.0, 2.0, 3.0, 4.0))
+    task = evaluation_task("ns")
+    for lid, score in tuned.scores.items():
+        again = evaluate(ConstantController([lid]), "ns", SEEDS, task=task)
+        assert score == again.windows["episode"].per_step_mean
+    assert tuned.parameter == "lid" and tuned.value == max(tuned.scores, key=tuned.scores.get)
+    # the reference flow is driven by the lid 4 - 10 t (from 4 down to 2.01) and the action
+    # cost pulls towards 2: the best constants lie between, neither none nor 4 is near them
+    assert tuned.value in (2.0, 3.0)
+    assert max(tuned.scores[0.0], tuned.scores[4.0]) < min(tuned.scores[2.0], tuned.scores[3.0])
+    assert tuned.real_steps == 4 * len(SEEDS) * 199
+    with pytest.raises(ValueError, match=r"within \[-1.0, 5.0\]"):
+        tune_constant(lids=(6.0,))
+    with pytest.raises(UnknownNameError, match="Navier-Stokes evaluation case"):
+        tune_constant("burgers-fo")

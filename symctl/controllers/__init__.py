@@ -17,6 +17,7 @@ from symctl.controllers.physics import (
     PhysicsLQG,
     PhysicsLQR,
     burgers_linearisation,
+    empirical_prior,
     initial_prior,
     lqr_gain,
 )
@@ -37,12 +38,13 @@ __all__ = [
     "ZeroController",
     "as_batch",
     "burgers_linearisation",
+    "empirical_prior",
     "initial_prior",
     "lqr_gain",
     "make_baseline",
 ]
 
-BASELINES = {"burgers": ("zero", "p"), "ns": ("zero", "constant", "open-loop")}
+BASELINES = {"burgers": ("zero", "p"), "ns": ("zero", "constant", "open-loop", "reference-lid")}
 """The classical baselines of each PDE (names accepted by :func:`make_baseline`)."""
 
 
@@ -51,9 +53,12 @@ def make_baseline(name: str, task: PDETask, gain: float = 5.0, value: float = 2.
 
     Parameters
     ----------
-    name : {"zero", "p", "constant", "open-loop"}
+    name : {"zero", "p", "constant", "open-loop", "reference-lid"}
         ``p`` (Burgers): ``u_i = -gain * mean(sensors inside actuator i)``; ``constant`` (NS):
-        lid velocity ``value``; ``open-loop`` (NS): lid velocity ``3 - 5 t``.
+        lid velocity ``value``; ``open-loop`` (NS): lid velocity ``3 - 5 t``;
+        ``reference-lid`` (NS): the lid that produced the reward's reference flow, as an open
+        loop: ``4 - 10 (t + dt)`` at step ``k``, ``t = k dt`` (the reference imposes each
+        step's lid at its end). From the reference's own first field it tracks exactly.
     task : PDETask
         The task the controller will run on.
     gain, value : float
@@ -73,4 +78,7 @@ def make_baseline(name: str, task: PDETask, gain: float = 5.0, value: float = 2.
         return ProportionalController.for_task(task, gain)
     if name == "open-loop" and isinstance(task, NavierStokesTask):
         return OpenLoopController(lambda t: 3.0 - 5.0 * t, task.solver.dt)
+    if name == "reference-lid" and isinstance(task, NavierStokesTask):
+        dt = task.solver.dt
+        return OpenLoopController(lambda t: 4.0 - 10.0 * (t + dt), dt)
     return ConstantController([value])

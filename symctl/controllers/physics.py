@@ -203,7 +203,7 @@ def initial_prior(task: Any) -> tuple[Array, Array]:
     ValueError
         For the other initial-state families (the bell cases also run 20 uncontrolled steps
         before the controller starts, so their initial moments would not help); pass a
-        prior to :class:`PhysicsLQG`.
+        prior to :class:`PhysicsLQG`, for example :func:`empirical_prior`.
     """
     if task.initial_condition != "uniform":
         raise ValueError(
@@ -212,6 +212,49 @@ def initial_prior(task: Any) -> tuple[Array, Array]:
         )
     n = task.state_shape[0]
     return np.zeros(n), np.eye(n) / 3.0
+
+
+PRIOR_ENTROPY = 0x9_71_0E  # the tag of the draws behind empirical_prior, apart from any set
+
+
+def empirical_prior(task: Any, warmup_steps: int, samples: int = 128) -> tuple[Array, Array]:
+    r"""Mean and covariance of the state after ``warmup_steps`` zero-action steps.
+
+    The moments are estimated from ``samples`` initial states of the task's own family (the
+    bell cases: :math:`5 / \cosh(10 (\xi - \alpha))`, :math:`\alpha \sim U[0.25, 0.75]`) run
+    through the real solver without actuation, each drawn from a generator spawned from
+    :data:`PRIOR_ENTROPY`, so no evaluation seed or set is used. Knowing the family of
+    initial states is what the uniform cases' prior :math:`I / 3` knows too.
+
+    Parameters
+    ----------
+    task : BurgersTask
+    warmup_steps : int
+        Uncontrolled steps before the controller starts (the bell cases: 20).
+    samples : int
+        Number of draws (at least 2).
+
+    Returns
+    -------
+    mean : ndarray, shape (n_grid,)
+    covariance : ndarray, shape (n_grid, n_grid)
+        The sample covariance (``ddof=1``), symmetric positive semi-definite.
+    """
+    from symctl.envs._base import BatchedPDE
+
+    if samples < 2 or warmup_steps < 0:
+        raise ValueError(f"need samples >= 2 and warmup_steps >= 0, got {samples}, {warmup_steps}")
+    batch = BatchedPDE(task, samples)
+    children = np.random.SeedSequence(PRIOR_ENTROPY).spawn(samples)
+    batch.rngs = [np.random.Generator(np.random.PCG64(child)) for child in children]
+    batch.reset()
+    rows = np.arange(samples)
+    for _ in range(warmup_steps):
+        out = batch.step(np.zeros((samples, task.n_actions)), rows)
+        if np.any(out["diverged"]):
+            raise ValueError("the uncontrolled warm-up diverged; no prior from it")
+    states = np.asarray(batch.states, dtype=np.float64).reshape(samples, -1)
+    return states.mean(axis=0), np.cov(states, rowvar=False)
 
 
 def _is_full_state(task: Any) -> bool:

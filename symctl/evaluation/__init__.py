@@ -25,11 +25,12 @@ from symctl.evaluation.stats import (
     two_level_summary,
     verdict,
 )
-from symctl.evaluation.tuning import GAINS, TunedGain, tune_proportional
+from symctl.evaluation.tuning import GAINS, LIDS, Tuned, tune_constant, tune_proportional
 
 __all__ = [
     "CASES",
     "GAINS",
+    "LIDS",
     "PROTOCOLS",
     "SEEDS",
     "SEED_SETS",
@@ -38,7 +39,7 @@ __all__ = [
     "EvaluationCase",
     "EvaluationResult",
     "Summary",
-    "TunedGain",
+    "Tuned",
     "WindowStats",
     "evaluate",
     "evaluation_task",
@@ -49,6 +50,7 @@ __all__ = [
     "paired_two_level",
     "separated",
     "summarize",
+    "tune_constant",
     "tune_proportional",
     "two_level_summary",
     "verdict",

@@ -227,6 +227,7 @@ def evaluate(
     protocol: str = "corrected",
     controller_name: str | None = None,
     task: PDETask | None = None,
+    members: int | None = None,
     **env_overrides: Any,
 ) -> EvaluationResult:
     """Run ``controller`` on an evaluation case, one episode per seed, all seeds batched.
@@ -246,6 +247,9 @@ def evaluate(
         Name recorded in the result (default: the class name).
     task : PDETask, optional
         The task from :func:`evaluation_task` (built here when not given).
+    members : int, optional
+        With ``seeds="test"``: only the first ``members`` members of the set (a quick look;
+        the published figures use them all).
     **env_overrides
         Task keyword arguments overriding the preset (for example ``pressure="jacobi"``).
 
@@ -267,7 +271,9 @@ def evaluate(
         if case.paper_windows is None:
             raise ValueError(f"the paper protocol is defined for the Burgers cases, not {env!r}")
         windows = case.paper_windows
-    generators = held_out_generators(env) if seeds == "test" else None
+    if members is not None and seeds != "test":
+        raise ValueError(f"members selects part of the test set; seeds are {seeds!r}")
+    generators = held_out_generators(env, members) if seeds == "test" else None
     if generators is not None:
         seeds = range(len(generators))  # the members' indices
     elif seeds == "dev":

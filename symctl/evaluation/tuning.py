@@ -1,56 +1,100 @@
-"""Baselines tuned on the ``dev`` seeds: the P controller's gain chosen from a grid.
+"""Baselines tuned on the ``dev`` seeds: a parameter of a classical controller chosen on a grid.
+
+- :func:`tune_proportional`: the P controller's gain, per Burgers case (FO and PO, each
+  viscosity, are separate cases).
+- :func:`tune_constant`: the constant lid velocity of the Navier--Stokes cavity.
 
 A tuned baseline is tuned on ``dev`` and reported on ``test``, like every other controller:
-:func:`tune_proportional` only ever evaluates on the seeds it is given (``"dev"`` by
-default), so the held-out set plays no part in the choice.
+the tuners only ever evaluate on the seeds they are given (``"dev"`` by default) and refuse
+the held-out set, so it plays no part in the choice.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from symctl.controllers import ProportionalController
+import numpy as np
+
+from symctl.controllers import ConstantController, ProportionalController
 from symctl.errors import UnknownNameError
 from symctl.evaluation.protocol import CASES, evaluate, evaluation_task
 
-__all__ = ["GAINS", "TunedGain", "tune_proportional"]
+__all__ = ["GAINS", "LIDS", "Tuned", "tune_constant", "tune_proportional"]
 
 GAINS = (0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0)
 """The default grid of P gains (5, the protocol's fixed gain, among them)."""
 
+LIDS = tuple(float(v) for v in np.round(np.arange(-1.0, 5.0 + 1e-9, 0.25), 2))
+"""The default grid of constant lid velocities: the action range [-1, 5] in steps of 0.25."""
+
 
 @dataclass(frozen=True)
-class TunedGain:
-    """The gain a grid search chose, and the score of every gain it tried.
+class Tuned:
+    """The value a grid search chose, and the score of every value it tried.
 
     Attributes
     ----------
-    gain : float
-        The gain with the best (highest) score.
+    parameter : str
+        What was tuned (``"gain"``, ``"lid"``).
+    value : float
+        The value with the best (highest) score.
     scores : dict
-        Gain -> per-step reward of ``window``, mean over ``seeds``.
+        Value -> per-step reward of ``window``, mean over ``seeds``.
     case, window, seeds : str
         What the scores were measured on.
+    real_steps : int
+        Real env steps the search took (every value on every seed).
     """
 
-    gain: float
+    parameter: str
+    value: float
     scores: dict[float, float]
     case: str
     window: str
     seeds: str
+    real_steps: int
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: the gain, the case, window and seeds, and the grid's scores."""
-        grid = [{"gain": g, "per_step_mean": s} for g, s in self.scores.items()]
+        """JSON-ready: what was tuned, on what, and the grid's scores."""
+        grid = [{self.parameter: v, "per_step_mean": s} for v, s in self.scores.items()]
         return {
-            "gain": self.gain,
+            "parameter": self.parameter,
+            "value": self.value,
             "case": self.case,
             "window": self.window,
             "seeds": self.seeds,
+            "real_steps": self.real_steps,
             "grid": grid,
         }
+
+
+def _grid_search(
+    parameter: str,
+    build: Callable[[Any, float], Any],
+    case: str,
+    grid: Sequence[float],
+    window: str,
+    seeds: Sequence[int] | str,
+    env_overrides: dict[str, Any],
+) -> Tuned:
+    if window not in CASES[case].windows:
+        raise UnknownNameError(f"window of {case}", window, CASES[case].windows)
+    if isinstance(seeds, str) and seeds == "test":
+        raise ValueError("tune on dev seeds, not on the held-out test set")
+    values = [float(v) for v in grid]
+    if not values or not all(np.isfinite(values)):
+        raise ValueError(f"the {parameter} grid must hold finite numbers, got {grid!r}")
+    task = evaluation_task(case, **env_overrides)
+    scores, steps = {}, 0
+    for value in values:
+        result = evaluate(build(task, value), case, seeds, task=task)
+        scores[value] = result.windows[window].per_step_mean
+        steps += result.rewards.size + len(result.seeds) * CASES[case].warmup_steps
+    best = max(scores, key=lambda v: scores[v])  # the first of equal scores
+    label = seeds if isinstance(seeds, str) else ",".join(str(int(s)) for s in seeds)
+    return Tuned(parameter, best, scores, case, window, label, steps)
 
 
 def tune_proportional(
@@ -59,14 +103,13 @@ def tune_proportional(
     window: str = "train",
     seeds: Sequence[int] | str = "dev",
     **env_overrides: Any,
-) -> TunedGain:
+) -> Tuned:
     """The P gain of ``gains`` with the best mean per-step reward of ``window`` on ``seeds``.
 
     Parameters
     ----------
     case : str
-        A Burgers key of :data:`~symctl.evaluation.CASES` (FO and PO, each viscosity, are
-        tuned separately: each is its own case).
+        A Burgers key of :data:`~symctl.evaluation.CASES`.
     gains : sequence of float
         The grid, each gain > 0; ties go to the first.
     window : str
@@ -78,19 +121,31 @@ def tune_proportional(
     """
     if case not in CASES or case == "ns":
         raise UnknownNameError("Burgers evaluation case", case, [c for c in CASES if c != "ns"])
-    if window not in CASES[case].windows:
-        raise UnknownNameError(f"window of {case}", window, CASES[case].windows)
-    if isinstance(seeds, str) and seeds == "test":
-        raise ValueError("tune on dev seeds, not on the held-out test set")
-    values = [float(g) for g in gains]
-    if not values or min(values) <= 0:
+    if not len(gains) or min(float(g) for g in gains) <= 0:
         raise ValueError(f"gains must be a non-empty grid of positive numbers, got {gains!r}")
+    return _grid_search(
+        "gain", ProportionalController.for_task, case, gains, window, seeds, env_overrides
+    )
+
+
+def tune_constant(
+    case: str = "ns",
+    lids: Sequence[float] = LIDS,
+    window: str = "episode",
+    seeds: Sequence[int] | str = "dev",
+    **env_overrides: Any,
+) -> Tuned:
+    """The constant lid velocity of ``lids`` with the best mean per-step reward on ``seeds``.
+
+    Parameters are those of :func:`tune_proportional`, for the cavity (``case="ns"``); the
+    lids must lie in the env's action range (the env would clip them).
+    """
+    if case not in CASES or not CASES[case].preset.startswith("ns"):
+        raise UnknownNameError("Navier-Stokes evaluation case", case, ["ns"])
     task = evaluation_task(case, **env_overrides)
-    scores = {}
-    for gain in values:
-        controller = ProportionalController.for_task(task, gain)
-        result = evaluate(controller, case, seeds, task=task, controller_name=f"p(k={gain:g})")
-        scores[gain] = result.windows[window].per_step_mean
-    best = max(scores, key=lambda g: scores[g])  # the first of equal scores
-    label = seeds if isinstance(seeds, str) else ",".join(str(int(s)) for s in seeds)
-    return TunedGain(best, scores, case, window, label)
+    low, high = float(task.action_low[0]), float(task.action_high[0])
+    if not len(lids) or not all(low <= float(v) <= high for v in lids):
+        raise ValueError(f"lids must be a non-empty grid within [{low}, {high}], got {lids!r}")
+    return _grid_search(
+        "lid", lambda _, v: ConstantController([v]), case, lids, window, seeds, env_overrides
+    )

@@ -74,7 +74,18 @@ __all__ = [
 ]
 
 #: Every controller the benchmark knows, in the order of its table.
-CONTROLLERS = ("ppo", "nmpc", "lmpc", "lqr", "zero", "p", "constant", "open-loop", "baseline-ppo")
+CONTROLLERS = (
+    "ppo",
+    "nmpc",
+    "lmpc",
+    "lqr",
+    "zero",
+    "p",
+    "constant",
+    "open-loop",
+    "reference-lid",
+    "baseline-ppo",
+)
 
 
 class ControllerUnavailable(ValueError):

@@ -1,0 +1,636 @@
+"""The leaderboard: every controller on the held-out ``test`` set of every case, in one file.
+
+:func:`run_leaderboard` evaluates the classical and physics-known baselines and the
+controllers of trained runs on the ``test`` initial conditions of each case (common random
+numbers: every controller meets the same initial conditions and the same sensor noise) and
+returns the content of ``leaderboard.json``; :func:`write_leaderboard` writes it under
+``results/`` conventions (:mod:`symctl.results`) with ``leaderboard.md`` beside it, and
+:func:`headline_table` renders the README's table from it.
+
+Controllers
+-----------
+Burgers cases: ``zero``; ``p`` (gain 5, the paper's); ``p-tuned`` (the gain of
+:data:`~symctl.evaluation.GAINS` best on the ``dev`` seeds of the case's train window);
+``lqr-privileged`` (:class:`~symctl.controllers.PhysicsLQR` on the exact linearisation, fed
+the true noise-free state, which no sensor gives: an upper mark, not a competitor); ``lqg``
+(the same gain behind the time-varying Kalman filter on the case's noisy sensors,
+:class:`~symctl.controllers.PhysicsLQG`, from the initial states' prior; on the bell cases
+from :func:`~symctl.controllers.empirical_prior` of the state after the warm-up).
+Navier--Stokes: ``zero``; ``constant`` (lid 2);
+``constant-tuned`` (the lid of :data:`~symctl.evaluation.LIDS` best on ``dev``);
+``open-loop`` (3 - 5 t); ``reference-lid`` (the reference's own lid, as an open loop).
+Trained runs, grouped by preset (their training seeds): ``PRESET/ppo`` and, for Dyna runs,
+``PRESET/nmpc``, ``PRESET/lmpc``, ``PRESET/lqr`` (the run's latent controllers, behind its
+filter where the policy has one), on the run's own case and, for a run at the bell cases'
+viscosity, on the bell case of its sensors too.
+
+Statistics, declared in advance
+-------------------------------
+Each value is an initial condition's per-step reward over a window. A baseline's entry is
+:func:`~symctl.evaluation.summarize` over the initial conditions; a learned one's is
+:func:`~symctl.evaluation.two_level_summary` over training seeds x initial conditions. Every
+controller is compared with its case's reference (:data:`REFERENCES`: LQG on Burgers, the
+tuned constant lid on the cavity), paired per initial condition; the verdicts are
+Holm-corrected over every comparison of the file (:func:`~symctl.evaluation.holm_verdicts`):
+``beats`` and ``loses to`` need an adjusted p-value below 0.05, anything else is ``not
+separated`` (which does not show equivalence).
+
+Schema of ``leaderboard.json``::
+
+    {"format": "symctl-leaderboard", "format_version": 1, "provenance": {...},
+     "members": {"burgers": 100, "ns": 50}, "comparisons": 123, "wall_time_s": ...,
+     "cases": {case: {"window": headline window, "reference": name, "controllers": {
+        name: {"kind", "description", "mean", "std", "ci95", "n",
+               "paired_vs": {"reference", "diff", "ci95", "p_value", "p_holm", "verdict"},
+               "windows": {window: {"mean", "std", "ci95", "n", "paired_vs"}},
+               "latency_ms", "real_steps", "training_seeds", "diverged", ...}}}}}
+
+The top-level ``mean`` ... ``paired_vs`` of an entry are its headline window's (Burgers:
+``train``, the paper's; NS: the ``episode``); ``windows`` holds every window of the case.
+``paired_vs`` is null for the reference itself.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from symctl.artifacts import atomic_write_text
+from symctl.controllers import (
+    ConstantController,
+    PhysicsLQG,
+    PhysicsLQR,
+    ProportionalController,
+    empirical_prior,
+    make_baseline,
+)
+from symctl.envs.registration import ENV_PRESETS
+from symctl.errors import UnknownNameError
+from symctl.evaluation import (
+    CASES,
+    TEST_SIZES,
+    evaluate,
+    evaluation_task,
+    holm_adjust,
+    holm_verdicts,
+    paired_difference,
+    paired_two_level,
+    summarize,
+    tune_constant,
+    tune_proportional,
+    two_level_summary,
+)
+from symctl.results import read_result, write_result
+
+__all__ = [
+    "HEADLINE_WINDOWS",
+    "LEADERBOARD_FORMAT",
+    "REFERENCES",
+    "headline_table",
+    "leaderboard_markdown",
+    "read_leaderboard",
+    "render_leaderboard",
+    "run_leaderboard",
+    "with_headline",
+    "write_leaderboard",
+]
+
+LEADERBOARD_FORMAT = ("symctl-leaderboard", 1)
+REFERENCES = {case: "constant-tuned" if case == "ns" else "lqg" for case in CASES}
+"""The reference controller every controller of a case is compared with."""
+HEADLINE_WINDOWS = {case: "episode" if case == "ns" else "train" for case in CASES}
+"""The window each case's headline figures score."""
+LEARNED = ("ppo", "nmpc", "lmpc", "lqr")
+_DESCRIPTIONS = {
+    "zero": "no actuation",
+    "p": "P, gain 5",
+    "lqr-privileged": "LQR on the exact linearisation, true noise-free state (privileged)",
+    "lqg": "LQR on the exact linearisation behind a time-varying Kalman filter",
+    "constant": "constant lid 2",
+    "open-loop": "open loop, lid 3 - 5 t",
+    "reference-lid": "open loop, the reference's lid 4 - 10 t",
+    "ppo": "PPO (Dyna-style)",
+    "nmpc": "latent NMPC",
+    "lmpc": "latent linear MPC",
+    "lqr": "latent LQR",
+}
+
+
+@dataclass
+class _Contender:
+    """One controller of one case: how to build it, per training seed, and what it scored."""
+
+    name: str
+    kind: str  # "baseline", "tuned", "physics", "learned"
+    description: str
+    build: list[Callable[[], Any]]  # one per training seed (one for a baseline)
+    task: Any
+    extra: dict[str, Any] = field(default_factory=dict)
+    values: dict[str, list[NDArray[np.float64]]] = field(default_factory=dict)
+    latency: list[float] = field(default_factory=list)
+    diverged: int = 0
+    unavailable: str | None = None
+
+
+def _family(case: str) -> str:
+    return "ns" if CASES[case].preset.startswith("ns") else "burgers"
+
+
+def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
+    """The classical, tuned and physics-known controllers of ``case``, reference first."""
+    task = evaluation_task(case)
+    found: list[_Contender] = []
+
+    def add(name: str, kind: str, build: Callable[[], Any], **extra: Any) -> None:
+        description = extra.pop("description", _DESCRIPTIONS.get(name, name))
+        on = extra.pop("task", task)
+        found.append(_Contender(name, kind, description, [build], on, extra))
+
+    def tuned(tuner: Callable[[str], Any], what: str) -> Any:
+        tic = time.perf_counter()
+        result = tuner(case)
+        took = time.perf_counter() - tic
+        say(f"{case}: tuned the {what} on dev: {result.value:g} ({took:.1f} s)")
+        return result
+
+    if _family(case) == "ns":
+        lid = tuned(tune_constant, "constant lid")
+        description = f"constant lid {lid.value:g}, tuned on dev"
+        constant = partial(ConstantController, [lid.value])
+        add("constant-tuned", "tuned", constant, description=description, tuning=lid.to_dict())
+        for name in ("zero", "constant", "open-loop", "reference-lid"):
+            add(name, "baseline", partial(make_baseline, name, task))
+        return found
+    warmup = CASES[case].warmup_steps
+    if warmup:  # the filter starts after the warm-up: the prior of the state it starts from
+        prior = empirical_prior(task, warmup)
+        add("lqg", "physics", partial(PhysicsLQG, task, *prior), prior="empirical")
+    else:
+        add("lqg", "physics", partial(PhysicsLQG, task), prior="initial")
+    privileged = evaluation_task(case, n_sensors=task.state_shape[0], sensor_noise_std=0.0)
+    add("lqr-privileged", "physics", partial(PhysicsLQR, privileged), task=privileged)
+    found[-1].extra["privileged"] = True
+    gain = tuned(tune_proportional, "P gain")
+    proportional = partial(ProportionalController.for_task, task, gain.value)
+    description = f"P, gain {gain.value:g} tuned on dev"
+    add("p-tuned", "tuned", proportional, description=description, tuning=gain.to_dict())
+    for name in ("p", "zero"):
+        add(name, "baseline", partial(make_baseline, name, task))
+    return found
+
+
+def _run_directories(paths: Iterable[str | Path], say: Callable[[str], None]) -> list[Path]:
+    """Run directories: each path is a run, or a directory whose finished runs are taken."""
+    from symctl.runs import RunFileError, read_run
+
+    found = []
+    for path in map(Path, paths):
+        if (path / "metrics.json").is_file():
+            read_run(path)  # a run named explicitly must verify
+            found.append(path)
+            continue
+        if not path.is_dir():
+            raise FileNotFoundError(f"{path} is neither a run directory nor a directory of runs")
+        runs = sorted(m.parent for m in path.rglob("metrics.json"))
+        if not runs:
+            raise FileNotFoundError(f"{path} holds no run directory (no metrics.json below it)")
+        for run in runs:
+            try:
+                read_run(run)
+            except RunFileError as err:
+                say(f"skipped {run}: {err}")
+                continue
+            found.append(run)
+    return found
+
+
+def _case_with(kwargs: dict[str, Any]) -> str | None:
+    """The case whose env preset has exactly these keyword arguments, if any."""
+    for case, spec in CASES.items():
+        if ENV_PRESETS[spec.preset][1] == kwargs:
+            return case
+    return None
+
+
+def run_cases(info: Any) -> list[str]:
+    """The leaderboard cases of a run: its own, and the bell case if it has its physics.
+
+    The bell cases are the nominal ones at nu = 0.01 from a bell initial condition: a run
+    trained at nu = 0.01 meets its own physics there, from out-of-distribution initial states.
+
+    Raises
+    ------
+    ValueError
+        If the run's env (its eval case with its overrides) is none of :data:`CASES`.
+    """
+    overrides = {k: v for k, v in info.config.env_overrides.items() if k != "episode_steps"}
+    kwargs = {**ENV_PRESETS[CASES[info.config.eval_case].preset][1], **overrides}
+    own = _case_with(kwargs)
+    if own is None:
+        raise ValueError(
+            f"run {info.directory} evaluates on {info.config.eval_case} with {overrides}: "
+            f"none of the leaderboard's cases ({', '.join(CASES)})"
+        )
+    bell = _case_with({**kwargs, "initial_condition": "bell"}) if own != "ns" else None
+    return [own] if bell is None else [own, bell]
+
+
+def _learned(runs: Sequence[Path], cases: Sequence[str]) -> dict[str, list[_Contender]]:
+    """The controllers of the runs per case, one contender per preset and controller."""
+    from symctl.pipeline.control import build_controller, run_plant
+    from symctl.runs import load_run, read_run
+
+    groups: dict[tuple[str, str], list[Any]] = {}
+    for run in runs:
+        info = read_run(run, verify=False)  # verified by _run_directories
+        for case in run_cases(info):
+            if case in cases:
+                groups.setdefault((case, info.config.name), []).append(info)
+    found: dict[str, list[_Contender]] = {}
+    for (case, preset), infos in sorted(groups.items()):
+        infos.sort(key=lambda i: i.seed)
+        seeds = [i.seed for i in infos]
+        if len(set(seeds)) < len(seeds):
+            raise ValueError(
+                f"the runs of {preset} repeat a training seed ({seeds}): "
+                + ", ".join(i.directory.as_posix() for i in infos)
+            )
+        dyna = all(i.config.method == "dyna" for i in infos)
+        task = evaluation_task(case)  # the run's env exactly (run_cases matched it)
+
+        def builder(info: Any, name: str, task: Any = task) -> Callable[[], Any]:
+            if name == "ppo":
+                return lambda: load_run(info.directory).controller
+            return lambda: build_controller(name, run_plant(info.directory), 20, None, task)
+
+        for name in LEARNED if dyna else ("ppo",):
+            extra: dict[str, Any] = {
+                "preset": preset,
+                "controller": name,
+                "method": infos[0].config.method,
+                "fast": any(i.fast for i in infos),
+                "runs": [i.directory.as_posix() for i in infos],
+                "real_steps": int(max(i.metrics.get("fom_interactions", 0) for i in infos)),
+                "training_seeds": [i.seed for i in infos],
+            }
+            if dyna:
+                extra["latent_model"] = _model_kind(infos)
+            description = _DESCRIPTIONS[name] if dyna else "PPO (model-free)"
+            builds = [builder(info, name) for info in infos]
+            found.setdefault(case, []).append(
+                _Contender(f"{preset}/{name}", "learned", description, builds, task, extra)
+            )
+    return found
+
+
+def _model_kind(infos: Sequence[Any]) -> str:
+    """``linear`` if no run's deployed latent model has an active term of degree 2 or more."""
+    from symctl.runs import stage_file
+    from symctl.symbolic.latent_model import LatentModel
+
+    for info in infos:
+        path = stage_file(info.directory, "latent_model.json", "equations")
+        latent = LatentModel.from_json(path.read_bytes())
+        degree = latent.exponents.sum(axis=1)
+        if np.any(latent.coefficients[degree >= 2] != 0):
+            return "nonlinear"
+    return "linear"
+
+
+def _evaluate(
+    contender: _Contender, case: str, members: int | None, say: Callable[[str], None]
+) -> None:
+    from symctl.pipeline.control import ControllerUnavailable
+
+    tic = time.perf_counter()
+    for build in contender.build:
+        try:
+            controller = build()
+        except ControllerUnavailable as err:  # say why, and race the others
+            contender.unavailable = str(err)
+            say(f"{case}: {contender.name} unavailable: {err}")
+            return
+        result = evaluate(
+            controller,
+            case,
+            "test",
+            task=contender.task,
+            controller_name=contender.name,
+            members=members,
+        )
+        n = len(result.seeds)
+        for window, (start, stop) in CASES[case].windows.items():
+            per_ic = result.rewards[:, start:stop].mean(axis=1)
+            contender.values.setdefault(window, []).append(per_ic)
+        contender.latency.append(1e3 * result.predict_time_s / n)
+        contender.diverged += result.diverged
+    mean = np.mean(contender.values[HEADLINE_WINDOWS[case]])
+    say(f"{case}: {contender.name}: {mean:.4g} per step ({time.perf_counter() - tic:.1f} s)")
+
+
+def _summary(contender: _Contender, window: str) -> Any:
+    values = np.array(contender.values[window])
+    return summarize(values[0]) if contender.kind != "learned" else two_level_summary(values)
+
+
+def _paired(contender: _Contender, reference: _Contender, window: str) -> Any:
+    values, ref = np.array(contender.values[window]), np.array(reference.values[window])[0]
+    if contender.kind != "learned":
+        return paired_difference(values[0], ref)
+    return paired_two_level(values, ref)
+
+
+def run_leaderboard(
+    runs: Sequence[str | Path] = (),
+    cases: Sequence[str] | None = None,
+    members: int | None = None,
+    say: Callable[[str], None] = lambda text: None,
+) -> dict[str, Any]:
+    """Evaluate every controller on the ``test`` set of every case; the leaderboard's content.
+
+    Parameters
+    ----------
+    runs : sequence of path
+        Run directories, or directories whose finished runs are all taken (a sweep's);
+        runs of one preset are that controller's training seeds.
+    cases : sequence of str, optional
+        Keys of :data:`~symctl.evaluation.CASES` (default: all).
+    members : int, optional
+        The first ``members`` initial conditions of each test set only (a quick look; the
+        file records it).
+    say : callable
+        Receives a line of progress per evaluation.
+
+    Returns
+    -------
+    dict
+        The content of ``leaderboard.json`` without its provenance (see the module docstring).
+    """
+    tic = time.perf_counter()
+    cases = list(CASES) if cases is None else list(cases)
+    for case in cases:
+        if case not in CASES:
+            raise UnknownNameError("evaluation case", case, CASES)
+    learned = _learned(_run_directories(runs, say), cases) if runs else {}
+    board: dict[str, Any] = {}
+    comparisons: dict[str, Any] = {}
+    for case in cases:
+        contenders = _baselines(case, say) + learned.get(case, [])
+        for contender in contenders:
+            _evaluate(contender, case, members, say)
+        reference = contenders[0]
+        assert reference.name == REFERENCES[case]
+        entries: dict[str, Any] = {}
+        for contender in contenders:
+            entry: dict[str, Any] = {"kind": contender.kind, "description": contender.description}
+            extra = dict(contender.extra)
+            if contender.unavailable is not None:
+                entries[contender.name] = {**entry, **extra, "unavailable": contender.unavailable}
+                continue
+            windows = {}
+            for window in CASES[case].windows:
+                summary = _summary(contender, window).to_dict()
+                summary.pop("p_value", None)
+                paired = None
+                if contender is not reference:
+                    diff = _paired(contender, reference, window)
+                    comparisons[f"{case}|{window}|{contender.name}"] = diff
+                    paired = {
+                        "reference": reference.name,
+                        "diff": diff.mean,
+                        "ci95": list(diff.ci95),
+                        "p_value": diff.p_value,
+                    }
+                windows[window] = {**summary, "paired_vs": paired}
+            entry.update(windows[HEADLINE_WINDOWS[case]])
+            entry["windows"] = windows
+            entry["latency_ms"] = float(np.median(contender.latency))
+            entry["real_steps"] = extra.pop("real_steps", 0)
+            entry["training_seeds"] = extra.pop("training_seeds", None)
+            entry["diverged"] = contender.diverged
+            if "tuning" in extra:
+                entry["real_steps"] = extra["tuning"]["real_steps"]
+            entries[contender.name] = {**entry, **extra}
+        board[case] = {
+            "window": HEADLINE_WINDOWS[case],
+            "windows": {w: list(b) for w, b in CASES[case].windows.items()},
+            "reference": reference.name,
+            "controllers": entries,
+        }
+    if comparisons:  # Holm over every comparison of the file
+        verdicts = holm_verdicts(comparisons)
+        adjusted = holm_adjust([s.p_value for s in comparisons.values()])
+        for (key, verdict), p_holm in zip(verdicts.items(), adjusted, strict=True):
+            case, window, name = key.split("|")
+            paired = board[case]["controllers"][name]["windows"][window]["paired_vs"]
+            paired.update(p_holm=float(p_holm), verdict=verdict)  # the headline's dict too
+    sizes = {f: TEST_SIZES[f] if members is None else members for f in ("burgers", "ns")}
+    return {
+        "members": sizes,
+        "partial": members is not None,
+        "comparisons": len(comparisons),
+        "wall_time_s": time.perf_counter() - tic,
+        "cases": board,
+    }
+
+
+# -- files and tables ---------------------------------------------------------------------
+
+
+def write_leaderboard(
+    data: dict[str, Any], out: str | Path, command: str | Sequence[str] | None = None
+) -> Path:
+    """Write ``leaderboard.json`` (with provenance) and ``leaderboard.md`` to ``out``."""
+    out = Path(out)
+    path = write_result(out / "leaderboard.json", LEADERBOARD_FORMAT, data, command)
+    render_leaderboard(path)
+    return path
+
+
+def read_leaderboard(path: str | Path) -> dict[str, Any]:
+    """Read a ``leaderboard.json`` (its format checked)."""
+    return read_result(path, LEADERBOARD_FORMAT)
+
+
+def render_leaderboard(path: str | Path) -> Path:
+    """Write ``leaderboard.md`` beside ``leaderboard.json`` from that file alone."""
+    path = Path(path)
+    return atomic_write_text(path.with_suffix(".md"), leaderboard_markdown(read_leaderboard(path)))
+
+
+def _num(value: float) -> str:
+    return f"{value:.4g}"
+
+
+def _ci(ci: Sequence[float]) -> str:
+    return f"[{_num(ci[0])}, {_num(ci[1])}]"
+
+
+_MARKS = {"beats": "▲", "loses to": "▼", "not separated": "○"}
+
+
+def _cell(stats: dict[str, Any] | None, with_ci: bool = True) -> str:
+    """``mean [ci]`` of a window, with the verdict's mark against the reference."""
+    if stats is None:
+        return "—"
+    text = _num(stats["mean"]) + (f" {_ci(stats['ci95'])}" if with_ci else "")
+    paired = stats.get("paired_vs")
+    return text if not paired else f"{text} {_MARKS[paired['verdict']]}"
+
+
+def _diff(stats: dict[str, Any]) -> str:
+    paired = stats.get("paired_vs")
+    if not paired:
+        return "reference"
+    return f"{paired['diff']:+.4g} {_ci(paired['ci95'])} {paired['verdict']}"
+
+
+def leaderboard_markdown(data: dict[str, Any]) -> str:
+    """The full leaderboard as Markdown: one table per case, every window, paired differences."""
+    prov = data["provenance"]
+    commit = prov["git"]["commit"] or "unknown"
+    dirty = " (with uncommitted changes)" if prov["git"]["dirty"] else ""
+    lines = [
+        "# Leaderboard",
+        "",
+        f"Generated by `{prov['command']}` on {prov['date']}, commit `{commit[:12]}`{dirty}, "
+        f"{prov['machine']['cpus']} CPUs; {data['wall_time_s']:.0f} s of evaluation. "
+        "Regenerate this page from `leaderboard.json` alone with "
+        "`symctl leaderboard --from leaderboard.json`.",
+        "",
+        f"Every controller meets the same held-out `test` initial conditions "
+        f"({data['members']['burgers']} per Burgers case, {data['members']['ns']} for the "
+        "cavity) and the same sensor noise. Each cell is the per-step reward of a window, "
+        "the mean over the initial conditions (learned controllers: over training seeds x "
+        "initial conditions) with its 95 % bootstrap interval; the difference to the case's "
+        "reference is paired per initial condition, and its verdict is Holm-corrected over "
+        f"all {data['comparisons']} comparisons of the file: ▲ beats the reference, ▼ loses "
+        "to it, ○ not separated (which does not show equivalence).",
+    ]
+    if data["partial"]:
+        lines += ["", "**Partial**: only the first members of each test set were evaluated."]
+    for case, board in data["cases"].items():
+        windows = board["windows"]
+        spans = ", ".join(f"{w} {a}-{b - 1}" for w, (a, b) in windows.items())
+        lines += [
+            "",
+            f"## `{case}`",
+            "",
+            f"Windows (controlled steps): {spans}; reference `{board['reference']}`.",
+            "",
+            "| controller | what it is | "
+            + " | ".join(f"{w} | {w} minus reference" for w in windows)
+            + " | latency (ms) | real steps | training seeds |",
+            "|---|---|" + "---|---|" * len(windows) + "---|---|---|",
+        ]
+        for name, entry in board["controllers"].items():
+            what = entry["description"]
+            if entry.get("latent_model"):
+                what += f" ({entry['latent_model']} latent model)"
+            if entry.get("fast"):
+                what += " (fast budget)"
+            if "unavailable" in entry:
+                cells = ["unavailable: " + entry["unavailable"]] + [""] * (2 * len(windows) + 2)
+            else:
+                cells = []
+                for w in windows:
+                    stats = entry["windows"][w]
+                    cells += [_cell(stats), _diff(stats)]
+                seeds = entry["training_seeds"]
+                cells += [
+                    f"{entry['latency_ms']:.3g}",
+                    str(entry["real_steps"]),
+                    "—" if seeds is None else str(len(seeds)),
+                ]
+                if entry["diverged"]:
+                    what += f" ({entry['diverged']} episodes diverged)"
+            lines.append(f"| `{name}` | {what} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+HEADLINE_COLUMNS = (
+    ("zero", "zero"),
+    ("P, k = 5", "p"),
+    ("P, tuned", "p-tuned"),
+    ("LQR, true state†", "lqr-privileged"),
+    ("PPO", "ppo"),
+    ("NMPC", "nmpc"),
+    ("LMPC", "lmpc"),
+    ("LQR, latent", "lqr"),
+)
+"""The README table's columns after the case and the reference: title, controller."""
+
+
+def headline_table(data: dict[str, Any]) -> str:
+    """The README's headline table: one row per case and learned preset, headline windows."""
+    lines = [
+        "| case | window | reference | learned preset (latent model) | "
+        + " | ".join(title for title, _ in HEADLINE_COLUMNS)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(HEADLINE_COLUMNS),
+    ]
+    for case, board in data["cases"].items():
+        controllers = board["controllers"]
+        reference = controllers[board["reference"]]
+        presets = list(dict.fromkeys(e["preset"] for e in controllers.values() if "preset" in e))
+        for preset in presets or [None]:
+            cells = [
+                f"`{case}`",
+                board["window"],
+                f"`{board['reference']}` {_num(reference['mean'])}",
+            ]
+            if preset is None:
+                cells.append("—")
+            else:
+                kind = next(
+                    (
+                        e.get("latent_model")
+                        for e in controllers.values()
+                        if e.get("preset") == preset
+                    ),
+                    None,
+                )
+                cells.append(f"`{preset}`" + (f" ({kind})" if kind else ""))
+            for _, name in HEADLINE_COLUMNS:
+                key = f"{preset}/{name}" if name in LEARNED else name
+                entry = controllers.get(key)
+                if entry is None or "unavailable" in entry:
+                    cells.append("—")
+                else:
+                    cells.append(_cell(entry, with_ci=False))
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+README_START = (
+    "<!-- leaderboard: the headline table, generated from results/leaderboard/leaderboard.json"
+)
+README_END = "<!-- /leaderboard -->"
+
+
+def with_headline(text: str, data: dict[str, Any]) -> str:
+    """``text`` (a README) with the block between its leaderboard markers set to the table.
+
+    The block starts at the line beginning with :data:`README_START` and ends at
+    :data:`README_END`; everything else is kept as it is.
+
+    Raises
+    ------
+    ValueError
+        If the markers are missing or out of order.
+    """
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise ValueError(
+            f"no leaderboard block: put the lines {README_START!r} ... -->' and "
+            f"{README_END!r} where the table goes"
+        )
+    head = text.index("\n", start) + 1  # the marker line stays
+    return text[:head] + "\n" + headline_table(data) + "\n" + text[end:]

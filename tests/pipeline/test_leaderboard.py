@@ -1,0 +1,197 @@
+"""The leaderboard: every controller on the held-out test set, its file, its tables."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from symctl.cli import main
+from symctl.config import PRESETS
+from symctl.errors import UnknownNameError
+from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
+from symctl.pipeline.leaderboard import (
+    LEADERBOARD_FORMAT,
+    README_END,
+    README_START,
+    headline_table,
+    leaderboard_markdown,
+    read_leaderboard,
+    run_cases,
+    run_leaderboard,
+    with_headline,
+)
+from symctl.results import provenance, read_result, write_result
+
+ROOT = Path(__file__).resolve().parents[2]
+MEMBERS = 6
+
+
+@pytest.fixture(scope="module")
+def board(po_pipeline, po_baseline_run, tmp_path_factory):
+    """``symctl leaderboard`` on burgers-po with a Dyna and a model-free run, 6 members."""
+    out = tmp_path_factory.mktemp("leaderboard")
+    argv = ["leaderboard", "--runs", str(po_pipeline), str(po_baseline_run)]
+    argv += ["--cases", "burgers-po", "--members", str(MEMBERS), "--out", str(out)]
+    assert main(argv) == 0
+    return out
+
+
+def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
+    data = read_leaderboard(board / "leaderboard.json")
+    assert (data["format"], data["format_version"]) == LEADERBOARD_FORMAT
+    assert data["partial"] and data["members"] == {"burgers": MEMBERS, "ns": MEMBERS}
+    assert data["provenance"]["command"].startswith("symctl leaderboard --runs")
+    case = data["cases"]["burgers-po"]
+    assert case["window"] == "train" and case["reference"] == "lqg"
+    assert case["windows"] == {"train": [0, 20], "extrapolation": [20, 100]}
+    names = list(case["controllers"])
+    assert names[:5] == ["lqg", "lqr-privileged", "p-tuned", "p", "zero"]
+    learned = [f"burgers-po-k5/{c}" for c in ("ppo", "nmpc", "lmpc", "lqr")]
+    assert names[5:] == ["burgers-po-baseline/ppo", *learned]  # presets in name order
+    comparisons = 0
+    for name, entry in case["controllers"].items():
+        if "unavailable" in entry:
+            continue
+        for key in ("mean", "std", "ci95", "n", "paired_vs", "latency_ms", "real_steps"):
+            assert key in entry, (name, key)
+        assert entry["windows"]["train"]["mean"] == entry["mean"]  # the headline window
+        assert entry["n"] == MEMBERS and entry["ci95"][0] <= entry["mean"] <= entry["ci95"][1]
+        for window, stats in entry["windows"].items():
+            paired = stats["paired_vs"]
+            if name == "lqg":
+                assert paired is None
+                continue
+            comparisons += 1
+            assert paired["reference"] == "lqg"
+            reference = case["controllers"]["lqg"]["windows"][window]["mean"]
+            assert paired["diff"] == pytest.approx(stats["mean"] - reference, abs=1e-9)
+            assert paired["p_holm"] >= paired["p_value"]
+            expected = "not separated"
+            if paired["p_holm"] < 0.05:
+                expected = "beats" if paired["diff"] > 0 else "loses to"
+            assert paired["verdict"] == expected
+    assert comparisons == data["comparisons"]
+    ppo = case["controllers"]["burgers-po-k5/ppo"]
+    assert ppo["training_seeds"] == [0] and ppo["fast"] and ppo["latent_model"] in (
+        "linear",
+        "nonlinear",
+    )
+    assert ppo["real_steps"] == json.loads((po_pipeline / "metrics.json").read_text())[
+        "fom_interactions"
+    ]
+    tuned = case["controllers"]["p-tuned"]
+    assert tuned["tuning"]["seeds"] == "dev" and tuned["real_steps"] == 9 * 5 * 100
+    assert case["controllers"]["lqr-privileged"]["privileged"]
+
+
+def test_the_leaderboard_numbers_are_the_controllers_own_on_the_test_set(board):
+    """Re-evaluate two controllers by hand: the same rewards, so the same statistics."""
+    from symctl.controllers import PhysicsLQG, make_baseline
+
+    case = read_leaderboard(board / "leaderboard.json")["cases"]["burgers-po"]["controllers"]
+    task = evaluation_task("burgers-po")
+    p = evaluate(make_baseline("p", task), "burgers-po", "test", task=task, members=MEMBERS)
+    lqg = evaluate(PhysicsLQG(task), "burgers-po", "test", task=task, members=MEMBERS)
+    p_train, lqg_train = p.rewards[:, :20].mean(axis=1), lqg.rewards[:, :20].mean(axis=1)
+    assert case["p"]["mean"] == summarize(p_train).mean
+    assert case["p"]["ci95"] == list(summarize(p_train).ci95)
+    diff = paired_difference(p_train, lqg_train)
+    assert case["p"]["paired_vs"]["ci95"] == list(diff.ci95)
+    assert case["p"]["paired_vs"]["p_value"] == diff.p_value
+
+
+def test_the_markdown_renders_from_the_json_alone(board, tmp_path, capsys):
+    source = tmp_path / "leaderboard.json"
+    shutil.copy(board / "leaderboard.json", source)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# A project\n\n{README_START} -->\nold table\n{README_END}\n\nthe rest\n")
+    assert main(["leaderboard", "--from", str(source), "--readme", str(readme)]) == 0
+    assert (tmp_path / "leaderboard.md").read_text() == (board / "leaderboard.md").read_text()
+    data = read_leaderboard(source)
+    table = headline_table(data)
+    assert capsys.readouterr().out == table
+    text = readme.read_text()
+    assert "old table" not in text and table in text and text.endswith("the rest\n")
+    assert with_headline(text, data) == text  # regenerating changes nothing
+    md = leaderboard_markdown(data)
+    assert "## `burgers-po`" in md and "Partial" in md and "`burgers-po-k5/nmpc`" in md
+    rows = [line for line in table.splitlines() if line.startswith("| `burgers-po`")]
+    assert len(rows) == 2  # one per learned preset (the Dyna run, the model-free run)
+    with pytest.raises(ValueError, match="no leaderboard block"):
+        with_headline("# no markers\n", data)
+
+
+def test_bad_leaderboard_arguments_are_refused(board, tmp_path, capsys, po_pipeline):
+    source = board / "leaderboard.json"
+    assert main(["leaderboard", "--from", str(source), "--out", str(tmp_path)]) == 2
+    assert "--from re-renders a leaderboard" in capsys.readouterr().err
+    assert main(["leaderboard", "--cases", "ns"]) == 2
+    assert "needs --out DIR" in capsys.readouterr().err
+    with pytest.raises(UnknownNameError, match="evaluation case"):
+        run_leaderboard(cases=["burgers"])
+    twin = tmp_path / "twin"
+    shutil.copytree(po_pipeline, twin)
+    with pytest.raises(ValueError, match=r"repeat a training seed \(\[0, 0\]\)"):
+        run_leaderboard([po_pipeline, twin], cases=["burgers-po"], members=2)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(FileNotFoundError, match="holds no run directory"):
+        run_leaderboard([empty])
+
+
+@pytest.mark.parametrize(
+    ("preset", "cases"),
+    [
+        ("burgers-fo-k5-conserved", ["burgers-fo"]),
+        ("burgers-po-nu001-k5-conserved", ["burgers-po-nu001", "burgers-po-bell"]),
+        ("burgers-fo-nu001-k5-residual", ["burgers-fo-nu001", "burgers-fo-bell"]),
+        ("ns-k5-projected", ["ns"]),
+    ],
+)
+def test_a_run_is_scored_on_its_own_case_and_on_the_bell_at_its_physics(preset, cases):
+    info = SimpleNamespace(config=PRESETS[preset], directory=Path("run"))
+    assert run_cases(info) == cases
+
+
+def test_a_run_on_an_env_of_no_case_is_refused():
+    from dataclasses import replace
+
+    config = replace(PRESETS["burgers-fo-k5"], env_overrides={"nu": 0.1})
+    with pytest.raises(ValueError, match="none of the leaderboard's cases"):
+        run_cases(SimpleNamespace(config=config, directory=Path("run")))
+
+
+def test_a_result_carries_its_provenance(tmp_path):
+    path = write_result(tmp_path / "sub" / "r.json", ("symctl-test", 3), {"x": 1.5}, ["a", "b c"])
+    data = read_result(path, ("symctl-test", 3))
+    assert data["x"] == 1.5
+    prov = data["provenance"]
+    assert prov["command"] == "a 'b c'"
+    assert len(prov["git"]["commit"]) == 40 and isinstance(prov["git"]["dirty"], bool)
+    assert prov["versions"]["numpy"] == np.__version__ and prov["versions"]["symctl"]
+    assert prov["machine"]["cpus"] >= 1 and prov["date"].endswith("+00:00")
+    with pytest.raises(ValueError, match="must not set"):
+        write_result(tmp_path / "r.json", ("f", 1), {"provenance": 1})
+    from symctl.artifacts import IncompatibleVersionError
+
+    with pytest.raises(IncompatibleVersionError):
+        read_result(path, ("symctl-test", 4))
+    assert provenance("x")["command"] == "x"
+
+
+def test_the_readme_headline_table_is_the_committed_leaderboard():
+    data = read_leaderboard(ROOT / "results" / "leaderboard" / "leaderboard.json")
+    readme = (ROOT / "README.md").read_text()
+    assert README_START in readme
+    assert with_headline(readme, data) == readme, (
+        "regenerate it: symctl leaderboard --from results/leaderboard/leaderboard.json "
+        "--readme README.md"
+    )
+    assert not data["partial"] and data["members"] == {"burgers": 100, "ns": 50}
+    md = (ROOT / "results" / "leaderboard" / "leaderboard.md").read_text()
+    assert md == leaderboard_markdown(data)
