@@ -93,9 +93,12 @@ __all__ = [
     "HEADLINE_WINDOWS",
     "LEADERBOARD_FORMAT",
     "REFERENCES",
+    "VALUES_FORMAT",
     "headline_table",
     "leaderboard_markdown",
+    "paired_from_values",
     "read_leaderboard",
+    "read_values",
     "render_leaderboard",
     "run_leaderboard",
     "with_headline",
@@ -103,6 +106,7 @@ __all__ = [
 ]
 
 LEADERBOARD_FORMAT = ("symctl-leaderboard", 1)
+VALUES_FORMAT = ("symctl-leaderboard-values", 1)
 REFERENCES = {case: "constant-tuned" if case == "ns" else "lqg" for case in CASES}
 """The reference controller every controller of a case is compared with."""
 HEADLINE_WINDOWS = {case: "episode" if case == "ns" else "train" for case in CASES}
@@ -380,6 +384,7 @@ def run_leaderboard(
             raise UnknownNameError("evaluation case", case, CASES)
     learned = _learned(_run_directories(runs, say), cases) if runs else {}
     board: dict[str, Any] = {}
+    values: dict[str, Any] = {}
     comparisons: dict[str, Any] = {}
     for case in cases:
         contenders = _baselines(case, say) + learned.get(case, [])
@@ -418,6 +423,11 @@ def run_leaderboard(
             if "tuning" in extra:
                 entry["real_steps"] = extra["tuning"]["real_steps"]
             entries[contender.name] = {**entry, **extra}
+        values[case] = {
+            c.name: {w: np.array(rows).tolist() for w, rows in c.values.items()}
+            for c in contenders
+            if c.unavailable is None
+        }
         board[case] = {
             "window": HEADLINE_WINDOWS[case],
             "windows": {w: list(b) for w, b in CASES[case].windows.items()},
@@ -438,6 +448,7 @@ def run_leaderboard(
         "comparisons": len(comparisons),
         "wall_time_s": time.perf_counter() - tic,
         "cases": board,
+        "values": values,
     }
 
 
@@ -447,11 +458,41 @@ def run_leaderboard(
 def write_leaderboard(
     data: dict[str, Any], out: str | Path, command: str | Sequence[str] | None = None
 ) -> Path:
-    """Write ``leaderboard.json`` (with provenance) and ``leaderboard.md`` to ``out``."""
+    """Write ``leaderboard.json``, ``values.json`` (with provenance) and ``leaderboard.md``.
+
+    ``values.json`` holds ``data["values"]``: the per-step reward of every initial condition
+    (rows: training seeds) per case, controller and window, from which any other paired
+    comparison can be computed (:func:`paired_from_values`). Returns the leaderboard's path.
+    """
     out = Path(out)
-    path = write_result(out / "leaderboard.json", LEADERBOARD_FORMAT, data, command)
+    board = {k: v for k, v in data.items() if k != "values"}
+    write_result(out / "values.json", VALUES_FORMAT, {"cases": data["values"]}, command)
+    path = write_result(out / "leaderboard.json", LEADERBOARD_FORMAT, board, command)
     render_leaderboard(path)
     return path
+
+
+def read_values(path: str | Path) -> dict[str, Any]:
+    """Read a ``values.json`` (its format checked); ``["cases"][case][controller][window]``."""
+    return read_result(path, VALUES_FORMAT)
+
+
+def paired_from_values(
+    values: dict[str, Any], case: str, window: str, name: str, reference: str
+) -> Any:
+    """The paired difference ``name - reference`` on ``case``'s ``window`` from stored values.
+
+    One level (:func:`~symctl.evaluation.paired_difference`) when ``name`` has one row, two
+    levels (:func:`~symctl.evaluation.paired_two_level`, over its training seeds) otherwise;
+    the reference must be a single row (a baseline).
+    """
+    table = values["cases"][case]
+    rows, ref = np.array(table[name][window]), np.array(table[reference][window])
+    if len(ref) != 1:
+        raise ValueError(f"the reference {reference!r} must be one controller, not seeds")
+    if len(rows) == 1:
+        return paired_difference(rows[0], ref[0])
+    return paired_two_level(rows, ref[0])
 
 
 def read_leaderboard(path: str | Path) -> dict[str, Any]:
