@@ -207,7 +207,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     )
 
     if args.source is not None:
-        if args.runs or args.cases or args.members or args.out:
+        if args.runs or args.cases or args.members or args.out or args.jobs != 1:
             raise ValueError("--from re-renders a leaderboard: it takes only --readme")
         data = read_leaderboard(args.source)
         print(f"wrote {render_leaderboard(args.source)}", file=sys.stderr)
@@ -216,7 +216,11 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             raise ValueError("the leaderboard needs --out DIR (or --from FILE to re-render one)")
         cases = None if args.cases is None else [c for text in args.cases for c in text.split(",")]
         data = run_leaderboard(
-            args.runs or (), cases, args.members, say=lambda line: print(line, file=sys.stderr)
+            args.runs or (),
+            cases,
+            args.members,
+            say=lambda line: print(line, file=sys.stderr),
+            jobs=args.jobs,
         )
         path = write_leaderboard(data, args.out, ["symctl", *args.argv])
         data = read_leaderboard(path)
@@ -553,6 +557,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--members",
         type=_integer(1),
         help="only the first N initial conditions of each test set (a quick look)",
+    )
+    lb.add_argument(
+        "--jobs",
+        type=_integer(1),
+        default=1,
+        help="cases evaluated at once, each in a process of its own (default 1)",
     )
     lb.add_argument(
         "--from",

@@ -15,6 +15,7 @@ import io
 import json
 import os
 import re
+import secrets
 import shutil
 import signal
 import socket
@@ -571,10 +572,16 @@ def ray_head():
     ``ray start`` prints it (and writes to ``ray_current_cluster`` in its temporary directory
     once the head is up). The ``ray://HOST:PORT`` form needs the Ray Client (``ray[client]``),
     which the ``ray`` extra does not install.
+
+    Ray authenticates a cluster's clients by a token: the head gets a fresh one in
+    ``RAY_AUTH_TOKEN`` (never the user's ``~/.ray/auth_token``), and the fixture yields the
+    environment a driver needs to connect (``auth``).
     """
     temp = Path(tempfile.mkdtemp(prefix="ray-"))  # short: Ray's socket paths are limited
+    auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
     env = {
         **os.environ,
+        **auth,
         "RAY_USAGE_STATS_ENABLED": "0",
         "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0",
     }
@@ -599,7 +606,8 @@ def ray_head():
         while not address_file.is_file() and head.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
         assert address_file.is_file(), f"the Ray head did not start:\n{log.read_text()[-3000:]}"
-        yield SimpleNamespace(address=address_file.read_text().strip(), temp=temp)
+        address = address_file.read_text().strip()
+        yield SimpleNamespace(address=address, temp=temp, auth=auth)
     finally:
         if head.poll() is None:
             head.send_signal(signal.SIGTERM)
@@ -619,6 +627,8 @@ def test_ray_engine_on_a_cluster_by_address_gives_the_local_runs(
     import ray  # the dev extra installs it
 
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    for name, value in ray_head.auth.items():  # the cluster's token
+        monkeypatch.setenv(name, value)
     assert not ray.is_initialized()  # else run_sweep would use that instance, not --address
     out = tmp_path / "ray"
     done = _symctl(

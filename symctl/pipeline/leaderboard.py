@@ -52,8 +52,11 @@ The top-level ``mean`` ... ``paired_vs`` of an entry are its headline window's (
 
 from __future__ import annotations
 
+import multiprocessing
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -351,11 +354,64 @@ def _paired(contender: _Contender, reference: _Contender, window: str) -> Any:
     return paired_two_level(values, ref)
 
 
+def _case_contenders(
+    case: str, runs: Sequence[Path], members: int | None, say: Callable[[str], None]
+) -> list[_Contender]:
+    """Every contender of ``case``, evaluated, reference first; without builders (picklable)."""
+    contenders = _baselines(case, say) + (_learned(runs, [case]).get(case, []) if runs else [])
+    for contender in contenders:
+        _evaluate(contender, case, members, say)
+        contender.build, contender.task = [], None
+    return contenders
+
+
+def _job(case: str, runs: Sequence[Path], members: int | None, verbose: bool) -> Any:
+    """:func:`_case_contenders` in a worker process: one thread, progress to stderr."""
+    import torch
+
+    torch.set_num_threads(1)
+
+    def say(text: str) -> None:
+        if verbose:
+            print(text, file=sys.stderr, flush=True)
+
+    return _case_contenders(case, runs, members, say)
+
+
+def _all_contenders(
+    cases: Sequence[str],
+    runs: Sequence[Path],
+    members: int | None,
+    say: Callable[[str], None] | None,
+    jobs: int,
+) -> dict[str, list[_Contender]]:
+    """:func:`_case_contenders` of every case, ``jobs`` cases at a time in spawned processes."""
+    if jobs == 1 or len(cases) == 1:
+        return {c: _case_contenders(c, runs, members, say or _quiet) for c in cases}
+    from symctl.sweep.engines import _environ
+
+    # the cases with the most learned controllers first, so that no job waits for one
+    load = {case: len(_learned(runs, [case]).get(case, [])) if runs else 0 for case in cases}
+    order = sorted(cases, key=lambda c: -load[c])
+    context = multiprocessing.get_context("spawn")
+    with (
+        _environ(OMP_NUM_THREADS="1"),  # one thread per job: numpy's FFTs are single-threaded
+        ProcessPoolExecutor(min(jobs, len(cases)), context) as pool,
+    ):
+        futures = {c: pool.submit(_job, c, runs, members, say is not None) for c in order}
+        return {case: futures[case].result() for case in cases}
+
+
+def _quiet(text: str) -> None:
+    """Progress that nobody reads."""
+
+
 def run_leaderboard(
     runs: Sequence[str | Path] = (),
     cases: Sequence[str] | None = None,
     members: int | None = None,
-    say: Callable[[str], None] = lambda text: None,
+    say: Callable[[str], None] | None = None,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """Evaluate every controller on the ``test`` set of every case; the leaderboard's content.
 
@@ -369,8 +425,11 @@ def run_leaderboard(
     members : int, optional
         The first ``members`` initial conditions of each test set only (a quick look; the
         file records it).
-    say : callable
-        Receives a line of progress per evaluation.
+    say : callable, optional
+        Receives a line of progress per evaluation (with ``jobs > 1`` the jobs print those
+        lines to stderr themselves when ``say`` is given).
+    jobs : int
+        Cases evaluated at once, each in a process of its own with one thread.
 
     Returns
     -------
@@ -382,14 +441,15 @@ def run_leaderboard(
     for case in cases:
         if case not in CASES:
             raise UnknownNameError("evaluation case", case, CASES)
-    learned = _learned(_run_directories(runs, say), cases) if runs else {}
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    directories = _run_directories(runs, say or _quiet) if runs else []
+    evaluated = _all_contenders(cases, directories, members, say, jobs)
     board: dict[str, Any] = {}
     values: dict[str, Any] = {}
     comparisons: dict[str, Any] = {}
     for case in cases:
-        contenders = _baselines(case, say) + learned.get(case, [])
-        for contender in contenders:
-            _evaluate(contender, case, members, say)
+        contenders = evaluated[case]
         reference = contenders[0]
         assert reference.name == REFERENCES[case]
         entries: dict[str, Any] = {}
@@ -482,17 +542,21 @@ def paired_from_values(
 ) -> Any:
     """The paired difference ``name - reference`` on ``case``'s ``window`` from stored values.
 
-    One level (:func:`~symctl.evaluation.paired_difference`) when ``name`` has one row, two
-    levels (:func:`~symctl.evaluation.paired_two_level`, over its training seeds) otherwise;
-    the reference must be a single row (a baseline).
+    Both one row: :func:`~symctl.evaluation.paired_difference`. Otherwise
+    :func:`~symctl.evaluation.paired_two_level` over ``name``'s training seeds, against the
+    reference's one row, or against its rows taken in the same order (two learned
+    controllers: their seeds are independent, so which rows pair does not bias the interval).
     """
     table = values["cases"][case]
     rows, ref = np.array(table[name][window]), np.array(table[reference][window])
-    if len(ref) != 1:
-        raise ValueError(f"the reference {reference!r} must be one controller, not seeds")
-    if len(rows) == 1:
+    if len(rows) == 1 and len(ref) == 1:
         return paired_difference(rows[0], ref[0])
-    return paired_two_level(rows, ref[0])
+    if len(ref) not in (1, len(rows)):
+        raise ValueError(
+            f"{name!r} has {len(rows)} training seeds and {reference!r} {len(ref)}: "
+            "pair a controller with a baseline or with one of as many seeds"
+        )
+    return paired_two_level(rows, ref[0] if len(ref) == 1 else ref)
 
 
 def read_leaderboard(path: str | Path) -> dict[str, Any]:

@@ -20,7 +20,9 @@ from symctl.pipeline.leaderboard import (
     README_START,
     headline_table,
     leaderboard_markdown,
+    paired_from_values,
     read_leaderboard,
+    read_values,
     run_cases,
     run_leaderboard,
     with_headline,
@@ -77,13 +79,19 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
             assert paired["verdict"] == expected
     assert comparisons == data["comparisons"]
     ppo = case["controllers"]["burgers-po-k5/ppo"]
-    assert ppo["training_seeds"] == [0] and ppo["fast"] and ppo["latent_model"] in (
-        "linear",
-        "nonlinear",
+    assert (
+        ppo["training_seeds"] == [0]
+        and ppo["fast"]
+        and ppo["latent_model"]
+        in (
+            "linear",
+            "nonlinear",
+        )
     )
-    assert ppo["real_steps"] == json.loads((po_pipeline / "metrics.json").read_text())[
-        "fom_interactions"
-    ]
+    assert (
+        ppo["real_steps"]
+        == json.loads((po_pipeline / "metrics.json").read_text())["fom_interactions"]
+    )
     tuned = case["controllers"]["p-tuned"]
     assert tuned["tuning"]["seeds"] == "dev" and tuned["real_steps"] == 9 * 5 * 100
     assert case["controllers"]["lqr-privileged"]["privileged"]
@@ -103,6 +111,17 @@ def test_the_leaderboard_numbers_are_the_controllers_own_on_the_test_set(board):
     diff = paired_difference(p_train, lqg_train)
     assert case["p"]["paired_vs"]["ci95"] == list(diff.ci95)
     assert case["p"]["paired_vs"]["p_value"] == diff.p_value
+    # values.json holds these rewards: any other comparison comes from it, without a rerun
+    values = read_values(board / "values.json")
+    assert values["cases"]["burgers-po"]["p"]["train"] == [p_train.tolist()]
+    again = paired_from_values(values, "burgers-po", "train", "p", "lqg")
+    assert again == diff
+    ppo = paired_from_values(values, "burgers-po", "extrapolation", "burgers-po-k5/ppo", "lqg")
+    paired = case["burgers-po-k5/ppo"]["windows"]["extrapolation"]["paired_vs"]
+    assert (ppo.mean, list(ppo.ci95)) == (paired["diff"], paired["ci95"])
+    two = {"cases": {"c": {"a": {"w": [[1.0, 2.0]] * 2}, "b": {"w": [[1.0, 0.0]] * 3}}}}
+    with pytest.raises(ValueError, match="2 training seeds and 'b' 3"):
+        paired_from_values(two, "c", "w", "a", "b")
 
 
 def test_the_markdown_renders_from_the_json_alone(board, tmp_path, capsys):
