@@ -205,6 +205,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         with_headline,
         write_leaderboard,
     )
+    from symctl.results import provenance
 
     if args.source is not None:
         if args.runs or args.cases or args.members or args.out or args.jobs != 1:
@@ -215,6 +216,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         if args.out is None:
             raise ValueError("the leaderboard needs --out DIR (or --from FILE to re-render one)")
         cases = None if args.cases is None else [c for text in args.cases for c in text.split(",")]
+        origin = provenance(["symctl", *args.argv])  # the code that runs, before it runs
         data = run_leaderboard(
             args.runs or (),
             cases,
@@ -222,7 +224,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             say=lambda line: print(line, file=sys.stderr),
             jobs=args.jobs,
         )
-        path = write_leaderboard(data, args.out, ["symctl", *args.argv])
+        path = write_leaderboard(data, args.out, origin=origin)
         data = read_leaderboard(path)
         print(f"wrote {path} and {path.with_suffix('.md')}", file=sys.stderr)
     if args.readme is not None:

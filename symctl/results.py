@@ -115,6 +115,7 @@ def write_result(
     fmt: tuple[str, int],
     data: dict[str, Any],
     command: str | Sequence[str] | None = None,
+    origin: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``data`` with its format and :func:`provenance` to ``path`` (atomically).
 
@@ -128,13 +129,17 @@ def write_result(
         The result; must not hold the keys ``format``, ``format_version`` or ``provenance``.
     command : str or sequence of str, optional
         As for :func:`provenance`.
+    origin : dict, optional
+        The :func:`provenance` taken when the computation started (default: taken now); a
+        long run takes it first, so that the commit it records is the code that ran.
     """
     reserved = {"format", "format_version", "provenance"} & set(data)
     if reserved:
         raise ValueError(f"a result must not set {sorted(reserved)}: write_result adds them")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    record = {"format": fmt[0], "format_version": fmt[1], "provenance": provenance(command)}
+    origin = provenance(command) if origin is None else origin
+    record = {"format": fmt[0], "format_version": fmt[1], "provenance": origin}
     return atomic_write_json(out, {**record, **data})
 
 

@@ -327,7 +327,9 @@ def test_the_tuned_lid_is_the_best_constant_of_its_grid_on_dev():
     task = evaluation_task("ns")
     for lid, score in tuned.scores.items():
         again = evaluate(ConstantController([lid]), "ns", SEEDS, task=task)
-        assert score == again.windows["episode"].per_step_mean
+        # the tuner runs all lids in one batch; the cavity's pressure solve is one matrix
+        # product over the batch, whose blocking (and so its last bit) depends on its size
+        assert score == pytest.approx(again.windows["episode"].per_step_mean, rel=1e-12, abs=0)
     assert tuned.parameter == "lid" and tuned.value == max(tuned.scores, key=tuned.scores.get)
     # the reference flow is driven by the lid 4 - 10 t (from 4 down to 2.01) and the action
     # cost pulls towards 2: the best constants lie between, neither none nor 4 is near them

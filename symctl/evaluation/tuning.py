@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from symctl.controllers import ConstantController, ProportionalController
+from symctl.controllers import ConstantController, ProportionalController, StatelessController
 from symctl.errors import UnknownNameError
-from symctl.evaluation.protocol import CASES, evaluate, evaluation_task
+from symctl.evaluation.protocol import CASES, SEEDS, evaluate, evaluation_task
 
 __all__ = ["GAINS", "LIDS", "Tuned", "tune_constant", "tune_proportional"]
 
@@ -72,7 +72,7 @@ class Tuned:
 
 def _grid_search(
     parameter: str,
-    build: Callable[[Any, float], Any],
+    build: Callable[[Any, float], StatelessController],
     case: str,
     grid: Sequence[float],
     window: str,
@@ -87,14 +87,34 @@ def _grid_search(
     if not values or not all(np.isfinite(values)):
         raise ValueError(f"the {parameter} grid must hold finite numbers, got {grid!r}")
     task = evaluation_task(case, **env_overrides)
-    scores, steps = {}, 0
-    for value in values:
-        result = evaluate(build(task, value), case, seeds, task=task)
-        scores[value] = result.windows[window].per_step_mean
-        steps += result.rewards.size + len(result.seeds) * CASES[case].warmup_steps
+    members = SEEDS if isinstance(seeds, str) else tuple(int(s) for s in seeds)
+    if isinstance(seeds, str) and seeds != "dev":
+        raise UnknownNameError("seed set to tune on", seeds, ["dev"])
+    # every value on every seed in one batched evaluation: member g * n + i is value g, seed i
+    stacked = _Stacked([build(task, value) for value in values], len(members))
+    result = evaluate(stacked, case, members * len(values), task=task)
+    start, stop = CASES[case].windows[window]
+    per_value = result.rewards[:, start:stop].mean(axis=1).reshape(len(values), len(members))
+    scores = {value: float(row.mean()) for value, row in zip(values, per_value, strict=True)}
+    steps = result.rewards.size + len(result.seeds) * CASES[case].warmup_steps
     best = max(scores, key=lambda v: scores[v])  # the first of equal scores
-    label = seeds if isinstance(seeds, str) else ",".join(str(int(s)) for s in seeds)
+    label = seeds if isinstance(seeds, str) else ",".join(map(str, members))
     return Tuned(parameter, best, scores, case, window, label, steps)
+
+
+class _Stacked(StatelessController):
+    """Controller ``g`` acts on rows ``g * n`` to ``(g + 1) * n`` of the batch."""
+
+    def __init__(self, controllers: Sequence[StatelessController], n: int) -> None:
+        self.controllers, self.n = list(controllers), n
+
+    def act(self, observation: Any) -> Any:
+        """The actions of every controller on its rows."""
+        parts = [
+            c.act(observation[g * self.n : (g + 1) * self.n])
+            for g, c in enumerate(self.controllers)
+        ]
+        return np.concatenate(parts)
 
 
 def tune_proportional(

@@ -47,7 +47,9 @@ Schema of ``leaderboard.json``::
 
 The top-level ``mean`` ... ``paired_vs`` of an entry are its headline window's (Burgers:
 ``train``, the paper's; NS: the ``episode``); ``windows`` holds every window of the case.
-``paired_vs`` is null for the reference itself.
+``paired_vs`` is null for the reference itself. ``latency_ms`` is the median wall time of
+one control step divided by the initial conditions it served at once (a batched policy
+amortises its overhead over them; NMPC and MPC solve one problem per initial condition).
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ from symctl.evaluation import (
     tune_proportional,
     two_level_summary,
 )
-from symctl.results import read_result, write_result
+from symctl.results import provenance, read_result, write_result
 
 __all__ = [
     "HEADLINE_WINDOWS",
@@ -347,11 +349,12 @@ def _summary(contender: _Contender, window: str) -> Any:
     return summarize(values[0]) if contender.kind != "learned" else two_level_summary(values)
 
 
-def _paired(contender: _Contender, reference: _Contender, window: str) -> Any:
-    values, ref = np.array(contender.values[window]), np.array(reference.values[window])[0]
-    if contender.kind != "learned":
-        return paired_difference(values[0], ref)
-    return paired_two_level(values, ref)
+def _paired(rows: Any, reference: Any) -> Any:
+    """``rows - reference`` per initial condition: one level for one row each, else two."""
+    rows, reference = np.asarray(rows), np.asarray(reference)
+    if len(rows) == 1 and len(reference) == 1:
+        return paired_difference(rows[0], reference[0])
+    return paired_two_level(rows, reference[0] if len(reference) == 1 else reference)
 
 
 def _case_contenders(
@@ -386,13 +389,13 @@ def _all_contenders(
     jobs: int,
 ) -> dict[str, list[_Contender]]:
     """:func:`_case_contenders` of every case, ``jobs`` cases at a time in spawned processes."""
+    learned = _learned(runs, cases) if runs else {}  # checks the runs before any evaluation
     if jobs == 1 or len(cases) == 1:
         return {c: _case_contenders(c, runs, members, say or _quiet) for c in cases}
     from symctl.sweep.engines import _environ
 
     # the cases with the most learned controllers first, so that no job waits for one
-    load = {case: len(_learned(runs, [case]).get(case, [])) if runs else 0 for case in cases}
-    order = sorted(cases, key=lambda c: -load[c])
+    order = sorted(cases, key=lambda c: -len(learned.get(c, [])))
     context = multiprocessing.get_context("spawn")
     with (
         _environ(OMP_NUM_THREADS="1"),  # one thread per job: numpy's FFTs are single-threaded
@@ -465,7 +468,7 @@ def run_leaderboard(
                 summary.pop("p_value", None)
                 paired = None
                 if contender is not reference:
-                    diff = _paired(contender, reference, window)
+                    diff = _paired(contender.values[window], reference.values[window])
                     comparisons[f"{case}|{window}|{contender.name}"] = diff
                     paired = {
                         "reference": reference.name,
@@ -516,18 +519,23 @@ def run_leaderboard(
 
 
 def write_leaderboard(
-    data: dict[str, Any], out: str | Path, command: str | Sequence[str] | None = None
+    data: dict[str, Any],
+    out: str | Path,
+    command: str | Sequence[str] | None = None,
+    origin: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``leaderboard.json``, ``values.json`` (with provenance) and ``leaderboard.md``.
 
     ``values.json`` holds ``data["values"]``: the per-step reward of every initial condition
     (rows: training seeds) per case, controller and window, from which any other paired
-    comparison can be computed (:func:`paired_from_values`). Returns the leaderboard's path.
+    comparison can be computed (:func:`paired_from_values`). ``command`` and ``origin`` are
+    those of :func:`symctl.results.write_result`. Returns the leaderboard's path.
     """
     out = Path(out)
     board = {k: v for k, v in data.items() if k != "values"}
-    write_result(out / "values.json", VALUES_FORMAT, {"cases": data["values"]}, command)
-    path = write_result(out / "leaderboard.json", LEADERBOARD_FORMAT, board, command)
+    origin = provenance(command) if origin is None else origin
+    write_result(out / "values.json", VALUES_FORMAT, {"cases": data["values"]}, origin=origin)
+    path = write_result(out / "leaderboard.json", LEADERBOARD_FORMAT, board, origin=origin)
     render_leaderboard(path)
     return path
 
@@ -549,14 +557,12 @@ def paired_from_values(
     """
     table = values["cases"][case]
     rows, ref = np.array(table[name][window]), np.array(table[reference][window])
-    if len(rows) == 1 and len(ref) == 1:
-        return paired_difference(rows[0], ref[0])
     if len(ref) not in (1, len(rows)):
         raise ValueError(
             f"{name!r} has {len(rows)} training seeds and {reference!r} {len(ref)}: "
             "pair a controller with a baseline or with one of as many seeds"
         )
-    return paired_two_level(rows, ref[0] if len(ref) == 1 else ref)
+    return _paired(rows, ref)
 
 
 def read_leaderboard(path: str | Path) -> dict[str, Any]:

@@ -1,6 +1,7 @@
 """The AE+SINDy-C surrogate: library, autoencoders, model, loss, fit, thresholding, env."""
 
 from symctl.surrogate.autoencoder import ACTIVATIONS, Autoencoder
+from symctl.surrogate.dmdc import DMDc
 from symctl.surrogate.fit import FitResult, Surrogate, normalised_error
 from symctl.surrogate.io import SurrogateFileError, load_model, save_model
 from symctl.surrogate.library import PolynomialLibrary
@@ -14,6 +15,7 @@ __all__ = [
     "AESINDyC",
     "Architecture",
     "Autoencoder",
+    "DMDc",
     "FitResult",
     "LossTerms",
     "LossWeights",

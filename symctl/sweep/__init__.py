@@ -35,12 +35,12 @@ each point as a Ray task (``pip install 'symctl[ray]'``; Ray is imported only th
 Ray authenticates its clients by a token (``RAY_AUTH_MODE=token``, the default of the
 pinned Ray for clusters started by hand): create one with ``ray get-auth-token --generate``
 (or set ``RAY_AUTH_TOKEN``) and make it known on every node and to the driver before
-``ray start``. Every node needs the same symctl installed (or ``resources={"runtime_env": {...}}``, any of
-``ray.remote``'s options: ``num_cpus`` (default 1), ``memory``, ``num_gpus``, ...), and the
-``--out`` directory on a file system all nodes mount at the same path (NFS, a cluster's
-scratch space): the workers write the run directories, the driver reads them and writes
-``sweep.json``. With
-``ray://`` the driver is the machine running ``symctl sweep``, which must see that path too.
+``ray start``. Every node needs the same symctl installed (or
+``resources={"runtime_env": {...}}``, any of ``ray.remote``'s options: ``num_cpus``
+(default 1), ``memory``, ``num_gpus``, ...), and the ``--out`` directory on a file system
+all nodes mount at the same path (NFS, a cluster's scratch space): the workers write the
+run directories, the driver reads them and writes ``sweep.json``. With ``ray://`` the
+driver is the machine running ``symctl sweep``, which must see that path too.
 
 What one point costs (its worker process: CPU seconds, start-up and imports included, and
 peak RSS; one thread; measured on a shared 2-core x86-64 machine, torch 2.13 CPU; each
