@@ -280,17 +280,27 @@ def test_the_test_set_is_held_out_from_every_training_seed_of_every_preset():
 def test_common_random_numbers_make_paired_differences_exact(tmp_path, capsys):
     task = evaluation_task("burgers-po")
     p = ProportionalController.for_task(task)
-    out = tmp_path / "p.json"
-    argv = ["evaluate", "--env", "burgers-po", "--controller", "p", "--seeds", "test"]
-    assert main([*argv, "--json", str(out)]) == 0
     a = evaluate(p, "burgers-po", "test", task=task)
     assert a.seed_set == "test" and a.seeds == tuple(range(100)) and a.rewards.shape == (100, 100)
-    data = json.loads(out.read_text())  # the command line evaluates the same episodes
-    assert data["seed_set"] == "test" and data["seeds"] == list(range(100))
-    assert data["windows"] == a.to_dict()["windows"]
+    # member i is the same episode whatever else is evaluated with it: the first 25 again,
+    # to the last bits (the batch size changes how the FFTs round); within one batch size,
+    # as every controller of a set is evaluated, the episodes are bitwise the same
+    part = evaluate(p, "burgers-po", "test", task=task, members=25)
+    np.testing.assert_allclose(part.rewards, a.rewards[:25], rtol=1e-12, atol=0)
+    again = evaluate(p, "burgers-po", "test", task=task, members=25)
+    np.testing.assert_array_equal(again.rewards, part.rewards)
     per_episode = a.rewards[:, :20].mean(axis=1)  # the train window of each episode
     itself = paired_difference(per_episode, per_episode)
     assert itself.mean == 0 and itself.ci95 == (0.0, 0.0)
+    # the command line evaluates the same episodes (the cavity's 50: the cheaper set)
+    out = tmp_path / "ns.json"
+    argv = ["evaluate", "--env", "ns", "--controller", "open-loop", "--seeds", "test"]
+    assert main([*argv, "--json", str(out)]) == 0
+    ns_task = evaluation_task("ns")
+    ns = evaluate(make_baseline("open-loop", ns_task), "ns", "test", task=ns_task)
+    data = json.loads(out.read_text())
+    assert data["seed_set"] == "test" and data["seeds"] == list(range(50))
+    assert data["windows"] == ns.to_dict()["windows"]
     dev = evaluate(p, "burgers-po", "dev", task=task)
     assert dev.seed_set == "dev" and dev.seeds == SEEDS
     np.testing.assert_array_equal(dev.rewards, evaluate(p, "burgers-po", SEEDS, task=task).rewards)
@@ -309,7 +319,8 @@ def test_the_tuned_p_gain_is_the_best_of_its_grid_on_dev_only():
         again = evaluate(
             ProportionalController.for_task(task, gain), "burgers-po", SEEDS, task=task
         )
-        assert score == again.windows["train"].per_step_mean
+        # the tuner runs the grid in one batch: the batch size changes the FFTs' last bits
+        assert score == pytest.approx(again.windows["train"].per_step_mean, rel=1e-12, abs=0)
     assert tuned.value == max(tuned.scores, key=tuned.scores.get) and tuned.seeds == "dev"
     assert len(set(tuned.scores.values())) == 3  # the grid tells its gains apart
     assert tuned.to_dict()["grid"][1] == {"gain": 5.0, "per_step_mean": tuned.scores[5.0]}
@@ -327,8 +338,7 @@ def test_the_tuned_lid_is_the_best_constant_of_its_grid_on_dev():
     task = evaluation_task("ns")
     for lid, score in tuned.scores.items():
         again = evaluate(ConstantController([lid]), "ns", SEEDS, task=task)
-        # the tuner runs all lids in one batch; the cavity's pressure solve is one matrix
-        # product over the batch, whose blocking (and so its last bit) depends on its size
+        # the tuner runs all lids in one batch, whose size changes the solver's last bits
         assert score == pytest.approx(again.windows["episode"].per_step_mean, rel=1e-12, abs=0)
     assert tuned.parameter == "lid" and tuned.value == max(tuned.scores, key=tuned.scores.get)
     # the reference flow is driven by the lid 4 - 10 t (from 4 down to 2.01) and the action
