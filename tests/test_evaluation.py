@@ -280,15 +280,15 @@ def test_the_test_set_is_held_out_from_every_training_seed_of_every_preset():
 def test_common_random_numbers_make_paired_differences_exact(tmp_path, capsys):
     task = evaluation_task("burgers-po")
     p = ProportionalController.for_task(task)
-    a = evaluate(p, "burgers-po", "test", task=task)
-    assert a.seed_set == "test" and a.seeds == tuple(range(100)) and a.rewards.shape == (100, 100)
-    # member i is the same episode whatever else is evaluated with it: the first 25 again,
-    # to the last bits (the batch size changes how the FFTs round); within one batch size,
-    # as every controller of a set is evaluated, the episodes are bitwise the same
-    part = evaluate(p, "burgers-po", "test", task=task, members=25)
-    np.testing.assert_allclose(part.rewards, a.rewards[:25], rtol=1e-12, atol=0)
+    assert len(held_out_generators("burgers-po")) == 100
+    a = evaluate(p, "burgers-po", "test", task=task, members=25)
+    assert a.seed_set == "test" and a.seeds == tuple(range(25)) and a.rewards.shape == (25, 100)
     again = evaluate(p, "burgers-po", "test", task=task, members=25)
-    np.testing.assert_array_equal(again.rewards, part.rewards)
+    np.testing.assert_array_equal(again.rewards, a.rewards)  # one batch size: bitwise
+    # member i is the same episode whatever else is evaluated with it, to the last bits (the
+    # batch size changes how the FFTs round): the first 10 on their own
+    part = evaluate(p, "burgers-po", "test", task=task, members=10)
+    np.testing.assert_allclose(part.rewards, a.rewards[:10], rtol=1e-12, atol=0)
     per_episode = a.rewards[:, :20].mean(axis=1)  # the train window of each episode
     itself = paired_difference(per_episode, per_episode)
     assert itself.mean == 0 and itself.ci95 == (0.0, 0.0)

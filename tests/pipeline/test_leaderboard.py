@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from helpers import built_once
 
 from symctl.cli import main
 from symctl.config import PRESETS
@@ -33,14 +34,20 @@ ROOT = Path(__file__).resolve().parents[2]
 MEMBERS = 6
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def board(po_pipeline, po_baseline_run, tmp_path_factory):
-    """``symctl leaderboard`` on burgers-po with a Dyna and a model-free run, 6 members."""
-    out = tmp_path_factory.mktemp("leaderboard")
-    argv = ["leaderboard", "--runs", str(po_pipeline), str(po_baseline_run)]
-    argv += ["--cases", "burgers-po", "--members", str(MEMBERS), "--out", str(out)]
-    assert main(argv) == 0
-    return out
+    """``symctl leaderboard`` on burgers-po with a Dyna and a model-free run, 6 members.
+
+    Built once for the session (its tests may land on different xdist workers); no test
+    writes into it.
+    """
+
+    def build(out: Path) -> None:
+        argv = ["leaderboard", "--runs", str(po_pipeline), str(po_baseline_run)]
+        argv += ["--cases", "burgers-po", "--members", str(MEMBERS), "--out", str(out)]
+        assert main(argv) == 0
+
+    return built_once(tmp_path_factory, "po-leaderboard", build)
 
 
 def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
