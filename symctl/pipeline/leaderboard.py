@@ -446,6 +446,13 @@ def run_leaderboard(
             raise UnknownNameError("evaluation case", case, CASES)
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
+    if members is not None:  # refused before any evaluation, not at the first case too small
+        for case in cases:
+            size = TEST_SIZES[_family(case)]
+            if not 1 <= members <= size:
+                raise ValueError(
+                    f"members must lie in [1, {size}] for case {case!r}, got {members}"
+                )
     directories = _run_directories(runs, say or _quiet) if runs else []
     evaluated = _all_contenders(cases, directories, members, say, jobs)
     board: dict[str, Any] = {}

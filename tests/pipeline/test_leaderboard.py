@@ -160,6 +160,8 @@ def test_bad_leaderboard_arguments_are_refused(board, tmp_path, capsys, po_pipel
     assert "needs --out DIR" in capsys.readouterr().err
     with pytest.raises(UnknownNameError, match="evaluation case"):
         run_leaderboard(cases=["burgers"])
+    with pytest.raises(ValueError, match=r"members must lie in \[1, 50\] for case 'ns', got 80"):
+        run_leaderboard(cases=["burgers-po", "ns"], members=80)  # before burgers-po is run
     twin = tmp_path / "twin"
     shutil.copytree(po_pipeline, twin)
     with pytest.raises(ValueError, match=r"repeat a training seed \(\[0, 0\]\)"):
