@@ -184,8 +184,8 @@ def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
     else:
         add("lqg", "physics", partial(PhysicsLQG, task), prior="initial")
     privileged = evaluation_task(case, n_sensors=task.state_shape[0], sensor_noise_std=0.0)
-    add("lqr-privileged", "physics", partial(PhysicsLQR, privileged), task=privileged)
-    found[-1].extra["privileged"] = True
+    lqr = partial(PhysicsLQR, privileged)
+    add("lqr-privileged", "physics", lqr, task=privileged, privileged=True)
     gain = tuned(tune_proportional, "P gain")
     proportional = partial(ProportionalController.for_task, task, gain.value)
     description = f"P, gain {gain.value:g} tuned on dev"
@@ -239,7 +239,9 @@ def run_cases(info: Any) -> list[str]:
     ValueError
         If the run's env (its eval case with its overrides) is none of :data:`CASES`.
     """
-    overrides = {k: v for k, v in info.config.env_overrides.items() if k != "episode_steps"}
+    from symctl.pipeline.control import _eval_overrides
+
+    overrides = _eval_overrides(info)
     kwargs = {**ENV_PRESETS[CASES[info.config.eval_case].preset][1], **overrides}
     own = _case_with(kwargs)
     if own is None:
