@@ -87,7 +87,7 @@ from symctl.rl.observer import LinearObserver, ObserverVecEnv, TrainedController
 from symctl.rl.policy import make_ppo
 from symctl.rl.privileged import PrivilegedStateVecEnv
 from symctl.rl.train import TrainResult
-from symctl.rl.wrappers import RescaleActions
+from symctl.rl.wrappers import PhaseVecEnv, RescaleActions, phase_scale
 from symctl.surrogate import (
     ARCHITECTURES,
     AESINDyC,
@@ -406,6 +406,10 @@ def _without_format(data: dict[str, Any]) -> dict[str, Any]:
 def read_run(directory: str | os.PathLike[str], verify: bool = True) -> RunInfo:
     """Read a finished run's config and metrics (no models are loaded).
 
+    A config saved before one of its keys existed reads with that key's default, which is
+    the behaviour of the code that trained it: a Navier--Stokes run written before
+    ``[ppo] phase`` reads as ``phase = false`` and acts, as it was trained, without the phase.
+
     Parameters
     ----------
     directory : path
@@ -542,6 +546,8 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
     rescaled = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
     observer = _load_observer(path, task.n_obs, task.n_actions) if config.ppo.observer else None
     env: VecEnv = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
+    if config.ppo.phase:
+        env = PhaseVecEnv(env, phase_scale(task))
     if config.ppo.privileged_critic:  # its spaces only: the surrogate's state follows
         env = PrivilegedStateVecEnv(
             env, ARCHITECTURES[config.surrogate.architecture].n_latent_state

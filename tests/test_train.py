@@ -3,19 +3,37 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 from helpers import reloads_the_same, timeless
 
+from symctl import artifacts
 from symctl.cli import main
 from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.rl import PAPER_PARAMETER_COUNTS, RescaleActions, make_ppo, parameter_counts, train
-from symctl.rl.policy import PersistentProjection, persistent_projection, set_projection
-from symctl.runs import RunFileError, load_run
+from symctl.evaluation import evaluate, evaluation_task
+from symctl.rl import (
+    PAPER_PARAMETER_COUNTS,
+    RescaleActions,
+    TrainResult,
+    make_ppo,
+    parameter_counts,
+    train,
+)
+from symctl.rl.observer import policy_controller
+from symctl.rl.policy import (
+    PersistentProjection,
+    PolicyController,
+    persistent_projection,
+    set_projection,
+)
+from symctl.rl.train import _policy_env, _with_phase
+from symctl.rl.wrappers import PhaseController, PhaseVecEnv
+from symctl.runs import RunFileError, load_run, save_run
 
 
 def test_presets_have_the_paper_budgets():
@@ -202,3 +220,134 @@ def test_a_trained_run_evaluates_from_the_command_line(po_baseline_run, tmp_path
         assert data["windows"][window]["per_step_mean"] == pytest.approx(stats["per_step_mean"])
     # a run directory is never overwritten
     assert main(["train", "burgers-po-baseline", "--out", str(out), "--fast"]) == 2
+
+
+# -- the phase t / T on Navier-Stokes ------------------------------------------------------
+
+
+class _Seen:
+    """A controller that records the observations it is given and answers another's actions."""
+
+    def __init__(self, policy):
+        self.policy, self.observations = policy, []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        self.observations.append(np.array(observation))
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+
+class _SeenModel:
+    """A PPO model that records the observations its ``predict`` is given."""
+
+    def __init__(self, model):
+        self.model, self.policy, self.observations = model, model.policy, []
+
+    def predict(self, observation, *args):
+        self.observations.append(np.array(observation))
+        return self.model.predict(observation, *args)
+
+
+@pytest.fixture(scope="module")
+def ns_task():
+    """The cavity of the evaluation (199 steps; building one solves for its pressure map)."""
+    return evaluation_task("ns")
+
+
+def _untrained_ns_run(task, phase):
+    """An ``ns-baseline-projected`` result at the cut budget, its policy built, not trained."""
+    preset = PRESETS["ns-baseline-projected"]
+    config = replace(preset, ppo=replace(preset.ppo, phase=phase)).fast()
+    env = _policy_env(PDEVecEnv(task, config.ppo.n_envs), task, config.ppo)
+    model = make_ppo(config.ppo, _with_phase(env, task, config.ppo), seed=0)
+    directions = np.linalg.qr(np.random.default_rng(0).normal(size=(task.n_obs, 6)))[0].T
+    set_projection(model, directions, np.zeros(task.n_obs), np.ones(task.n_obs))
+    controller = policy_controller(model, task, config.ppo)
+    parameters = parameter_counts(model)
+    return TrainResult(config, 0, True, model, controller, 0, 0.0, [], {}, parameters)
+
+
+def test_the_ns_presets_show_the_phase_and_the_ablation_is_the_papers_observation():
+    assert all(c.ppo.phase for c in PRESETS.values() if c.env == "ns")
+    assert not any(c.ppo.phase for c in PRESETS.values() if c.env != "ns")
+    paper = load_config("benchmarks/ablations/ns-k5-projected-no-time.toml")
+    timed = PRESETS["ns-k5-projected"]
+    assert paper.name == "ns-k5-projected-no-time" and not paper.ppo.phase
+    assert replace(paper, name=timed.name, ppo=replace(paper.ppo, phase=True)) == timed
+    with pytest.raises(ValueError, match="time-invariant"):
+        config_from_dict({"preset": "burgers-fo-k5-projected", "ppo": {"phase": True}})
+
+
+def test_the_ns_policy_sees_the_phase_last_on_the_real_env_and_the_field_unchanged(ns_task):
+    task = ns_task
+    plain, timed = PDEVecEnv(task, 2), PhaseVecEnv(PDEVecEnv(task, 2), task.phase_steps)
+    assert task.phase_steps == task.episode_steps == 199
+    assert timed.observation_space.shape == (task.n_obs + 1,)
+    plain.seed(5)
+    timed.seed(5)
+    obs, seen = plain.reset(), timed.reset()
+    np.testing.assert_array_equal(seen, np.c_[obs, np.zeros(2)])
+    actions = np.random.default_rng(0).uniform(0, 4, (199, 2, 1))
+    for t, action in enumerate(actions, start=1):
+        obs, _, dones, infos = plain.step(action)
+        seen, _, done_too, infos_too = timed.step(action)
+        np.testing.assert_array_equal(done_too, dones)
+        assert dones.all() == (t == 199)
+        np.testing.assert_array_equal(seen, np.c_[obs, np.full(2, 0 if t == 199 else t / 199)])
+    for info, mine in zip(infos, infos_too, strict=True):  # the last step's own phase, 1
+        np.testing.assert_array_equal(
+            mine["terminal_observation"], np.r_[info["terminal_observation"], 1.0]
+        )
+
+
+def test_a_saved_ns_policy_counts_its_steps_and_passes_the_phase_by_its_projection(
+    ns_task, tmp_path
+):
+    timed = _untrained_ns_run(ns_task, phase=True)
+    assert timed.model.observation_space.shape == (883,)
+    run = load_run(save_run(timed, tmp_path / "run"))
+    assert run.config.ppo.phase and isinstance(run.controller, PhaseController)
+    np.testing.assert_array_equal(  # the policy read back acts as the one saved
+        evaluate(run.controller, "ns", seeds=(42,), task=ns_task).rewards,
+        evaluate(timed.controller, "ns", seeds=(42,), task=ns_task).rewards,
+    )
+    extractor = run.controller.policy.model.policy.features_extractor
+    assert extractor.features_dim == run.config.ppo.projection + 1
+    seen = run.controller.policy = _Seen(run.controller.policy)
+    env = PDEVecEnv(ns_task, 2)
+    obs, state, starts = env.reset(), None, np.ones(2, dtype=bool)
+    for t in range(4):
+        if t == 2:
+            starts = np.array([True, False])  # member 0 starts over
+        action, state = run.controller.predict(obs, state, starts)
+        np.testing.assert_array_equal(seen.observations[-1][:, :-1], obs)
+        phase = seen.observations[-1][:, -1]
+        assert phase.tolist() == [(t if t < 2 else t - 2) / 199, t / 199]
+        features = extractor(torch.as_tensor(seen.observations[-1], dtype=torch.float32))
+        np.testing.assert_array_equal(features[:, -1].numpy(), phase.astype(np.float32))
+        obs, _, _, _ = env.step(action)
+        starts = np.zeros(2, dtype=bool)
+
+
+def test_the_switch_restores_the_papers_observation_and_old_configs_read_as_off(ns_task, tmp_path):
+    paper = _untrained_ns_run(ns_task, phase=False)
+    assert paper.model.observation_space.shape == (882,)
+    assert paper.model.policy.features_extractor.features_dim == paper.config.ppo.projection
+    directory = save_run(paper, tmp_path / "run")
+    # a config written before the key existed: it reads as off and acts as the one saved
+    stored = json.loads((directory / "config.json").read_text())
+    del stored["ppo"]["phase"]
+    (directory / "config.json").write_text(json.dumps(stored))
+    manifest = artifacts.read_manifest(directory)
+    files = {**manifest.files, **artifacts.record_files(directory, ["config.json"])}
+    artifacts.write_manifest(directory, artifacts.Manifest(manifest.preset, files))
+    run = load_run(directory)
+    assert not run.config.ppo.phase and run.config == paper.config
+    assert isinstance(run.controller, PolicyController)
+    again = evaluate(run.controller, "ns", seeds=(42,), task=ns_task)
+    np.testing.assert_array_equal(
+        again.rewards, evaluate(paper.controller, "ns", seeds=(42,), task=ns_task).rewards
+    )
+    seen = run.controller.model = _SeenModel(run.controller.model)
+    obs = PDEVecEnv(ns_task, 2).reset()
+    run.controller.predict(obs, None, np.ones(2, dtype=bool))
+    np.testing.assert_array_equal(seen.observations[-1], obs.astype(np.float32))  # the field

@@ -65,7 +65,7 @@ def _ns(
         baseline_updates=760,
         eval_every=4 if method == "dyna" else 76,
         eval_case="ns",
-        ppo=PPOConfig(**{"n_samples": 128, "n_envs": 8, **(ppo or {})}),
+        ppo=PPOConfig(**{"n_samples": 128, "n_envs": 8, "phase": True, **(ppo or {})}),
         surrogate=surrogate or SurrogateConfig(architecture=architecture),
     )
 
@@ -207,10 +207,15 @@ actuator gain; closed-loop data barely do) and 7 collections of 200, and with PP
 1024 surrogate samples at a learning rate of 1e-4 (the paper's 256 at 3e-4 leave the policy's
 gains noisy); at nu = 0.01 the filter, the policy's input and the latent state have 4
 dimensions instead of 2. ``ns-k5-projected`` is the Navier--Stokes cavity with the
-projected policy (six persistent directions) and the instrumental linear latent model, no
-sensor noise to add, and the observed presets' PPO updates; ``ns-baseline-projected`` is the
-model-free NS baseline with the same policy (and 1990 random-action steps for its
-projection). The ``*-residual`` presets (Burgers, both nu) are the ``*-k5-observed`` and
+projected policy (six persistent directions, and the phase ``t / 199`` passed on beside
+them) and the instrumental linear latent model, no sensor noise to add, and the observed
+presets' PPO updates; ``ns-baseline-projected`` is the model-free NS baseline with the same
+policy (and 1990 random-action steps for its projection). Every Navier--Stokes preset, the
+paper's included, shows its policy and critic the phase of the episode (``[ppo] phase =
+true``: the reward tracks a reference flow that changes with the step, which the paper's
+policy of the field alone could not tell apart); ``[ppo] phase = false`` is the paper's
+observation (``benchmarks/ablations/ns-k5-projected-no-time.toml``).
+The ``*-residual`` presets (Burgers, both nu) are the ``*-k5-observed`` and
 ``*-baseline-projected`` ones with the policy's action a residual on the P baseline
 (``[ppo] feedback_gain = 5``): the actuators receive the proportional controller's command
 plus the policy's, so that PPO starts from P and learns a correction of it (residual policy

@@ -53,6 +53,17 @@ class PPOConfig:
     filter's estimate, the surrogate env's latent state, which PPO's env knows and the real
     one does not; the actor still reads the estimate only (:mod:`symctl.rl.privileged`;
     off, the paper's choice).
+    ``phase = true`` (Navier--Stokes) appends the phase ``t / T`` of the episode to what
+    actor and critic see (the raw observation, the projection's ``k`` features or the
+    observer's estimate, before a privileged critic's state): ``t`` the step index and ``T``
+    the task's :attr:`~symctl.envs.PDETask.phase_steps` (199 on the cavity, whose reward
+    tracks the reference flow of step ``t``, which the field itself does not show). PPO's
+    env reads ``t`` from the env (the surrogate env counts its own steps), the controller
+    of the real collections, the evaluation and a saved run counts its steps from
+    ``episode_start`` (:class:`~symctl.rl.wrappers.PhaseController`); the buffer and the
+    surrogate keep the observation alone. Every Navier--Stokes preset turns it on; off,
+    the default, is the paper's observation (and what a saved config without the key
+    reads as). Burgers is time-invariant: ``phase = true`` there is an error.
     """
 
     learning_rate: float = 3e-4
@@ -72,6 +83,7 @@ class PPOConfig:
     feedback_gain: float = 0.0
     reward_scale: float = 1.0
     privileged_critic: bool = False
+    phase: bool = False
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
@@ -265,6 +277,11 @@ class TrainConfig:
             raise ConfigError(
                 f"[ppo] feedback_gain is the gain of the proportional controller of Burgers' "
                 f"sensors and actuators; env {self.env!r} has none (set it to 0)"
+            )
+        if self.ppo.phase and ENV_PRESETS[self.env][0] is BurgersTask:
+            raise ConfigError(
+                f"[ppo] phase = true shows the policy the phase of a time-varying reward; env "
+                f"{self.env!r} (Burgers) is time-invariant: set it to false"
             )
         if self.conserved_mean:
             self._check_conserved_mean()

@@ -79,6 +79,10 @@ class PDETask(abc.ABC):
         Standard deviation of the Gaussian sensor noise added to every observation.
     divergence_bound : float
         A state with ``max |x|`` above this bound counts as diverged.
+    phase_steps : int or None
+        For a task whose reward changes with the step index (a time-varying reference), the
+        steps it changes over: the *phase* of step ``t`` is ``t / phase_steps``, in ``[0, 1]``
+        for every episode the task allows. None (the default): a time-invariant task.
     """
 
     solver: BatchedSolver
@@ -89,6 +93,7 @@ class PDETask(abc.ABC):
     episode_steps: int
     observation_noise_std: float = 0.0
     divergence_bound: float = np.inf
+    phase_steps: int | None = None
 
     @property
     def n_actions(self) -> int:

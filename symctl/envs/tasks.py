@@ -169,6 +169,13 @@ class NavierStokesTask(PDETask):
     :math:`U^{ref}` is the flow the same solver produces from rest under the lid velocity
     ``4 - 10 t`` (computed once per process and solver setting).
 
+    The observation is the velocity field. The reward depends on the step index ``t``
+    through :math:`U^{ref}_t`, which the field does not show, so a policy of the field alone
+    faces a problem that is not Markov in what it sees; :attr:`phase_steps` (199, the steps
+    of the reference flow) scales the phase ``t / 199`` that symctl's PPO policies read
+    beside it (``[ppo] phase``, on in the Navier--Stokes presets). The env's observation,
+    the buffer and the surrogate stay the field alone.
+
     Parameters
     ----------
     pressure : {"direct", "jacobi"}
@@ -230,6 +237,7 @@ class NavierStokesTask(PDETask):
         self.n_obs = 2 * n * n
         self.action_low, self.action_high = np.array([action_low]), np.array([action_high])
         self.episode_steps = int(episode_steps)
+        self.phase_steps = len(self.velocity_ref) - 1  # the longest episode the reference allows
         self.initial_range = float(initial_range)
         self.divergence_bound = float(divergence_bound)
 

@@ -53,9 +53,11 @@ from symctl.envs import PDETask
 from symctl.rl.policy import PolicyController, persistent_projection
 from symctl.rl.wrappers import (
     FeedbackVecEnv,
+    PhaseController,
     RescaleActions,
     Residual,
     ResidualController,
+    phase_scale,
     residual_for,
     to_physical,
 )
@@ -68,6 +70,7 @@ __all__ = [
     "ObserverVecEnv",
     "TrainedController",
     "fit_observer",
+    "floor_eigenvalues",
     "policy_controller",
 ]
 
@@ -219,7 +222,7 @@ class LinearObserver:
         return cls(**{f.name: arrays[f.name] for f in fields(cls)})
 
 
-def _psd(matrix: Array, floor: float) -> Array:
+def floor_eigenvalues(matrix: Array, floor: float) -> Array:
     """The symmetric part of ``matrix`` with its eigenvalues raised to at least ``floor``."""
     w, v = np.linalg.eigh((matrix + matrix.T) / 2)
     return (v * np.maximum(w, floor)) @ v.T
@@ -280,11 +283,13 @@ def fit_observer(
     r = (directions / scale**2) @ directions.T * noise_std**2
     noise = np.trace(r) / k if noise_std > 0 else 1e-6  # the mean measurement variance
     residual = y_next - (y @ a.T + u @ b.T + c)
-    q = _psd(np.cov(residual.T).reshape(k, k) - r - a @ r @ a.T, max(process_floor, 1e-3) * noise)
+    q = floor_eigenvalues(
+        np.cov(residual.T).reshape(k, k) - r - a @ r @ a.T, max(process_floor, 1e-3) * noise
+    )
     first = measure(buffer.observations[buffer.steps == 0])
     if len(first) < 2:
         raise ValueError("need the first observations of two or more episodes")
-    p0 = _psd(np.cov(first.T).reshape(k, k) - r, 1e-3 * noise)
+    p0 = floor_eigenvalues(np.cov(first.T).reshape(k, k) - r, 1e-3 * noise)
     return LinearObserver(directions, mean, scale, a, b, c, r, q, first.mean(0), p0)
 
 
@@ -430,7 +435,7 @@ class FilteredController(ObservedController):
 
 
 #: What :func:`policy_controller` answers.
-TrainedController = PolicyController | ObservedController | ResidualController
+TrainedController = PolicyController | PhaseController | ObservedController | ResidualController
 
 
 def policy_controller(
@@ -438,10 +443,13 @@ def policy_controller(
 ) -> TrainedController:
     """What a trained policy acts as on ``task``.
 
-    In physical units, behind its observer when the run has one, and with the feedback its
-    residuals correct (``[ppo] feedback_gain``).
+    In physical units, reading the phase it counts beside what it sees (``[ppo] phase``),
+    behind its observer when the run has one, and with the feedback its residuals correct
+    (``[ppo] feedback_gain``).
     """
-    policy = PolicyController(model, task.action_low, task.action_high)
+    policy: Any = PolicyController(model, task.action_low, task.action_high)
+    if ppo.phase:
+        policy = PhaseController(policy, phase_scale(task))
     residual = residual_for(task, ppo.feedback_gain)
     if observer is not None:
         return ObservedController(policy, observer, residual)

@@ -46,22 +46,30 @@ class PersistentProjection(BaseFeaturesExtractor):
     ``features = ((obs - mean) / scale) @ directions.T``. The directions, mean and scale are
     buffers, not parameters: PPO does not train them, the policy's ``state_dict`` saves
     them, and they start as zeros (no features) until :func:`set_projection` fills them.
+    The last ``n_passed`` entries of the observation (the phase of ``[ppo] phase``) are not
+    projected but passed on after the ``k`` features: ``features_dim = k + n_passed``.
     """
 
     directions: torch.Tensor
     mean: torch.Tensor
     scale: torch.Tensor
 
-    def __init__(self, observation_space: spaces.Box, n_directions: int) -> None:
-        super().__init__(observation_space, features_dim=n_directions)
-        n_obs = int(np.prod(observation_space.shape))
-        self.register_buffer("directions", torch.zeros(n_directions, n_obs))
-        self.register_buffer("mean", torch.zeros(n_obs))
-        self.register_buffer("scale", torch.ones(n_obs))
+    def __init__(self, observation_space: spaces.Box, n_directions: int, n_passed: int = 0) -> None:
+        super().__init__(observation_space, features_dim=n_directions + n_passed)
+        self.n_projected = int(np.prod(observation_space.shape)) - n_passed
+        if n_passed < 0 or self.n_projected < 1:
+            raise ValueError(
+                f"cannot pass on {n_passed} of the {self.n_projected + n_passed} observations"
+            )
+        self.register_buffer("directions", torch.zeros(n_directions, self.n_projected))
+        self.register_buffer("mean", torch.zeros(self.n_projected))
+        self.register_buffer("scale", torch.ones(self.n_projected))
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        """The features ``(B, k)`` of a batch of observations."""
-        return ((observations.flatten(1) - self.mean) / self.scale) @ self.directions.T
+        """The features ``(B, k + n_passed)`` of a batch of observations."""
+        flat = observations.flatten(1)
+        projected = ((flat[:, : self.n_projected] - self.mean) / self.scale) @ self.directions.T
+        return torch.cat([projected, flat[:, self.n_projected :]], dim=1)
 
 
 def persistent_projection(
@@ -116,7 +124,9 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
     ``config.observer`` the env's observations are already the ``k`` filtered estimates:
     :class:`~symctl.rl.observer.ObserverVecEnv`). With ``config.privileged_critic`` they are
     followed by the surrogate's state, which only the critic reads
-    (:mod:`symctl.rl.privileged`).
+    (:mod:`symctl.rl.privileged`). With ``config.phase`` the env's observations end with
+    the phase (:class:`~symctl.rl.wrappers.PhaseVecEnv`; before the surrogate's state),
+    which the projection passes on unprojected and the actor reads.
     """
     if env.num_envs != config.n_envs:
         raise ValueError(f"PPO is configured for {config.n_envs} envs, the env has {env.num_envs}")
@@ -128,11 +138,15 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
     policy: str | type = "MlpPolicy"
     if config.projection and not config.observer:
         policy_kwargs["features_extractor_class"] = PersistentProjection
-        policy_kwargs["features_extractor_kwargs"] = {"n_directions": config.projection}
-    if config.privileged_critic:  # the actor on the k estimates, the critic on them and z
+        policy_kwargs["features_extractor_kwargs"] = {
+            "n_directions": config.projection,
+            "n_passed": int(config.phase),
+        }
+    if config.privileged_critic:  # the actor on the k estimates (and phase), the critic on z too
         policy = PrivilegedCriticPolicy
         del policy_kwargs["net_arch"]
-        policy_kwargs |= {"n_actor": config.projection, "hidden": config.hidden}
+        n_actor = config.projection + int(config.phase)
+        policy_kwargs |= {"n_actor": n_actor, "hidden": config.hidden}
     return PPO(
         policy,
         env,

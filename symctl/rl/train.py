@@ -11,7 +11,10 @@ the learning curve; evaluation runs on separate envs. With ``[ppo] observer`` th
 acts, in the surrogate env and on the real one, through a Kalman filter of the
 observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate; with
 ``[ppo] feedback_gain`` the policy's actions are residuals on the P controller
-(:mod:`symctl.rl.wrappers`), and with ``[ppo] privileged_critic`` the critic also reads the
+(:mod:`symctl.rl.wrappers`), with ``[ppo] phase`` (Navier--Stokes) actor and critic also
+read the phase ``t / T`` of the episode (:class:`~symctl.rl.wrappers.PhaseVecEnv` on PPO's
+env, :class:`~symctl.rl.wrappers.PhaseController` on the real one; the buffer and the
+surrogate never see it), and with ``[ppo] privileged_critic`` the critic also reads the
 surrogate's latent state (:mod:`symctl.rl.privileged`). What both loops share (seeds,
 counted envs, evaluation curve, checkpoints) is ``_Run``, in ``_run``.
 """
@@ -40,8 +43,10 @@ from symctl.rl.privileged import PrivilegedStateVecEnv
 from symctl.rl.wrappers import (
     FeedbackVecEnv,
     InteractionCounter,
+    PhaseVecEnv,
     RescaleActions,
     ScaleRewards,
+    phase_scale,
     residual_for,
 )
 from symctl.surrogate import (
@@ -131,6 +136,11 @@ def _policy_env(env: Any, task: PDETask, ppo: PPOConfig) -> RescaleActions:
     return RescaleActions(env if residual is None else FeedbackVecEnv(env, residual))
 
 
+def _with_phase(env: VecEnv, task: PDETask, ppo: PPOConfig) -> VecEnv:
+    """``env`` with the phase appended to its observations where ``[ppo] phase`` asks."""
+    return PhaseVecEnv(env, phase_scale(task)) if ppo.phase else env
+
+
 def _check_projection(config: TrainConfig, task: PDETask) -> None:
     if config.ppo.projection > task.n_obs:
         raise ConfigError(
@@ -216,12 +226,11 @@ def train_dyna(
             task,
             ppo,
         )
-        if run.observer is None:
-            return env
-        observed = ObserverVecEnv(env, run.observer)
+        shown: VecEnv = env if run.observer is None else ObserverVecEnv(env, run.observer)
+        shown = _with_phase(shown, task, ppo)
         if not ppo.privileged_critic:
-            return observed
-        return PrivilegedStateVecEnv(observed, surrogate.model_.architecture.n_latent_state)
+            return shown
+        return PrivilegedStateVecEnv(shown, surrogate.model_.architecture.n_latent_state)
 
     def fit_filter() -> None:
         """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""
@@ -299,7 +308,7 @@ def train_model_free(
     ppo = config.ppo
     _check_projection(config, run.task)
     env = run.real_env(ppo.n_envs)
-    model = make_ppo(ppo, _policy_env(env, run.task, ppo), seed)
+    model = make_ppo(ppo, _with_phase(_policy_env(env, run.task, ppo), run.task, ppo), seed)
     env.seed(run.next_seed())  # PPO's constructor seeded it with `seed`; keep it apart
     if run.logger is not None:
         model.set_logger(run.logger)

@@ -1,4 +1,4 @@
-"""SB3 ``VecEnv`` wrappers of the training loop: rescaling, residuals, interaction counting.
+"""SB3 ``VecEnv`` wrappers of the training loop: rescaling, residuals, the phase, counting.
 
 A *residual* policy (``[ppo] feedback_gain = k > 0``, residual policy learning) does not
 command the actuators itself: its action ``r`` is added to a fixed feedback ``f`` of the
@@ -6,6 +6,13 @@ observation, ``u = clip(f(y) + r)``, here the proportional controller of gain ``
 policy whose action is zero is that controller; what PPO learns is a correction of it.
 :class:`Residual` is the map, :class:`FeedbackVecEnv` applies it inside an env (PPO's) and
 :class:`ResidualController` around a controller (the real data collection, the evaluation).
+
+On a task whose reward changes with the step index (Navier--Stokes: the reference flow
+:math:`U^{ref}_t`), ``[ppo] phase = true`` appends the phase ``t / T`` of the episode to
+what the policy sees, ``T`` the task's :attr:`~symctl.envs.PDETask.phase_steps`:
+:class:`PhaseVecEnv` inside PPO's env, reading the step index the env reports (the
+surrogate env counts its own), and :class:`PhaseController` around a controller, counting
+its steps from ``episode_start`` (the real data collection, the evaluation, a saved run).
 """
 
 from __future__ import annotations
@@ -25,12 +32,16 @@ from symctl.envs import PDETask
 __all__ = [
     "FeedbackVecEnv",
     "InteractionCounter",
+    "PhaseController",
+    "PhaseVecEnv",
     "RescaleActions",
     "Residual",
     "ResidualController",
     "ScaleRewards",
+    "phase_scale",
     "residual_for",
     "to_physical",
+    "with_phase",
 ]
 
 
@@ -203,3 +214,113 @@ class ResidualController:
         action, state = self.policy.predict(obs, state, episode_start, deterministic)
         applied = self.residual(obs, action)
         return (applied[0] if np.ndim(observation) == 1 else applied), state
+
+
+def phase_scale(task: PDETask) -> int:
+    """The scale ``T`` of the phase ``t / T`` on a task (its ``phase_steps``).
+
+    Raises
+    ------
+    ValueError
+        If the task is time-invariant (``phase_steps`` is None): it has no phase to show.
+    """
+    if task.phase_steps is None:
+        raise ValueError(
+            f"[ppo] phase = true shows the policy the phase of a time-varying task; "
+            f"{type(task).__name__} is time-invariant (its phase_steps is None)"
+        )
+    return int(task.phase_steps)
+
+
+def with_phase(observations: Any, t: Any, steps: int) -> NDArray[np.float64]:
+    """Observations ``(B, n)`` with the phase of step indices ``t`` ``(B,)`` appended.
+
+    Returns an array ``(B, n + 1)`` whose last column is ``t / steps``.
+    """
+    obs = np.asarray(observations, np.float64)
+    return np.c_[obs, np.asarray(t, np.float64).reshape(len(obs)) / steps]
+
+
+class PhaseVecEnv(VecEnvWrapper):
+    """Append the phase ``t / steps`` of each member's episode to a ``VecEnv``'s observations.
+
+    ``t`` is the step index the base env reports (``info["t"]`` after a step, 0 after a
+    reset): an observation reached after ``t`` steps carries ``t / steps``. A finished
+    member's terminal observation carries its last step's phase, and the observation that
+    replaces it, the next episode's first, carries 0.
+
+    Parameters
+    ----------
+    venv : VecEnv
+        Flat ``Box`` observations; its base env reports ``info["t"]``
+        (:class:`~symctl.envs.vec.PDEVecEnv`, of the real task or of the surrogate).
+    steps : int
+        The phase's scale ``T`` (the task's :attr:`~symctl.envs.PDETask.phase_steps`).
+    """
+
+    def __init__(self, venv: VecEnv, steps: int) -> None:
+        shown = venv.observation_space
+        if not isinstance(shown, spaces.Box) or len(shown.shape) != 1:
+            raise TypeError(f"PhaseVecEnv needs flat Box observations, got {shown}")
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        self.steps, self.dtype = int(steps), shown.dtype
+        space = spaces.Box(-np.inf, np.inf, (shown.shape[0] + 1,), dtype=shown.dtype)
+        super().__init__(venv, observation_space=space)
+
+    def reset(self) -> VecEnvObs:
+        """Reset; every first observation with phase 0."""
+        obs = np.asarray(self.venv.reset())
+        return with_phase(obs, np.zeros(len(obs)), self.steps).astype(self.dtype)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step; each observation with the phase of its step."""
+        obs, rewards, dones, infos = self.venv.step_wait()
+        t = np.array([info["t"] for info in infos], dtype=np.float64)
+        for i in np.flatnonzero(dones):
+            terminal = np.asarray(infos[i]["terminal_observation"])[None]
+            infos[i]["terminal_observation"] = with_phase(terminal, t[i], self.steps)[0].astype(
+                self.dtype
+            )
+        t[np.asarray(dones, dtype=bool)] = 0.0  # reset within the step: a first observation
+        return with_phase(obs, t, self.steps).astype(self.dtype), rewards, dones, infos
+
+
+class PhaseController:
+    """A controller of observations with the phase appended, counting its own steps.
+
+    ``predict``'s state is the step index of each member's episode, ``(B,)`` int64, and the
+    wrapped controller's state: a member's count restarts at 0 where ``episode_start`` is set
+    (and for all when the state is None), and advances by one per call.
+
+    Parameters
+    ----------
+    policy : controller
+        SB3's ``predict`` on observations ``(B, n + 1)`` whose last entry is the phase.
+    steps : int
+        The phase's scale ``T`` (the task's :attr:`~symctl.envs.PDETask.phase_steps`).
+    """
+
+    def __init__(self, policy: Any, steps: int) -> None:
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        self.policy, self.steps = policy, int(steps)
+
+    def predict(
+        self,
+        observation: Any,
+        state: tuple[NDArray[np.int64], Any] | None = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float64], tuple[NDArray[np.int64], Any]]:
+        """The wrapped controller's action on the observation and its phase."""
+        obs = np.atleast_2d(np.asarray(observation, np.float64))
+        t, inner = (np.zeros(len(obs), np.int64), None) if state is None else state
+        if len(t) != len(obs):
+            raise ValueError(f"the state counts {len(t)} members, the observation has {len(obs)}")
+        if episode_start is not None:
+            t = np.where(np.asarray(episode_start, dtype=bool).reshape(len(obs)), 0, t)
+        shown = with_phase(obs, t, self.steps)
+        action, inner = self.policy.predict(shown, inner, episode_start, deterministic)
+        action = np.asarray(action, np.float64)
+        return (action[0] if np.ndim(observation) == 1 else action), (t + 1, inner)

@@ -184,6 +184,13 @@ def test_invalid_configuration():
         NavierStokesSolver(pressure="jacobi").step(np.zeros((2, 21, 21, 3)), np.zeros(2))
 
 
+def test_the_phase_scale_is_the_reference_flows_whatever_the_episode():
+    # the policy's phase t / phase_steps means the same step of U_ref in every episode length
+    short = make_env("ns", episode_steps=10).task
+    assert short.phase_steps == len(short.velocity_ref) - 1 == 199
+    assert make_env("burgers-po").task.phase_steps is None  # time-invariant
+
+
 def test_sweep_spectrum(jacobi):
     """Spectrum of one sweep: 1 simple, the rest strictly inside the unit circle, no -1."""
     g, _ = jacobi.sweep_matrices()

@@ -12,6 +12,7 @@ from helpers import LinearTask, linear_model
 
 from symctl.envs import PDEEnv, make_task
 from symctl.envs.vec import PDEVecEnv
+from symctl.rl.wrappers import PhaseVecEnv
 from symctl.surrogate import AESINDyC
 from symctl.surrogate.env import (
     SurrogateTask,
@@ -95,6 +96,32 @@ def test_spaces_and_episode_length_are_the_real_envs(burgers_po_model):
     for bad in (0, True):
         with pytest.raises(ValueError, match="episode_steps must be a positive integer"):
             SurrogateTask(model, task, pool, episode_steps=bad)
+
+
+def test_the_phase_counts_the_surrogates_own_steps_on_the_real_scale():
+    task = linear_task(episode_steps=8)
+    task.phase_steps = 8  # a time-varying stand-in: the policy's phase over 8 steps
+    pool = np.random.default_rng(0).uniform(-1, 1, (8, 3))
+    plain, env = (surrogate_vec_env(perfect_model(), task, pool, 2, episode_steps=3) for _ in "ab")
+    timed = PhaseVecEnv(env, task.phase_steps)  # as the Dyna loop wraps PPO's env
+    plain.seed(4)
+    timed.seed(4)
+    obs, seen = plain.reset(), timed.reset()
+    np.testing.assert_array_equal(seen, np.c_[obs, np.zeros(2)])
+    for t in range(1, 8):  # episodes of 3 surrogate steps, the phase on the real task's scale
+        action = np.full((2, 1), 0.1 * t)
+        obs, _, dones, infos = plain.step(action)
+        seen, _, _, infos_too = timed.step(action)
+        assert dones.all() == (t % 3 == 0)
+        np.testing.assert_array_equal(seen, np.c_[obs, np.full(2, (t % 3) / 8)])
+        for info, mine in zip(infos, infos_too, strict=True):
+            if "terminal_observation" in info:
+                np.testing.assert_array_equal(
+                    mine["terminal_observation"], np.r_[info["terminal_observation"], 3 / 8]
+                )
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="steps must be a positive integer"):
+            PhaseVecEnv(plain, bad)
 
 
 def test_check_env_passes(burgers_po_model):
