@@ -31,7 +31,7 @@ from symctl.envs.rewards import observation_weight
 from symctl.symbolic.latent_model import LatentModel
 from symctl.symbolic.to_casadi import autoencoder_functions, latent_map
 
-__all__ = ["LatentPlant", "Linearisation", "linearise"]
+__all__ = ["LatentPlant", "Linearisation", "linearise", "task_cost"]
 
 Array = NDArray[np.float64]
 
@@ -161,14 +161,7 @@ class LatentPlant:
         latent = latent if latent is not None else LatentModel.from_model(model)
         encode_x, decode_x = autoencoder_functions(model.state_ae, "state")
         encode_u, _ = autoencoder_functions(model.control_ae, "control")
-        if _is_ns(task):  # observes the whole velocity field: the reward's own weight
-            q = task.q_weight
-            obs_ref = task.velocity_ref.reshape(len(task.velocity_ref), -1)
-            u_ref = np.full(len(task.action_low), task.action_ref)
-        else:  # point sensors: the weight that estimates the full-state cost
-            q = observation_weight(task.q_weight, task.state_shape[0], task.n_obs)
-            obs_ref = np.zeros((1, task.n_obs))
-            u_ref = np.zeros(len(task.action_low))
+        q, obs_ref, u_ref = task_cost(task)
         noise = float(getattr(task, "observation_noise_std", 0.0))
         latent_ref = None
         if noise > 0 and noise_samples > 0:
@@ -297,6 +290,20 @@ class LatentPlant:
 
 def _is_ns(task: Any) -> bool:
     return hasattr(task, "velocity_ref")
+
+
+def task_cost(task: Any) -> tuple[float, Array, Array]:
+    """The env's stage cost on observations: state weight, ``obs_ref`` and ``u_ref``.
+
+    Navier--Stokes observes the whole velocity field: the reward's own weight and reference
+    flow. Burgers' point sensors take the weight that estimates the full-state cost
+    (:func:`~symctl.envs.rewards.observation_weight`), target zero.
+    """
+    if _is_ns(task):
+        obs_ref = task.velocity_ref.reshape(len(task.velocity_ref), -1)
+        return float(task.q_weight), obs_ref, np.full(len(task.action_low), task.action_ref)
+    q = observation_weight(task.q_weight, task.state_shape[0], task.n_obs)
+    return q, np.zeros((1, task.n_obs)), np.zeros(len(task.action_low))
 
 
 @dataclass(frozen=True)

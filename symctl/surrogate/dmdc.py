@@ -20,6 +20,12 @@ The offset :math:`c` (``affine=True``, the default) is what centring costs: for 
 zero action. With the offset, data of such a system of rank ``r`` are fitted exactly;
 ``affine=False`` is the plain form :math:`z' \approx A z + B u`.
 
+``centre=False`` skips step 1 (:math:`\bar x = 0`, the POD of the raw snapshots, as Proctor
+et al. fit it): the latent origin is then the zero observation, so where zero is the
+equilibrium of zero action (Burgers' zero field, the cavity at rest) the plain form has no
+offset to miss and the model is a linear latent system a controller can take as it is
+(:func:`symctl.control.dmdc.dmdc_plant`).
+
 Observations and actions are given as rows, ``(m, n_obs)`` and ``(m, n_actions)``, as a
 :class:`~symctl.data.TransitionBuffer` holds them (:math:`X` is their transpose);
 :meth:`DMDc.from_buffer` fits a buffer in one call.
@@ -88,11 +94,14 @@ class DMDc:
         own units.
     affine : bool, default True
         Fit the offset ``c`` of the centred coordinates; ``False`` fixes it at zero.
+    centre : bool, default True
+        Centre the snapshots on their mean before the POD; ``False`` takes the raw snapshots
+        (``mean`` is then zero).
 
     Attributes
     ----------
     mean : ndarray, shape (n_obs,)
-        The observations' mean :math:`\bar x`.
+        The observations' mean :math:`\bar x` (zero without ``centre``).
     basis : ndarray, shape (n_obs, rank)
         The POD basis :math:`\Phi`, orthonormal columns.
     singular_values : ndarray, shape (min(m, n_obs),)
@@ -113,16 +122,20 @@ class DMDc:
     c: Array
     residual: float
 
-    def __init__(self, rank: int, ridge: float = 0.0, affine: bool = True) -> None:
+    def __init__(
+        self, rank: int, ridge: float = 0.0, affine: bool = True, centre: bool = True
+    ) -> None:
         if isinstance(rank, bool) or not isinstance(rank, int | np.integer) or rank < 1:
             raise ValueError(f"rank must be an integer >= 1, got {rank!r}")
         if not (isinstance(ridge, int | float) and np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
         self.rank, self.ridge, self.affine = int(rank), float(ridge), bool(affine)
+        self.centre = bool(centre)
 
     def __repr__(self) -> str:
         fitted = "" if self.is_fitted else ", unfitted"
-        return f"DMDc(rank={self.rank}, ridge={self.ridge}, affine={self.affine}{fitted})"
+        settings = f"rank={self.rank}, ridge={self.ridge}, affine={self.affine}"
+        return f"DMDc({settings}, centre={self.centre}{fitted})"
 
     @property
     def is_fitted(self) -> bool:
@@ -163,7 +176,7 @@ class DMDc:
             If a shape is wrong or the row counts differ, a value is NaN or infinite, there
             are fewer transitions than unknowns per latent row (``rank + n_actions`` plus 1
             with ``affine``), or ``rank`` exceeds the width of the observations or the
-            numerical rank of the centred observations.
+            numerical rank of the (centred) observations.
         """
         x = _rows("observations", observations, None, DataError)
         n_obs = x.shape[1]
@@ -183,13 +196,13 @@ class DMDc:
             )
         if self.rank > n_obs:
             raise DataError(f"rank ({self.rank}) must not exceed n_obs ({n_obs})")
-        mean = x.mean(axis=0)
+        mean = x.mean(axis=0) if self.centre else np.zeros(n_obs)
         left, sv, _ = np.linalg.svd((x - mean).T, full_matrices=False)  # X is (n_obs, m)
         tol = max(x.shape) * np.finfo(np.float64).eps * (sv[0] if len(sv) else 0.0)
         numerical = int(np.sum(sv > tol))
         if self.rank > numerical:
             raise DataError(
-                f"rank ({self.rank}) exceeds the numerical rank of the centred observations "
+                f"rank ({self.rank}) exceeds the numerical rank of the observations "
                 f"({numerical} of {m} transitions x {n_obs} features): choose rank <= {numerical}"
             )
         basis = left[:, : self.rank]
@@ -218,7 +231,12 @@ class DMDc:
 
     @classmethod
     def from_buffer(
-        cls, buffer: TransitionBuffer, rank: int, ridge: float = 0.0, affine: bool = True
+        cls,
+        buffer: TransitionBuffer,
+        rank: int,
+        ridge: float = 0.0,
+        affine: bool = True,
+        centre: bool = True,
     ) -> DMDc:
         """A DMDc fitted to every transition of a buffer (warm-up and on-policy alike).
 
@@ -226,14 +244,14 @@ class DMDc:
         ----------
         buffer : TransitionBuffer
             Its ``observations``, ``actions`` and ``next_observations``.
-        rank, ridge, affine
+        rank, ridge, affine, centre
             As for :class:`DMDc`.
         """
         if not isinstance(buffer, TransitionBuffer):
             raise TypeError(f"buffer must be a TransitionBuffer, got {type(buffer).__name__}")
         if len(buffer) == 0:
             raise DataError("cannot fit a DMDc to an empty buffer")
-        model = cls(rank, ridge, affine)
+        model = cls(rank, ridge, affine, centre)
         return model.fit(buffer.observations, buffer.actions, buffer.next_observations)
 
     # -- maps --------------------------------------------------------------------------------
@@ -328,6 +346,7 @@ class DMDc:
             "rank": self.rank,
             "ridge": self.ridge,
             "affine": self.affine,
+            "centre": self.centre,
             "residual": self.residual,
             "energy": float(
                 np.sum(self.singular_values[: self.rank] ** 2)
