@@ -11,6 +11,17 @@ from symctl.controllers.classical import (
     ProportionalController,
     ZeroController,
 )
+from symctl.controllers.oracle import (
+    ActionSequence,
+    OracleResult,
+    ReplayError,
+    StageResult,
+    burgers_oracle,
+    burgers_step_costs,
+    held_out_states,
+    lid_basis,
+    navier_stokes_oracle,
+)
 from symctl.controllers.physics import (
     BurgersLinearisation,
     KalmanState,
@@ -26,22 +37,31 @@ from symctl.errors import UnknownNameError
 
 __all__ = [
     "BASELINES",
+    "ActionSequence",
     "BurgersLinearisation",
     "ConstantController",
     "Controller",
     "KalmanState",
     "OpenLoopController",
+    "OracleResult",
     "PhysicsLQG",
     "PhysicsLQR",
     "ProportionalController",
+    "ReplayError",
+    "StageResult",
     "StatelessController",
     "ZeroController",
     "as_batch",
     "burgers_linearisation",
+    "burgers_oracle",
+    "burgers_step_costs",
     "empirical_prior",
+    "held_out_states",
     "initial_prior",
+    "lid_basis",
     "lqr_gain",
     "make_baseline",
+    "navier_stokes_oracle",
 ]
 
 BASELINES = {"burgers": ("zero", "p"), "ns": ("zero", "constant", "open-loop", "reference-lid")}

@@ -16,10 +16,13 @@ independent systems in one call; there is no Gymnasium import.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from torch import Tensor
 
 __all__ = ["BurgersSolver", "actuator_shapes", "bell", "sech", "uniform"]
 
@@ -174,6 +177,30 @@ class BurgersSolver:
             self._torch_constants = (torch.fft, *map(torch.from_numpy, self._numpy_constants()[1:]))
         return self._torch_constants
 
+    def _advance(self, fft: Any, constants: tuple, v: Any, forcing: Any) -> Any:
+        """``n_substeps`` ETDRK4 steps of the spectrum ``v`` (B, n_modes) under ``forcing``.
+
+        The one stage loop of the solver, written in operations that numpy and torch share
+        (no in-place updates, so torch's autograd runs through it).
+        """
+        e, e2, q, f1, f2, f3, advection = constants
+        n_fine, n_modes = self._n_fine, self._n_modes
+
+        def nonlinear(modes: Any) -> Any:  # -(x^2/2)_xi + forcing; the square on the 3/2 grid
+            fine = fft.irfft(modes, n=n_fine)
+            return advection * fft.rfft(fine * fine)[:, :n_modes] + forcing
+
+        for _ in range(self.n_substeps):
+            nv = nonlinear(v)
+            a = e2 * v + q * nv
+            na = nonlinear(a)
+            b = e2 * v + q * na
+            nb = nonlinear(b)
+            c = e2 * a + q * (2 * nb - nv)
+            nc = nonlinear(c)
+            v = e * v + f1 * nv + 2 * f2 * (na + nb) + f3 * nc
+        return v
+
     def step(self, state: Array, action: Array) -> Array:
         """Advance every system of the batch by one control step.
 
@@ -196,32 +223,53 @@ class BurgersSolver:
         if use_torch:
             import torch
 
-            fft, actuator_modes, e, e2, q, f1, f2, f3, advection = self._torch()
+            fft, actuator_modes, *constants = self._torch()
             x: Any = torch.from_numpy(np.ascontiguousarray(state, dtype=np.float64))
             u: Any = torch.from_numpy(np.asarray(action, dtype=np.complex128))
         else:
-            fft, actuator_modes, e, e2, q, f1, f2, f3, advection = self._numpy_constants()
+            fft, actuator_modes, *constants = self._numpy_constants()
             x, u = state, action
-        forcing = u @ actuator_modes
-        n_fine, n_modes = self._n_fine, self._n_modes
-
-        def nonlinear(modes):  # -(x^2/2)_xi + forcing; the square formed on the 3/2 grid
-            fine = fft.irfft(modes, n=n_fine)
-            return advection * fft.rfft(fine * fine)[:, :n_modes] + forcing
-
-        v = fft.rfft(x)
         with np.errstate(over="ignore", invalid="ignore"):
-            for _ in range(self.n_substeps):
-                nv = nonlinear(v)
-                a = e2 * v + q * nv
-                na = nonlinear(a)
-                b = e2 * v + q * na
-                nb = nonlinear(b)
-                c = e2 * a + q * (2 * nb - nv)
-                nc = nonlinear(c)
-                v = e * v + f1 * nv + 2 * f2 * (na + nb) + f3 * nc
+            v = self._advance(fft, tuple(constants), fft.rfft(x), u @ actuator_modes)
             out = fft.irfft(v, n=self.n_grid)
         return out.numpy() if use_torch else out
+
+    def step_torch(self, state: Tensor, action: Tensor) -> Tensor:
+        r"""One control step on torch tensors, differentiable in ``state`` and ``action``.
+
+        The same ETDRK4 arithmetic as :meth:`step` (one shared stage loop), so the two agree
+        to rounding (~1e-15 relative); gradients come from torch's autograd through the
+        FFTs. Backpropagating through many control steps stores every substep's
+        intermediates (about 5 MB per substep for 100 systems): wrap each control step in
+        :func:`torch.utils.checkpoint.checkpoint` to keep only the states between steps.
+
+        Parameters
+        ----------
+        state : Tensor, shape (B, n_grid), float64
+            States at the start of the step.
+        action : Tensor, shape (B, n_actuators), float64
+            Actuator amplitudes, held constant over the step.
+
+        Returns
+        -------
+        Tensor, shape (B, n_grid), float64
+            States at the end of the step (non-finite on a blow-up; no exception).
+
+        Raises
+        ------
+        TypeError
+            If ``state`` or ``action`` is not a float64 tensor.
+        """
+        import torch
+
+        for name, value in (("state", state), ("action", action)):
+            if not isinstance(value, torch.Tensor) or value.dtype != torch.float64:
+                raise TypeError(f"{name} must be a float64 torch.Tensor, got {value!r:.60}")
+        fft, actuator_modes, *constants = self._torch()
+        # u @ modes with u real: the real and imaginary parts of the forcing spectrum
+        forcing = torch.complex(action @ actuator_modes.real, action @ actuator_modes.imag)
+        v = self._advance(fft, tuple(constants), fft.rfft(state), forcing)
+        return fft.irfft(v, n=self.n_grid)
 
 
 def uniform(rng: np.random.Generator, n_grid: int) -> Array:

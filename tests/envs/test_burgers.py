@@ -247,3 +247,17 @@ def test_initial_conditions(condition):
     else:
         np.testing.assert_array_equal(x, other["state"])
         assert x.max() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("nu", [1.0, 0.01])
+def test_torch_step_equals_the_numpy_step(nu):
+    import torch
+
+    solver = BurgersSolver(nu=nu, backend="numpy")
+    rng = np.random.default_rng(3)
+    x, u = rng.uniform(-1, 1, (3, 256)), rng.uniform(-10, 10, (3, 8))
+    out = solver.step_torch(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    expected = solver.step(x, u)
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+    with pytest.raises(TypeError, match="float64 torch.Tensor"):
+        solver.step_torch(torch.from_numpy(x).float(), torch.from_numpy(u))
