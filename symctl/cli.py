@@ -208,7 +208,8 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     from symctl.results import provenance
 
     if args.source is not None:
-        if args.runs or args.cases or args.members or args.out or args.jobs != 1:
+        evaluates = (args.runs, args.cases, args.members, args.out, args.oracle, args.peer_ranks)
+        if any(evaluates) or args.jobs != 1 or args.no_peer:
             raise ValueError("--from re-renders a leaderboard: it takes only --readme")
         data = read_leaderboard(args.source)
         print(f"wrote {render_leaderboard(args.source)}", file=sys.stderr)
@@ -216,6 +217,10 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         if args.out is None:
             raise ValueError("the leaderboard needs --out DIR (or --from FILE to re-render one)")
         cases = None if args.cases is None else [c for text in args.cases for c in text.split(",")]
+        if args.no_peer and args.peer_ranks:
+            raise ValueError("--no-peer and --peer-ranks contradict each other")
+        from symctl.control.dmdc import RANKS
+
         origin = provenance(["symctl", *args.argv])  # the code that runs, before it runs
         data = run_leaderboard(
             args.runs or (),
@@ -223,6 +228,8 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             args.members,
             say=lambda line: print(line, file=sys.stderr),
             jobs=args.jobs,
+            oracle=args.oracle,
+            peer_ranks=() if args.no_peer else args.peer_ranks or RANKS,
         )
         path = write_leaderboard(data, args.out, origin=origin)
         data = read_leaderboard(path)
@@ -566,6 +573,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="cases evaluated at once, each in a process of its own (default 1)",
     )
+    lb.add_argument(
+        "--oracle",
+        type=Path,
+        help="directory of the oracle's results (benchmarks/oracle.py: oracle.json and "
+        "actions-CASE.npz): replayed as the oracle, and every controller's gap closed",
+    )
+    lb.add_argument(
+        "--peer-ranks",
+        nargs="+",
+        type=_integer(1),
+        help="the DMDc ranks the dmdc-mpc peer tunes on dev (default 2 4 6 8 12 16)",
+    )
+    lb.add_argument("--no-peer", action="store_true", help="leave out the dmdc-mpc peer")
     lb.add_argument(
         "--from",
         dest="source",

@@ -19,10 +19,16 @@ from :func:`~symctl.controllers.empirical_prior` of the state after the warm-up)
 Navier--Stokes: ``zero``; ``constant`` (lid 2);
 ``constant-tuned`` (the lid of :data:`~symctl.evaluation.LIDS` best on ``dev``);
 ``open-loop`` (3 - 5 t); ``reference-lid`` (the reference's own lid, as an open loop).
-Trained runs, grouped by preset (their training seeds): ``PRESET/ppo`` and, for Dyna runs,
-``PRESET/nmpc``, ``PRESET/lmpc``, ``PRESET/lqr`` (the run's latent controllers, behind its
-filter where the policy has one), on the run's own case and, for a run at the bell cases'
-viscosity, on the bell case of its sensors too.
+Every case: ``dmdc-mpc``, the peer (:mod:`symctl.control.dmdc`: DMDc on a Dyna run's budget
+of random actions, the linear MPC behind its Kalman filter, its rank tuned on ``dev``, one
+fit per data seed of :data:`PEER_SEEDS`); ``oracle``, where ``oracle=`` names the results of
+``benchmarks/oracle.py``: its open loops optimised per initial condition on the true PDE,
+replayed on the first members of the test set, and every controller's gap closed
+(:func:`_gap`) on them. Trained runs, grouped by preset (their training seeds):
+``PRESET/ppo`` and, for Dyna runs, ``PRESET/nmpc``, ``PRESET/lmpc``, ``PRESET/lqr`` (the run's
+latent controllers, behind its filter where the policy has one), on the run's own case and,
+for a run at the bell cases' viscosity, on the bell case of its sensors too. Every learned
+controller is also compared with the peer, a second Holm family (:func:`_against_the_peer`).
 
 Statistics, declared in advance
 -------------------------------
@@ -42,7 +48,8 @@ Schema of ``leaderboard.json``::
      "cases": {case: {"window": headline window, "reference": name, "controllers": {
         name: {"kind", "description", "mean", "std", "ci95", "n",
                "paired_vs": {"reference", "diff", "ci95", "p_value", "p_holm", "verdict"},
-               "windows": {window: {"mean", "std", "ci95", "n", "paired_vs"}},
+               "windows": {window: {"mean", "std", "ci95", "n", "paired_vs",
+                                    "gap_closed", "gap_members", "beats_oracle"}},
                "latency_ms", "real_steps", "training_seeds", "diverged", ...}}}}}
 
 The top-level ``mean`` ... ``paired_vs`` of an entry are its headline window's (Burgers:
@@ -76,7 +83,7 @@ from symctl.controllers import (
     empirical_prior,
     make_baseline,
 )
-from symctl.envs.registration import ENV_PRESETS
+from symctl.envs.registration import ENV_PRESETS, make_task
 from symctl.errors import UnknownNameError
 from symctl.evaluation import (
     CASES,
@@ -125,6 +132,7 @@ _DESCRIPTIONS = {
     "constant": "constant lid 2",
     "open-loop": "open loop, lid 3 - 5 t",
     "reference-lid": "open loop, the reference's lid 4 - 10 t",
+    "oracle": "open loop optimised per initial condition on the true PDE (privileged)",
     "ppo": "PPO (Dyna-style)",
     "nmpc": "latent NMPC",
     "lmpc": "latent linear MPC",
@@ -142,6 +150,7 @@ class _Contender:
     build: list[Callable[[], Any]]  # one per training seed (one for a baseline)
     task: Any
     extra: dict[str, Any] = field(default_factory=dict)
+    members: int | None = None  # evaluated on the first members of the test set only
     values: dict[str, list[NDArray[np.float64]]] = field(default_factory=dict)
     latency: list[float] = field(default_factory=list)
     diverged: int = 0
@@ -193,6 +202,72 @@ def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
     for name in ("p", "zero"):
         add(name, "baseline", partial(make_baseline, name, task))
     return found
+
+
+PEER_SEEDS = (0, 1, 2)
+"""The data seeds of the peer: one random-action data set and fit per seed."""
+
+
+def _peer(case: str, ranks: Sequence[int], say: Callable[[str], None]) -> _Contender:
+    """The DMDc + linear MPC peer of ``case``, one fit per data seed, its rank tuned on dev.
+
+    Its data come from the training env of the case's physics (the bell cases: the
+    uniform initial conditions at nu = 0.01, as the runs scored there were trained).
+    """
+    from symctl.control.dmdc import fit_dmdc_mpc, random_action_buffer, tune_rank
+
+    train_case = case.replace("-bell", "-nu001")
+    train_task, _ = make_task(CASES[train_case].preset)
+    buffers = [random_action_buffer(train_task, seed=s) for s in PEER_SEEDS]
+    tic = time.perf_counter()
+    choice = tune_rank(case, buffers, ranks)
+    say(f"{case}: tuned the DMDc rank on dev: {choice.rank} ({time.perf_counter() - tic:.1f} s)")
+    task = evaluation_task(case)
+    builds: list[Callable[[], Any]] = [partial(fit_dmdc_mpc, task, b, choice.rank) for b in buffers]
+    filtered = getattr(task, "observation_noise_std", 0.0) > 0
+    description = f"DMDc, rank {choice.rank} tuned on dev, + linear MPC" + (
+        " behind its Kalman filter" if filtered else ""
+    )
+    extra = {
+        "tuning": choice.to_dict(),
+        "real_steps": len(buffers[0]),
+        "training_seeds": list(PEER_SEEDS),
+    }
+    return _Contender("dmdc-mpc", "peer", description, builds, task, extra)
+
+
+ORACLE_FORMAT = ("symctl-oracle", 1)
+
+
+def _oracle(case: str, directory: Path, members: int | None) -> _Contender | None:
+    """The oracle's optimised open loops of ``case`` replayed, if ``directory`` holds them.
+
+    Its initial conditions are the first members of the test set; with ``members`` fewer,
+    the first ``members`` of them.
+    """
+    from symctl.controllers.oracle import ActionSequence
+
+    path = directory / f"actions-{case}.npz"
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as saved:
+        actions = np.array(saved["actions"], np.float64)[:members]
+    data = read_result(directory / "oracle.json", ORACLE_FORMAT)
+    problem = data["cases"][case]["problem"]  # cases of one physics share their open loops
+    extra = {  # its convergence is in oracle.json and reports/oracle.md
+        "privileged": True,
+        "problem": problem,
+        "wall_time_per_ic_s": data["problems"][problem]["wall_time_per_ic_s"],
+    }
+    return _Contender(
+        "oracle",
+        "oracle",
+        _DESCRIPTIONS["oracle"],
+        [partial(ActionSequence, actions)],
+        evaluation_task(case),
+        extra,
+        members=len(actions),
+    )
 
 
 def _run_directories(paths: Iterable[str | Path], say: Callable[[str], None]) -> list[Path]:
@@ -321,6 +396,7 @@ def _evaluate(
     from symctl.pipeline.control import ControllerUnavailable
 
     tic = time.perf_counter()
+    members = contender.members or members  # the oracle's, already at most the quick look's
     for build in contender.build:
         try:
             controller = build()
@@ -342,35 +418,57 @@ def _evaluate(
             contender.values.setdefault(window, []).append(per_ic)
         contender.latency.append(1e3 * result.predict_time_s / n)
         contender.diverged += result.diverged
+        contender.members = n
     mean = np.mean(contender.values[HEADLINE_WINDOWS[case]])
     say(f"{case}: {contender.name}: {mean:.4g} per step ({time.perf_counter() - tic:.1f} s)")
 
 
 def _summary(contender: _Contender, window: str) -> Any:
     values = np.array(contender.values[window])
-    return summarize(values[0]) if contender.kind != "learned" else two_level_summary(values)
+    return summarize(values[0]) if len(values) == 1 else two_level_summary(values)
 
 
 def _paired(rows: Any, reference: Any) -> Any:
-    """``rows - reference`` per initial condition: one level for one row each, else two."""
+    """``rows - reference`` per initial condition: one level for one row each, else two.
+
+    With fewer initial conditions in ``rows`` (the oracle's subset, the first members of the
+    test set), the reference's first ones pair with them.
+    """
     rows, reference = np.asarray(rows), np.asarray(reference)
+    reference = reference[:, : rows.shape[1]]
     if len(rows) == 1 and len(reference) == 1:
         return paired_difference(rows[0], reference[0])
     return paired_two_level(rows, reference[0] if len(reference) == 1 else reference)
 
 
 def _case_contenders(
-    case: str, runs: Sequence[Path], members: int | None, say: Callable[[str], None]
+    case: str,
+    runs: Sequence[Path],
+    members: int | None,
+    say: Callable[[str], None],
+    oracle: Path | None = None,
+    peer_ranks: Sequence[int] = (),
 ) -> list[_Contender]:
     """Every contender of ``case``, evaluated, reference first; without builders (picklable)."""
-    contenders = _baselines(case, say) + (_learned(runs, [case]).get(case, []) if runs else [])
+    contenders = _baselines(case, say)
+    found = _oracle(case, oracle, members) if oracle is not None else None
+    contenders += [found] if found is not None else []
+    contenders += [_peer(case, peer_ranks, say)] if peer_ranks else []
+    contenders += _learned(runs, [case]).get(case, []) if runs else []
     for contender in contenders:
         _evaluate(contender, case, members, say)
         contender.build, contender.task = [], None
     return contenders
 
 
-def _job(case: str, runs: Sequence[Path], members: int | None, verbose: bool) -> Any:
+def _job(
+    case: str,
+    runs: Sequence[Path],
+    members: int | None,
+    verbose: bool,
+    oracle: Path | None,
+    peer_ranks: Sequence[int],
+) -> Any:
     """:func:`_case_contenders` in a worker process: one thread, progress to stderr."""
     import torch
 
@@ -380,7 +478,7 @@ def _job(case: str, runs: Sequence[Path], members: int | None, verbose: bool) ->
         if verbose:
             print(text, file=sys.stderr, flush=True)
 
-    return _case_contenders(case, runs, members, say)
+    return _case_contenders(case, runs, members, say, oracle, peer_ranks)
 
 
 def _all_contenders(
@@ -389,11 +487,15 @@ def _all_contenders(
     members: int | None,
     say: Callable[[str], None] | None,
     jobs: int,
+    oracle: Path | None = None,
+    peer_ranks: Sequence[int] = (),
 ) -> dict[str, list[_Contender]]:
     """:func:`_case_contenders` of every case, ``jobs`` cases at a time in spawned processes."""
     learned = _learned(runs, cases) if runs else {}  # checks the runs before any evaluation
     if jobs == 1 or len(cases) == 1:
-        return {c: _case_contenders(c, runs, members, say or _quiet) for c in cases}
+        return {
+            c: _case_contenders(c, runs, members, say or _quiet, oracle, peer_ranks) for c in cases
+        }
     from symctl.sweep.engines import _environ
 
     # the cases with the most learned controllers first, so that no job waits for one
@@ -403,7 +505,10 @@ def _all_contenders(
         _environ(OMP_NUM_THREADS="1"),  # one thread per job: numpy's FFTs are single-threaded
         ProcessPoolExecutor(min(jobs, len(cases)), context) as pool,
     ):
-        futures = {c: pool.submit(_job, c, runs, members, say is not None) for c in order}
+        futures = {
+            c: pool.submit(_job, c, runs, members, say is not None, oracle, peer_ranks)
+            for c in order
+        }
         return {case: futures[case].result() for case in cases}
 
 
@@ -417,6 +522,8 @@ def run_leaderboard(
     members: int | None = None,
     say: Callable[[str], None] | None = None,
     jobs: int = 1,
+    oracle: str | Path | None = None,
+    peer_ranks: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Evaluate every controller on the ``test`` set of every case; the leaderboard's content.
 
@@ -435,6 +542,13 @@ def run_leaderboard(
         lines to stderr themselves when ``say`` is given).
     jobs : int
         Cases evaluated at once, each in a process of its own with one thread.
+    oracle : path, optional
+        A directory of ``benchmarks/oracle.py``'s results (``oracle.json`` and
+        ``actions-CASE.npz``): the optimised open loops are replayed as the ``oracle``
+        controller of their cases, and every controller's gap closed is computed on its
+        initial conditions.
+    peer_ranks : sequence of int
+        The DMDc ranks the ``dmdc-mpc`` peer tunes on ``dev`` (empty: no peer).
 
     Returns
     -------
@@ -456,7 +570,11 @@ def run_leaderboard(
                     f"members must lie in [1, {size}] for case {case!r}, got {members}"
                 )
     directories = _run_directories(runs, say or _quiet) if runs else []
-    evaluated = _all_contenders(cases, directories, members, say, jobs)
+    oracle = None if oracle is None else Path(oracle)
+    if oracle is not None and not (oracle / "oracle.json").is_file():
+        raise FileNotFoundError(f"{oracle} holds no oracle.json (benchmarks/oracle.py writes it)")
+    ranks = tuple(int(r) for r in peer_ranks)
+    evaluated = _all_contenders(cases, directories, members, say, jobs, oracle, ranks)
     board: dict[str, Any] = {}
     values: dict[str, Any] = {}
     comparisons: dict[str, Any] = {}
@@ -485,15 +603,19 @@ def run_leaderboard(
                         "ci95": list(diff.ci95),
                         "p_value": diff.p_value,
                     }
-                windows[window] = {**summary, "paired_vs": paired}
+                windows[window] = {
+                    **summary,
+                    "paired_vs": paired,
+                    **_gap(contender, contenders, window),
+                }
             entry.update(windows[HEADLINE_WINDOWS[case]])
             entry["windows"] = windows
             entry["latency_ms"] = float(np.median(contender.latency))
             entry["real_steps"] = extra.pop("real_steps", 0)
             entry["training_seeds"] = extra.pop("training_seeds", None)
             entry["diverged"] = contender.diverged
-            if "tuning" in extra:
-                entry["real_steps"] = extra["tuning"]["real_steps"]
+            if "tuning" in extra:  # the dev evaluations of a search touch the real PDE too
+                entry["real_steps"] += extra["tuning"]["real_steps"]
             entries[contender.name] = {**entry, **extra}
         values[case] = {
             c.name: {w: np.array(rows).tolist() for w, rows in c.values.items()}
@@ -513,14 +635,78 @@ def run_leaderboard(
             case, window, name = key.split("|")
             paired = board[case]["controllers"][name]["windows"][window]["paired_vs"]
             paired.update(p_holm=float(p_holm), verdict=verdict)  # the headline's dict too
+    peer_family = _against_the_peer(evaluated, board)
     sizes = {f: TEST_SIZES[f] if members is None else members for f in ("burgers", "ns")}
     return {
         "members": sizes,
         "partial": members is not None,
         "comparisons": len(comparisons),
+        "peer_comparisons": peer_family,
         "wall_time_s": time.perf_counter() - tic,
         "cases": board,
         "values": values,
+    }
+
+
+def _against_the_peer(evaluated: dict[str, list[_Contender]], board: dict[str, Any]) -> int:
+    """Every learned controller against the peer: a second family, Holm-corrected on its own.
+
+    Paired per initial condition and window, training seeds against data seeds
+    (:func:`~symctl.evaluation.paired_two_level`; with another number of training seeds
+    than the peer's data seeds, against the peer's mean over its fits, which leaves the
+    peer's own seed spread out of the interval); stored as each learned entry's window
+    ``vs_peer`` ``{"diff", "ci95", "p_value", "p_holm", "verdict"}``, the learned controller
+    minus the peer. Returns the size of the family.
+    """
+    family: dict[str, Any] = {}
+    for case, contenders in evaluated.items():
+        peer = next((c for c in contenders if c.name == "dmdc-mpc"), None)
+        if peer is None or peer.unavailable is not None:
+            continue
+        for contender in contenders:
+            if contender.kind == "learned" and contender.unavailable is None:
+                for window in CASES[case].windows:
+                    rows, fits = np.asarray(contender.values[window]), peer.values[window]
+                    against = np.asarray(fits if len(fits) == len(rows) else [np.mean(fits, 0)])
+                    family[f"{case}|{window}|{contender.name}"] = _paired(rows, against)
+    if not family:
+        return 0
+    adjusted = holm_adjust([d.p_value for d in family.values()])
+    for (key, verdict), p_holm in zip(holm_verdicts(family).items(), adjusted, strict=True):
+        case, window, name = key.split("|")
+        diff = family[key]
+        board[case]["controllers"][name]["windows"][window]["vs_peer"] = {
+            "diff": diff.mean,
+            "ci95": list(diff.ci95),
+            "p_value": diff.p_value,
+            "p_holm": float(p_holm),
+            "verdict": verdict,
+        }
+    return len(family)
+
+
+def _gap(contender: _Contender, contenders: Sequence[_Contender], window: str) -> dict[str, Any]:
+    r"""Gap closed on the oracle's initial conditions: :math:`(J - J_0) / (J^* - J_0)`.
+
+    ``J`` is the contender's mean per-step reward over the oracle's initial conditions (the
+    first members of the test set), :math:`J_0` zero control's and :math:`J^*` the oracle's:
+    0 is no better than zero control, 1 is the oracle. ``beats_oracle`` flags a mean above
+    the oracle's (a better local optimum exists than the one it found). Empty without an
+    oracle.
+    """
+    by_name = {c.name: c for c in contenders if c.unavailable is None}
+    if "oracle" not in by_name or "zero" not in by_name:
+        return {}
+    oracle = np.asarray(by_name["oracle"].values[window])
+    n = oracle.shape[1]
+    best, zero = oracle.mean(), np.asarray(by_name["zero"].values[window])[:, :n].mean()
+    mean = np.asarray(contender.values[window])[:, :n].mean()
+    if best <= zero:  # the oracle found nothing better than zero control
+        return {"gap_closed": None, "gap_members": n, "beats_oracle": bool(mean > best)}
+    return {
+        "gap_closed": float((mean - zero) / (best - zero)),
+        "gap_members": n,
+        "beats_oracle": bool(mean > best),
     }
 
 
@@ -632,23 +818,31 @@ def leaderboard_markdown(data: dict[str, Any]) -> str:
         "initial conditions) with its 95 % bootstrap interval; the difference to the case's "
         "reference is paired per initial condition, and its verdict is Holm-corrected over "
         f"all {data['comparisons']} comparisons of the file: ▲ beats the reference, ▼ loses "
-        "to it, ○ not separated (which does not show equivalence).",
+        "to it, ○ not separated (which does not show equivalence). Where a case has an "
+        "`oracle` (an open loop optimised per initial condition on the true PDE: a local "
+        "optimum, an achievable mark rather than a bound), *gap closed* is "
+        "(J - J_zero) / (J_oracle - J_zero) of the headline window on the oracle's initial "
+        "conditions: 0 is zero control, 1 the oracle; ‼ marks a controller above the oracle.",
     ]
     if data["partial"]:
         lines += ["", "**Partial**: only the first members of each test set were evaluated."]
     for case, board in data["cases"].items():
         windows = board["windows"]
         spans = ", ".join(f"{w} {a}-{b - 1}" for w, (a, b) in windows.items())
+        oracle = board["controllers"].get("oracle")
+        subset = ""
+        if oracle is not None and "unavailable" not in oracle:
+            subset = f"; gap closed on the oracle's {oracle['n']} initial conditions"
         lines += [
             "",
             f"## `{case}`",
             "",
-            f"Windows (controlled steps): {spans}; reference `{board['reference']}`.",
+            f"Windows (controlled steps): {spans}; reference `{board['reference']}`{subset}.",
             "",
             "| controller | what it is | "
             + " | ".join(f"{w} | {w} minus reference" for w in windows)
-            + " | latency (ms) | real steps | training seeds |",
-            "|---|---|" + "---|---|" * len(windows) + "---|---|---|",
+            + " | gap closed | latency (ms) | real steps | training seeds |",
+            "|---|---|" + "---|---|" * len(windows) + "---|---|---|---|",
         ]
         for name, entry in board["controllers"].items():
             what = entry["description"]
@@ -657,7 +851,7 @@ def leaderboard_markdown(data: dict[str, Any]) -> str:
             if entry.get("fast"):
                 what += " (fast budget)"
             if "unavailable" in entry:
-                cells = ["unavailable: " + entry["unavailable"]] + [""] * (2 * len(windows) + 2)
+                cells = ["unavailable: " + entry["unavailable"]] + [""] * (2 * len(windows) + 3)
             else:
                 cells = []
                 for w in windows:
@@ -665,6 +859,7 @@ def leaderboard_markdown(data: dict[str, Any]) -> str:
                     cells += [_cell(stats), _diff(stats)]
                 seeds = entry["training_seeds"]
                 cells += [
+                    _gap_cell(entry),
                     f"{entry['latency_ms']:.3g}",
                     str(entry["real_steps"]),
                     "—" if seeds is None else str(len(seeds)),
@@ -672,14 +867,50 @@ def leaderboard_markdown(data: dict[str, Any]) -> str:
                 if entry["diverged"]:
                     what += f" ({entry['diverged']} episodes diverged)"
             lines.append(f"| `{name}` | {what} | " + " | ".join(cells) + " |")
+        lines += _peer_lines(board, data.get("peer_comparisons", 0))
     return "\n".join(lines) + "\n"
 
 
+def _peer_lines(board: dict[str, Any], family: int) -> list[str]:
+    """The learned controllers of a case minus the peer, every window (the second family)."""
+    windows = board["windows"]
+    rows = []
+    for name, entry in board["controllers"].items():
+        stats = entry.get("windows", {})
+        if any("vs_peer" in stats.get(w, {}) for w in windows):
+            cells = []
+            for w in windows:
+                vs = stats[w]["vs_peer"]
+                cells.append(f"{vs['diff']:+.4g} {_ci(vs['ci95'])} {vs['verdict']}")
+            rows.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    return [
+        "",
+        f"Learned controllers minus the peer `dmdc-mpc`, paired per initial condition "
+        f"(training seeds against its data seeds; Holm over the {family} comparisons of this "
+        "second family):",
+        "",
+        "| controller | " + " | ".join(f"{w} minus peer" for w in windows) + " |",
+        "|---|" + "---|" * len(windows),
+        *rows,
+    ]
+
+
+def _gap_cell(stats: dict[str, Any]) -> str:
+    """The gap closed of a window's stats, ``‼`` where the controller beats the oracle."""
+    if stats.get("gap_closed") is None:
+        return "—"
+    return f"{stats['gap_closed']:.3g}" + (" ‼" if stats["beats_oracle"] else "")
+
+
 HEADLINE_COLUMNS = (
+    ("oracle†", "oracle"),
     ("zero", "zero"),
     ("P, k = 5", "p"),
     ("P, tuned", "p-tuned"),
     ("LQR, true state†", "lqr-privileged"),
+    ("DMDc + MPC", "dmdc-mpc"),
     ("PPO", "ppo"),
     ("NMPC", "nmpc"),
     ("LMPC", "lmpc"),

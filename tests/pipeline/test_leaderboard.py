@@ -32,6 +32,40 @@ from symctl.results import provenance, read_result, write_result
 
 ROOT = Path(__file__).resolve().parents[2]
 MEMBERS = 6
+ORACLE_MEMBERS = 4  # fewer than the quick look's: the gap is computed on the oracle's own
+
+
+class _Recorder:
+    """A controller that records the actions it answers, per step."""
+
+    def __init__(self, controller):
+        self.controller, self.actions = controller, []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        action, state = self.controller.predict(observation, state, episode_start, deterministic)
+        self.actions.append(np.array(action))
+        return action, state
+
+
+def _stand_in_oracle(directory: Path) -> Path:
+    """An oracle directory whose open loops are P's own actions on the first test members.
+
+    Replayed, they reproduce P's rewards exactly (the reward reads the true state), so P's
+    gap closed is 1, zero control's 0, and whatever beats P beats this "oracle".
+    """
+    from symctl.controllers import make_baseline
+
+    task = evaluation_task("burgers-po")
+    recorder = _Recorder(make_baseline("p", task))
+    evaluate(recorder, "burgers-po", "test", task=task, members=ORACLE_MEMBERS)
+    directory.mkdir(parents=True)
+    np.savez(directory / "actions-burgers-po.npz", actions=np.stack(recorder.actions, axis=1))
+    data = {
+        "cases": {"burgers-po": {"problem": "burgers-nu1", "members": ORACLE_MEMBERS}},
+        "problems": {"burgers-nu1": {"wall_time_per_ic_s": 0.0}},
+    }
+    write_result(directory / "oracle.json", ("symctl-oracle", 1), data, ["a", "stand-in"])
+    return directory
 
 
 @pytest.fixture(scope="session")
@@ -43,8 +77,10 @@ def board(po_pipeline, po_baseline_run, tmp_path_factory):
     """
 
     def build(out: Path) -> None:
+        oracle = _stand_in_oracle(out.parent / f"{out.name}-oracle")
         argv = ["leaderboard", "--runs", str(po_pipeline), str(po_baseline_run)]
         argv += ["--cases", "burgers-po", "--members", str(MEMBERS), "--out", str(out)]
+        argv += ["--peer-ranks", "2", "--oracle", str(oracle)]  # one rank: no search on dev
         assert main(argv) == 0
 
     return built_once(tmp_path_factory, "po-leaderboard", build)
@@ -59,17 +95,21 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
     assert case["window"] == "train" and case["reference"] == "lqg"
     assert case["windows"] == {"train": [0, 20], "extrapolation": [20, 100]}
     names = list(case["controllers"])
-    assert names[:5] == ["lqg", "lqr-privileged", "p-tuned", "p", "zero"]
+    baselines = ["lqg", "lqr-privileged", "p-tuned", "p", "zero", "oracle", "dmdc-mpc"]
+    assert names[:7] == baselines
     learned = [f"burgers-po-k5/{c}" for c in ("ppo", "nmpc", "lmpc", "lqr")]
-    assert names[5:] == ["burgers-po-baseline/ppo", *learned]  # presets in name order
+    assert names[7:] == ["burgers-po-baseline/ppo", *learned]  # presets in name order
     comparisons = 0
+    lqg = read_values(board / "values.json")["cases"]["burgers-po"]["lqg"]
     for name, entry in case["controllers"].items():
         if "unavailable" in entry:
             continue
         for key in ("mean", "std", "ci95", "n", "paired_vs", "latency_ms", "real_steps"):
             assert key in entry, (name, key)
         assert entry["windows"]["train"]["mean"] == entry["mean"]  # the headline window
-        assert entry["n"] == MEMBERS and entry["ci95"][0] <= entry["mean"] <= entry["ci95"][1]
+        n = ORACLE_MEMBERS if name == "oracle" else MEMBERS
+        fits = 3 if name == "dmdc-mpc" else 1  # the peer's data seeds
+        assert entry["n"] == fits * n and entry["ci95"][0] <= entry["mean"] <= entry["ci95"][1]
         for window, stats in entry["windows"].items():
             paired = stats["paired_vs"]
             if name == "lqg":
@@ -77,7 +117,7 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
                 continue
             comparisons += 1
             assert paired["reference"] == "lqg"
-            reference = case["controllers"]["lqg"]["windows"][window]["mean"]
+            reference = np.mean(lqg[window][0][:n])  # paired on the contender's members
             assert paired["diff"] == pytest.approx(stats["mean"] - reference, abs=1e-9)
             assert paired["p_holm"] >= paired["p_value"]
             expected = "not separated"
@@ -102,6 +142,36 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
     tuned = case["controllers"]["p-tuned"]
     assert tuned["tuning"]["seeds"] == "dev" and tuned["real_steps"] == 9 * 5 * 100
     assert case["controllers"]["lqr-privileged"]["privileged"]
+    peer = case["controllers"]["dmdc-mpc"]
+    assert peer["kind"] == "peer" and peer["training_seeds"] == [0, 1, 2]
+    assert peer["real_steps"] == 2400 and peer["tuning"]["value"] == 2  # a Dyna run's budget
+    assert "Kalman filter" in peer["description"]
+
+
+def test_the_oracle_is_replayed_and_every_controller_gets_its_gap_closed(board):
+    data = read_leaderboard(board / "leaderboard.json")
+    controllers = data["cases"]["burgers-po"]["controllers"]
+    oracle, p = controllers["oracle"], controllers["p"]
+    values = read_values(board / "values.json")["cases"]["burgers-po"]
+    for window in ("train", "extrapolation"):  # P's actions replayed: P's rewards exactly
+        assert values["oracle"][window][0] == values["p"][window][0][:ORACLE_MEMBERS]
+        assert p["windows"][window]["gap_closed"] == pytest.approx(1.0, abs=1e-12)
+        assert controllers["zero"]["windows"][window]["gap_closed"] == 0.0
+    for name, entry in controllers.items():
+        stats = entry["windows"]["train"]
+        assert stats["gap_members"] == ORACLE_MEMBERS
+        above = np.mean(np.array(values[name]["train"])[:, :ORACLE_MEMBERS]) > oracle["mean"]
+        assert stats["beats_oracle"] == above and (stats["gap_closed"] > 1) == above, name
+    assert controllers["lqr-privileged"]["beats_oracle"]  # P is no oracle: flagged
+    assert oracle["paired_vs"]["reference"] == "lqg" and oracle["privileged"]
+    assert "‼" in (board / "leaderboard.md").read_text()
+    # the learned controllers against the peer: a second family of comparisons
+    assert data["peer_comparisons"] == 2 * 5  # two windows x five learned controllers
+    vs = controllers["burgers-po-k5/nmpc"]["windows"]["train"]["vs_peer"]
+    fits = np.mean(values["dmdc-mpc"]["train"], axis=0)  # one training seed, three data seeds
+    again = paired_difference(np.array(values["burgers-po-k5/nmpc"]["train"][0]), fits)
+    assert (vs["diff"], vs["ci95"]) == (again.mean, list(again.ci95))
+    assert vs["p_holm"] >= again.p_value
 
 
 def test_the_leaderboard_numbers_are_the_controllers_own_on_the_test_set(board):
