@@ -920,7 +920,11 @@ HEADLINE_COLUMNS = (
 
 
 def headline_table(data: dict[str, Any]) -> str:
-    """The README's headline table: one row per case and learned preset, headline windows."""
+    """The README's headline table: one row per case and learned preset, headline windows.
+
+    A cell is the mean with its verdict against the reference and, where the case has an
+    oracle, the gap closed in parentheses.
+    """
     lines = [
         "| case | window | reference | learned preset (latent model) | "
         + " | ".join(title for title, _ in HEADLINE_COLUMNS)
@@ -955,7 +959,8 @@ def headline_table(data: dict[str, Any]) -> str:
                 if entry is None or "unavailable" in entry:
                     cells.append("—")
                 else:
-                    cells.append(_cell(entry, with_ci=False))
+                    gap = "" if entry.get("gap_closed") is None else f" ({_gap_cell(entry)})"
+                    cells.append(_cell(entry, with_ci=False) + gap)
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

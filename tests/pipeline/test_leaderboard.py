@@ -16,6 +16,7 @@ from symctl.config import PRESETS
 from symctl.errors import UnknownNameError
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
 from symctl.pipeline.leaderboard import (
+    HEADLINE_COLUMNS,
     LEADERBOARD_FORMAT,
     README_END,
     README_START,
@@ -165,6 +166,9 @@ def test_the_oracle_is_replayed_and_every_controller_gets_its_gap_closed(board):
     assert controllers["lqr-privileged"]["beats_oracle"]  # P is no oracle: flagged
     assert oracle["paired_vs"]["reference"] == "lqg" and oracle["privileged"]
     assert "‼" in (board / "leaderboard.md").read_text()
+    row = headline_table(data).splitlines()[2].split(" | ")  # the first row of the table
+    zero_column = 4 + [t for t, _ in HEADLINE_COLUMNS].index("zero")
+    assert row[zero_column].endswith("(0)") and row[zero_column + 1].endswith("(1)")  # zero, P
     # the learned controllers against the peer: a second family of comparisons
     assert data["peer_comparisons"] == 2 * 5  # two windows x five learned controllers
     vs = controllers["burgers-po-k5/nmpc"]["windows"]["train"]["vs_peer"]
