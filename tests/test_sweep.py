@@ -190,7 +190,10 @@ def test_ray_engine_gives_bitwise_the_local_numbers(local_sweep, tmp_path):
     import ray  # the dev extra installs it: this test is never skipped
 
     out, _ = local_sweep
-    ray.init(num_cpus=2, include_dashboard=False)
+    # address="local": a new instance of its own. Without an address ray.init attaches to the
+    # latest cluster started on this machine with `ray start`, such as the CLI test's, which
+    # may be up on the other test worker with a token this process does not hold.
+    ray.init(address="local", num_cpus=2, include_dashboard=False)
     try:
         result = run_sweep(SweepSpec(**SPEC), tmp_path, engine="ray")
         assert ray.is_initialized()  # an instance run_sweep did not start stays up

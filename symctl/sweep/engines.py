@@ -142,8 +142,9 @@ def _ray(
 ) -> Iterator[PointResult]:
     """Each point as a Ray task (a fresh worker process each), ``max_parallel`` in flight.
 
-    A local instance is started (and shut down) unless one runs or ``address`` names a
-    cluster.
+    A local instance of its own is started (and shut down) unless one runs in this process
+    or ``address`` names a cluster; without an address it never attaches to a cluster that
+    ``ray start`` left on the machine (Ray's own default would, with that cluster's token).
     """
     try:
         import ray
@@ -156,7 +157,7 @@ def _ray(
         if address:
             ray.init(address=address)
         else:
-            ray.init(num_cpus=max_parallel, include_dashboard=False)
+            ray.init(address="local", num_cpus=max_parallel, include_dashboard=False)
     task = ray.remote(max_calls=1)(run_point).options(**{"num_cpus": 1, **(resources or {})})
     try:
         queue, pending = list(todo), dict[Any, SweepPoint]()
