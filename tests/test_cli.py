@@ -622,23 +622,21 @@ def ray_head():
 
 @pytest.mark.slow
 def test_ray_engine_on_a_cluster_by_address_gives_the_local_runs(
-    local_sweep, ray_head, tmp_path, capsys, monkeypatch
+    local_sweep, ray_head, tmp_path, capsys
 ):
-    import ray  # the dev extra installs it
-
-    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
-    for name, value in ray_head.auth.items():  # the cluster's token
-        monkeypatch.setenv(name, value)
-    assert not ray.is_initialized()  # else run_sweep would use that instance, not --address
+    # The driver runs in a process of its own, with the cluster's token, as a user runs it:
+    # Ray keeps the first token a process loads, so a driver in this test process would
+    # leave the test worker unable to start a local instance of its own later on.
     out = tmp_path / "ray"
-    done = _symctl(
-        capsys,
-        *("sweep", local_sweep.spec, "--out", out),
-        *("--engine", "ray", "--address", ray_head.address),
+    argv = ["sweep", str(local_sweep.spec), "--out", str(out)]
+    argv += ["--engine", "ray", "--address", ray_head.address]
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", **ray_head.auth}
+    code = "import sys; from symctl.cli import main; sys.exit(main(sys.argv[1:]))"
+    driver = subprocess.run(
+        [sys.executable, "-c", code, *argv], env=env, capture_output=True, text=True, timeout=600
     )
-    assert done.code == 0, done.err
-    assert done.out.splitlines()[-1] == f"sweep in {out}: 1 done, 0 skipped, 0 failed"
-    assert not ray.is_initialized()  # the connection it made is closed again
+    assert driver.returncode == 0, driver.stderr[-3000:]
+    assert driver.stdout.splitlines()[-1] == f"sweep in {out}: 1 done, 0 skipped, 0 failed"
     record = json.loads((out / "sweep.json").read_text())
     assert record["engine"] == "ray" and record["points"][POINT]["status"] == "done"
     # the point ran as a task on the head started here
