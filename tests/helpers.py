@@ -44,6 +44,18 @@ __all__ = [
 ]
 
 
+class Recorder:
+    """Pass ``predict`` through and keep every action."""
+
+    def __init__(self, controller):
+        self.controller, self.actions = controller, []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        action, state = self.controller.predict(observation, state, episode_start, deterministic)
+        self.actions.append(np.array(action))
+        return action, state
+
+
 def copy_run(run: Path, tmp_path: Path, name: str = "run") -> Path:
     """A private copy of a shared run directory, for a test that writes into it."""
     return Path(shutil.copytree(run, tmp_path / name))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import Recorder
 
 from symctl.controllers import make_baseline
 from symctl.controllers.physics import (
@@ -91,18 +92,6 @@ def test_privileged_lqr_needs_the_noise_free_full_state():
         PhysicsLQR(BurgersTask(n_sensors=48, sensor_noise_std=0.0))
     with pytest.raises(ValueError, match="noisy sensors"):
         PhysicsLQG(BurgersTask(sensor_noise_std=0.0))
-
-
-class Recorder:
-    """Pass ``predict`` through and keep every action."""
-
-    def __init__(self, controller):
-        self.controller, self.actions = controller, []
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        action, state = self.controller.predict(observation, state, episode_start, deterministic)
-        self.actions.append(np.array(action))
-        return action, state
 
 
 def per_step(result):

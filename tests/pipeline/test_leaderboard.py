@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import built_once
+from helpers import Recorder, built_once
 
 from symctl.cli import main
 from symctl.config import PRESETS
@@ -36,18 +36,6 @@ MEMBERS = 6
 ORACLE_MEMBERS = 4  # fewer than the quick look's: the gap is computed on the oracle's own
 
 
-class _Recorder:
-    """A controller that records the actions it answers, per step."""
-
-    def __init__(self, controller):
-        self.controller, self.actions = controller, []
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        action, state = self.controller.predict(observation, state, episode_start, deterministic)
-        self.actions.append(np.array(action))
-        return action, state
-
-
 def _stand_in_oracle(directory: Path) -> Path:
     """An oracle directory whose open loops are P's own actions on the first test members.
 
@@ -57,7 +45,7 @@ def _stand_in_oracle(directory: Path) -> Path:
     from symctl.controllers import make_baseline
 
     task = evaluation_task("burgers-po")
-    recorder = _Recorder(make_baseline("p", task))
+    recorder = Recorder(make_baseline("p", task))
     evaluate(recorder, "burgers-po", "test", task=task, members=ORACLE_MEMBERS)
     directory.mkdir(parents=True)
     np.savez(directory / "actions-burgers-po.npz", actions=np.stack(recorder.actions, axis=1))
