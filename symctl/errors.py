@@ -13,6 +13,7 @@ __all__ = [
     "ActionError",
     "ConfigError",
     "DataError",
+    "DivergenceError",
     "InitialStateError",
     "MPCConfigError",
     "NotFittedError",
@@ -43,6 +44,10 @@ class MPCConfigError(ValueError):
 
 class ObservationError(ValueError):
     """An observation has the wrong shape or holds non-finite values."""
+
+
+class DivergenceError(FloatingPointError):
+    """A fit or a rollout left the floating-point range (the message says what was restored)."""
 
 
 class InitialStateError(ValueError):

@@ -1,4 +1,4 @@
-"""The AE+SINDy-C surrogate: library, autoencoders, model, loss, fit, thresholding, env."""
+"""The AE+SINDy-C surrogate: library, autoencoders, model, loss, fits, thresholding, env."""
 
 from symctl.surrogate.autoencoder import ACTIVATIONS, Autoencoder
 from symctl.surrogate.dmdc import DMDc
@@ -7,6 +7,7 @@ from symctl.surrogate.io import SurrogateFileError, load_model, save_model
 from symctl.surrogate.library import PolynomialLibrary
 from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
 from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
+from symctl.surrogate.output_error import OutputErrorFit, OutputErrorResult, fit_output_error
 from symctl.surrogate.threshold import ThresholdResult, sparsity_mask, threshold
 
 __all__ = [
@@ -19,10 +20,13 @@ __all__ = [
     "FitResult",
     "LossTerms",
     "LossWeights",
+    "OutputErrorFit",
+    "OutputErrorResult",
     "PolynomialLibrary",
     "Surrogate",
     "SurrogateFileError",
     "ThresholdResult",
+    "fit_output_error",
     "load_model",
     "loss_terms",
     "normalised_error",

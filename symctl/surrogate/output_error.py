@@ -1,0 +1,219 @@
+r"""Output-error fit of an AE+SINDy-C model, the initial latent state of every window estimated.
+
+The paper's loss compares a one-step prediction from the encoded *noisy* observation
+:math:`x_t` with :math:`x_{t+1}`. With sensor noise in the regressor this is an
+errors-in-variables problem: the least-squares latent map is biased towards zero (on Burgers
+the conserved mean decays, on the known system the eigenvalues shrink). Rolling the model
+out from an encoded noisy observation does not cure it: the best predictor from a noisy
+start shrinks too.
+
+This fit removes the noise from the regressors instead. The training data are cut into
+windows of ``horizon`` transitions; every window ``s`` gets a free initial latent state
+:math:`\zeta_s` that is optimised with the model, and the latent trajectory is the model's
+own rollout from it under the recorded actions,
+
+.. math::
+
+    z_{s,0} = \zeta_s, \qquad z_{s,k+1} = \Theta(z_{s,k}, \varphi_u(u_{s,k}))\,(\Xi \odot M),
+
+so noise enters only the outputs, where it averages out (an output-error, or
+simulation-error, method with the initial states as parameters; consistent as the data
+grow). The loss
+
+.. math::
+
+    \mathcal L = \frac{1}{n_x} \overline{\lVert \hat x_{s,k} - D(z_{s,k})\rVert^2}
+    + \lambda_e \overline{\lVert E(\hat x_{s,k}) - \operatorname{sg}(z_{s,k})\rVert^2}
+    + \lambda_1 \textstyle\sum |\Xi \odot M|
+
+(means over windows and their ``horizon + 1`` steps, :math:`\hat x` the observations in the
+state autoencoder's normalised units, :math:`E` and :math:`D` its normalised encoder and
+decoder, sg the stop-gradient) fits the decoder and the latent map to the observations and,
+separately, the encoder to the fitted latent trajectories: the encoder is the estimator the
+deployed model starts from (a regression of the denoised latent state on one noisy
+observation), and it does not pull the dynamics towards the noisy encodings. Gradients are
+full-batch (the windows of a Dyna buffer are a few hundred), with Adam and a clipped norm.
+
+The fit starts from the model it is given: a data-driven initialisation
+(``Surrogate(init="instrumental")``, whose linear model sensor noise does not bias) puts it
+in the right basin; the initial states start at the encodings of the windows' first
+observations.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike
+
+from symctl.data import TransitionBuffer
+from symctl.errors import DataError, DivergenceError
+from symctl.surrogate.model import AESINDyC
+
+__all__ = ["OutputErrorFit", "OutputErrorResult", "fit_output_error"]
+
+
+@dataclass(frozen=True)
+class OutputErrorFit:
+    r"""Settings of :func:`fit_output_error`.
+
+    Attributes
+    ----------
+    horizon : int
+        Transitions per window.
+    stride : int
+        Steps between the starts of consecutive windows of one episode (``horizon``: windows
+        that do not overlap).
+    iterations : int
+        Full-batch Adam steps.
+    lr : float
+        Adam's learning rate.
+    encoder_weight : float
+        :math:`\lambda_e`, on the encoder's regression of the fitted latent states.
+    sparsity : float
+        :math:`\lambda_1`, on :math:`\sum |\Xi \odot M|`.
+    grad_clip : float
+        Largest gradient norm of a step.
+    """
+
+    horizon: int = 20
+    stride: int = 10
+    iterations: int = 1500
+    lr: float = 3e-3
+    encoder_weight: float = 1.0
+    sparsity: float = 0.0
+    grad_clip: float = 10.0
+
+    def __post_init__(self) -> None:
+        if min(self.horizon, self.stride, self.iterations) < 1 or self.lr <= 0:
+            raise ValueError(
+                f"need horizon, stride, iterations >= 1 and lr > 0, got {self.horizon}, "
+                f"{self.stride}, {self.iterations}, {self.lr}"
+            )
+        if min(self.encoder_weight, self.sparsity) < 0 or self.grad_clip <= 0:
+            raise ValueError("the loss weights must be >= 0 and grad_clip > 0")
+
+
+@dataclass(frozen=True)
+class OutputErrorResult:
+    """What one :func:`fit_output_error` measured.
+
+    Attributes
+    ----------
+    windows : int
+        Windows fitted.
+    output_error : float
+        Final mean squared output error per observation feature (normalised units; the
+        sensor noise's share of it is the floor).
+    encoder_error : float
+        Final mean squared distance of the encodings from the fitted latent states.
+    initial_states : ndarray, shape (windows, n_latent_state)
+        The fitted initial latent state of every window.
+    wall_time_s : float
+    history : list of float
+        The loss every 100 iterations.
+    """
+
+    windows: int
+    output_error: float
+    encoder_error: float
+    initial_states: np.ndarray
+    wall_time_s: float
+    history: list[float] = field(default_factory=list)
+
+
+def _windows(
+    buffer: TransitionBuffer, indices: ArrayLike | None, horizon: int, stride: int
+) -> np.ndarray:
+    """Runs of ``horizon`` transitions, starting every ``stride`` steps of an episode."""
+    runs = buffer.sequences(horizon, indices)
+    if len(runs) == 0:
+        raise DataError(
+            f"no run of {horizon} consecutive transitions in the data: collect whole episodes "
+            "or shorten the horizon"
+        )
+    steps = buffer.steps[runs[:, 0]]
+    return runs[steps % stride == 0] if np.any(steps % stride == 0) else runs[:1]
+
+
+def fit_output_error(
+    model: AESINDyC,
+    buffer: TransitionBuffer,
+    indices: ArrayLike | None = None,
+    settings: OutputErrorFit | None = None,
+) -> OutputErrorResult:
+    """Fit ``model`` in place to the windows of ``buffer`` by output error (module docstring).
+
+    Parameters
+    ----------
+    model : AESINDyC
+        The model to fit, its normalisation set and (best) initialised from the data.
+    buffer : TransitionBuffer
+        Real transitions, in whole episodes.
+    indices : array_like of int, optional
+        The transitions to use (default: all); windows lie wholly inside them.
+    settings : OutputErrorFit, optional
+
+    Returns
+    -------
+    OutputErrorResult
+
+    Raises
+    ------
+    DataError
+        If the data hold no run of ``horizon`` consecutive transitions.
+    DivergenceError
+        If the loss leaves the floating-point range (the model is restored to its start).
+    """
+    s = settings or OutputErrorFit()
+    tic = time.perf_counter()
+    runs = _windows(buffer, indices, s.horizon, s.stride)
+    obs = np.concatenate([buffer.observations[runs[:, :1]], buffer.next_observations[runs]], 1)
+    sx = model.state_ae
+    dtype = model.xi.dtype
+    target = (torch.as_tensor(obs, dtype=dtype) - sx.mean) / sx.scale  # (S, H + 1, n_obs)
+    actions = torch.as_tensor(buffer.actions[runs], dtype=dtype)
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+    with torch.no_grad():
+        zeta = torch.nn.Parameter(sx.encoder(target[:, 0]).clone())
+    params = [*model.parameters(), zeta]
+    optimiser = torch.optim.Adam(params, lr=s.lr)
+    n_obs = target.shape[-1]
+    history: list[float] = []
+
+    def terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        states = torch.cat([zeta[:, None], model.rollout(zeta, actions)], 1)
+        output = ((sx.decoder(states) - target) ** 2).sum(-1).mean() / n_obs
+        encoder = ((sx.encoder(target) - states.detach()) ** 2).sum(-1).mean()
+        loss = output + s.encoder_weight * encoder + s.sparsity * model.coefficients.abs().sum()
+        return loss, output, encoder
+
+    model.train()
+    for iteration in range(s.iterations):
+        loss, _, _ = terms()
+        if not torch.isfinite(loss):
+            model.load_state_dict(start)
+            raise DivergenceError(
+                f"the output-error loss became non-finite at iteration {iteration}; the model "
+                "was restored to where the fit started (lower lr or a shorter horizon)"
+            )
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, s.grad_clip)
+        optimiser.step()
+        if iteration % 100 == 0:
+            history.append(float(loss.detach()))
+    model.eval()
+    with torch.no_grad():
+        _, output, encoder = terms()
+    return OutputErrorResult(
+        windows=len(runs),
+        output_error=float(output),
+        encoder_error=float(encoder),
+        initial_states=zeta.detach().numpy().astype(np.float64),
+        wall_time_s=time.perf_counter() - tic,
+        history=history,
+    )

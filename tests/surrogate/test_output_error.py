@@ -1,0 +1,153 @@
+"""The output-error fit recovers the known latent system under heavy sensor noise, where a
+one-step least-squares fit of the same data is biased."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from symctl.data.synthetic import known_system_buffer
+from symctl.errors import DataError, DivergenceError
+from symctl.surrogate import (
+    AESINDyC,
+    Architecture,
+    OutputErrorFit,
+    Surrogate,
+    fit_output_error,
+)
+
+N_OBS = 16  # few sensors: an encoder cannot average the noise away
+LIFT_SEED = 1234
+TRUE_EIGENVALUES = np.sort_complex(np.linalg.eigvals([[0.9, -0.2], [0.1, 0.8]]))  # 0.85 ± 0.13i
+
+
+def lift_of_origin() -> torch.Tensor:
+    """The noise-free observation of the true latent origin (the lift of known_system_buffer)."""
+    rng = np.random.default_rng(LIFT_SEED)
+    rng.normal(size=(2, N_OBS))
+    return torch.tensor(np.tanh(0.5 * rng.normal(size=N_OBS)), dtype=torch.float32)[None]
+
+
+def windows(buffer, horizon=20):
+    runs = buffer.sequences(horizon)
+    obs = np.concatenate([buffer.observations[runs[:, :1]], buffer.next_observations[runs]], 1)
+    return torch.tensor(obs, dtype=torch.float32), torch.tensor(buffer.actions[runs])
+
+
+def rollout_error(model, noisy, clean, actions) -> float:
+    """Normalised 20-step error from one encoded noisy observation, against the clean one."""
+    with torch.no_grad():
+        z = model.rollout(model.encode(noisy[:, 0]), actions.float())
+        prediction = model.decode(z)[:, -1]
+    target = clean[:, -1]
+    flat = clean[:, 1:].reshape(-1, clean.shape[-1])
+    spread = ((flat - flat.mean(0)) ** 2).sum(-1).mean()
+    return float(((prediction - target) ** 2).sum(-1).mean() / spread)
+
+
+def eigenvalues_at_rest(model: AESINDyC) -> np.ndarray:
+    """Eigenvalues of the latent map's Jacobian at its fixed point under zero action.
+
+    Found by Newton from the encoding of the true origin's observation: the eigenvalues of
+    a fixed point do not depend on the (unknown) latent coordinates.
+    """
+    m = model.double()
+    try:
+        with torch.no_grad():
+            z = m.encode(lift_of_origin().double())[0]
+            zu = m.encode_control(torch.zeros(1, 2, dtype=torch.float64))
+
+        def f(v):
+            return m.latent_step(v[None], zu)[0]
+
+        for _ in range(50):
+            jacobian = torch.autograd.functional.jacobian(f, z)
+            z = z - torch.linalg.solve(jacobian - torch.eye(len(z), dtype=z.dtype), f(z) - z)
+        jacobian = torch.autograd.functional.jacobian(f, z).numpy()
+    finally:
+        model.float()
+    return np.sort_complex(np.linalg.eigvals(jacobian))
+
+
+@pytest.fixture(scope="module")
+def known():
+    """A 2 + 2 tanh model fitted by output error to noisy data, and held-out episodes."""
+    clean = known_system_buffer(60, seed=0, noise=0.0, n_obs=N_OBS)
+    noise = 0.5 * float(clean.observations.std(axis=0).mean())
+    train = known_system_buffer(60, seed=0, noise=noise, n_obs=N_OBS)
+    held_noisy, actions = windows(known_system_buffer(20, seed=99, noise=noise, n_obs=N_OBS))
+    held_clean, _ = windows(known_system_buffer(20, seed=99, noise=0.0, n_obs=N_OBS))
+    arch = Architecture(N_OBS, 2, 2, 2, 16, 4, activation="tanh", state_degree=2)
+    surrogate = Surrogate(arch, epochs=1, seed=0).fit(train)  # normalisation and a start
+    model = surrogate.model_
+    result = fit_output_error(model, train, settings=OutputErrorFit(iterations=800, lr=1e-2))
+    return {
+        "model": model,
+        "result": result,
+        "train": train,
+        "noise": noise,
+        "held": (held_noisy, held_clean, actions),
+    }
+
+
+def test_recovers_the_eigenvalues_the_quadratic_terms_and_the_rollouts(known):
+    model, (noisy, clean, actions) = known["model"], known["held"]
+    assert known["noise"] >= 0.5 * float(clean.std(dim=(0, 1)).mean()) * 0.99
+    eigenvalues = eigenvalues_at_rest(model)
+    assert np.max(np.abs(eigenvalues - TRUE_EIGENVALUES)) < 0.05, eigenvalues
+    error = rollout_error(model, noisy, clean, actions)
+    assert error < 0.1
+    # the quadratic terms are there and carry the dynamics: without them the rollouts degrade
+    quadratic = np.asarray(model.library.exponents)[:, :2].sum(1) == 2
+    assert np.abs(model.coefficients.detach().numpy()[quadratic]).max() > 0.03
+    linear = AESINDyC(model.architecture)
+    linear.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        linear.xi[torch.as_tensor(quadratic)] = 0.0
+    assert rollout_error(linear, noisy, clean, actions) > 2 * error
+    assert known["result"].windows == 60
+    assert known["result"].initial_states.shape == (60, 2)
+
+
+def test_one_step_least_squares_on_the_same_data_is_biased(known):
+    """Least squares of the next encoding on the library of this one, in the fitted
+    model's own coordinates: the noise in the regressors shrinks the eigenvalues."""
+    fitted = known["model"]
+    model = AESINDyC(fitted.architecture)
+    model.load_state_dict(fitted.state_dict())
+    train = known["train"]
+    with torch.no_grad():
+        z = model.encode(torch.tensor(train.observations, dtype=torch.float32))
+        zu = model.encode_control(torch.tensor(train.actions, dtype=torch.float32))
+        z_next = model.encode(torch.tensor(train.next_observations, dtype=torch.float32))
+        coef = torch.linalg.lstsq(model.library(z, zu).double(), z_next.double()).solution
+        model.xi.copy_(coef.float())
+    least_squares = np.max(np.abs(eigenvalues_at_rest(model) - TRUE_EIGENVALUES))
+    output_error = np.max(np.abs(eigenvalues_at_rest(fitted) - TRUE_EIGENVALUES))
+    assert least_squares > 0.03
+    assert least_squares > 5 * output_error
+    assert np.abs(eigenvalues_at_rest(model)).max() < np.abs(TRUE_EIGENVALUES).max()
+
+
+def test_bad_settings_and_data_are_refused():
+    with pytest.raises(ValueError, match="horizon"):
+        OutputErrorFit(horizon=0)
+    with pytest.raises(ValueError, match="weights"):
+        OutputErrorFit(encoder_weight=-1.0)
+    buffer = known_system_buffer(2, seed=0, steps=5, n_obs=N_OBS)
+    model = Surrogate(Architecture(N_OBS, 2, 2, 2, 8, 4), epochs=1).fit(buffer).model_
+    with pytest.raises(DataError, match="consecutive"):
+        fit_output_error(model, buffer, settings=OutputErrorFit(horizon=10, iterations=1))
+
+
+def test_a_fit_that_leaves_the_floating_point_range_is_reported_and_undone():
+    buffer = known_system_buffer(4, seed=0, n_obs=N_OBS)
+    model = Surrogate(Architecture(N_OBS, 2, 2, 2, 8, 4), epochs=1).fit(buffer).model_
+    with torch.no_grad():
+        model.xi.fill_(1e30)  # the first rollout overflows
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    with pytest.raises(DivergenceError, match="restored"):
+        fit_output_error(model, buffer, settings=OutputErrorFit(iterations=5))
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, before[key]), key
