@@ -99,6 +99,7 @@ from numpy.typing import NDArray
 from symctl.artifacts import atomic_write_text
 from symctl.config import PRESETS, TrainConfig
 from symctl.controllers import make_baseline
+from symctl.controllers.physics import burgers_linearisation
 from symctl.data import TransitionBuffer
 from symctl.envs._base import BatchedPDE, PDETask
 from symctl.evaluation import evaluation_task
@@ -106,7 +107,7 @@ from symctl.results import read_result, write_result
 from symctl.rl.observer import LinearObserver
 from symctl.rl.train import make_surrogate
 from symctl.runs import RunInfo, load_buffer, load_observer, load_surrogate, read_run, verify_run
-from symctl.surrogate import AESINDyC, DMDc
+from symctl.surrogate import AESINDyC, DMDc, OutputErrorFit, Surrogate, fit_output_error
 from symctl.surrogate.threshold import threshold
 from symctl.symbolic.latent_model import LatentModel
 
@@ -121,7 +122,8 @@ PRESETS_MEASURED = (
     "ns-k5-projected",
 )
 DEFAULT_CASES = {preset: f"runs/leaderboard/{preset}/seed-0" for preset in PRESETS_MEASURED}
-MODELS = ("linear-id", "paper", "paper-dense", "dmdc")
+MODELS = ("linear-id", "paper", "paper-dense", "dmdc", "output-error", "output-error-quadratic")
+LINEAR_MODELS = ("linear-id", "dmdc", "output-error")  # linear latent maps by construction
 FAMILIES = ("random", "smooth", "closed-loop")
 HORIZONS = (1, 5, 20)
 STEPS = {"burgers": 40}  # NS: its whole episode (199 steps)
@@ -142,6 +144,9 @@ DESCRIPTIONS = {
     "one fit of the buffer, then thresholded",
     "paper-dense": "the paper fit before thresholding",
     "dmdc": "DMDc on POD coordinates (least squares, offset of the centred coordinates)",
+    "output-error": "output-error fit (symctl.surrogate.fit_output_error) of a linear latent "
+    "map behind linear autoencoders, from the instrumental initialisation",
+    "output-error-quadratic": "the same with the quadratic state terms in the library",
 }
 FAMILY_DESCRIPTIONS = {
     "random": "i.i.d. uniform actions in the warm-up box",
@@ -297,6 +302,35 @@ def fit_paper(case: Case) -> dict[str, Fitted]:
     }
 
 
+def fit_by_output_error(case: Case, degree: int) -> Fitted:
+    """The output-error fit of the buffer, from the instrumental initialisation.
+
+    Linear autoencoders of the run's latent sizes, a library of the given state degree.
+    """
+    tic = time.perf_counter()
+    arch = dataclasses.replace(
+        case.deployed.architecture,
+        activation="identity",
+        hidden_state=case.deployed.architecture.n_latent_state,
+        hidden_control=case.deployed.architecture.n_latent_control,
+        state_degree=degree,
+        control_degree=1,
+        cross_terms=False,
+    )
+    surrogate = Surrogate(arch, init="instrumental", epochs=0, warm_start_refits=False)
+    model = surrogate.fit(case.buffer).model_
+    settings = OutputErrorFit()
+    result = fit_output_error(model, case.buffer, settings=settings)
+    details = {
+        **describe(model),
+        "settings": dataclasses.asdict(settings),
+        "windows": result.windows,
+        "output_error": result.output_error,
+        "encoder_error": result.encoder_error,
+    }
+    return TorchModel(model), details, time.perf_counter() - tic
+
+
 def build_models(case: Case) -> dict[str, Fitted]:
     """Every model of :data:`MODELS`: the model, its details and its fit time (s)."""
     models: dict[str, Fitted] = {
@@ -306,6 +340,8 @@ def build_models(case: Case) -> dict[str, Fitted]:
     tic = time.perf_counter()
     dmdc = DMDc.from_buffer(case.buffer, case.latent_size)
     models["dmdc"] = (dmdc, dmdc.to_dict(), time.perf_counter() - tic)
+    models["output-error"] = fit_by_output_error(case, 1)
+    models["output-error-quadratic"] = fit_by_output_error(case, 2)
     return {name: models[name] for name in MODELS}
 
 
@@ -320,6 +356,8 @@ class Trajectories:
     ----------
     noisy, clean : ndarray, shape (N, T + 1, n_obs)
         The observations as the sensors gave them, and noise-free.
+    states : ndarray, shape (N, T + 1, *state_shape)
+        The full states.
     actions : ndarray, shape (N, T, n_actions)
         The applied actions (clipped to the bounds).
     diverged : int
@@ -328,6 +366,7 @@ class Trajectories:
 
     noisy: Array
     clean: Array
+    states: Array
     actions: Array
     diverged: int
 
@@ -410,8 +449,10 @@ def simulate(case: Case, family: str, n: int) -> Trajectories:
     batch.rngs = env_rngs
     noisy = np.empty((n, steps + 1, task.n_obs))
     clean = np.empty_like(noisy)
+    states = np.empty((n, steps + 1, *task.state_shape))
     actions = np.zeros((n, steps, task.n_actions))
     noisy[:, 0], clean[:, 0] = batch.reset(), task.observe(batch.states)
+    states[:, 0] = batch.states
     alive = np.ones(n, bool)
     for k in range(steps):
         u = np.clip(policy(k, noisy[:, k]), task.action_low, task.action_high)
@@ -419,9 +460,13 @@ def simulate(case: Case, family: str, n: int) -> Trajectories:
         out = batch.step(u[rows], rows)
         actions[:, k] = u
         noisy[:, k + 1], clean[:, k + 1] = noisy[:, k], clean[:, k]  # (dead rows: held)
+        states[:, k + 1] = states[:, k]
         noisy[rows, k + 1], clean[rows, k + 1] = out["obs"], task.observe(batch.states[rows])
+        states[rows, k + 1] = batch.states[rows]
         alive[rows[out["diverged"]]] = False
-    return Trajectories(noisy[alive], clean[alive], actions[alive], int((~alive).sum()))
+    return Trajectories(
+        noisy[alive], clean[alive], states[alive], actions[alive], int((~alive).sum())
+    )
 
 
 def kalman_reconstruction(observer: LinearObserver, data: Trajectories) -> Array:
@@ -442,17 +487,24 @@ def kalman_reconstruction(observer: LinearObserver, data: Trajectories) -> Array
 # -- measures ----------------------------------------------------------------------------------
 
 
-def normalised_error(target: Array, prediction: Array) -> float:
-    """``mean |prediction - target|^2 / mean |target - mean(target)|^2`` over rows."""
+def spread(target: Array) -> float:
+    """``mean |target - mean(target)|^2`` over rows."""
+    return float(np.mean(np.sum((target - target.mean(axis=0)) ** 2, axis=1)))
+
+
+def family_spread(data: Trajectories) -> float:
+    """The spread of a family's noise-free observations of steps ``1 .. T``.
+
+    Every error's denominator: the same for every horizon and for the floors.
+    """
+    return spread(data.clean[:, 1:].reshape(-1, data.clean.shape[2]))
+
+
+def normalised_error(target: Array, prediction: Array, scale: float) -> float:
+    """``mean |prediction - target|^2 / scale`` over rows (infinite if not finite)."""
     if not np.all(np.isfinite(prediction)):
         return float("inf")
-    spread = np.mean(np.sum((target - target.mean(axis=0)) ** 2, axis=1))
-    return float(np.mean(np.sum((prediction - target) ** 2, axis=1)) / max(spread, 1e-300))
-
-
-def spread(target: Array) -> float:
-    """``mean |target - mean(target)|^2``, the denominator of :func:`normalised_error`."""
-    return float(np.mean(np.sum((target - target.mean(axis=0)) ** 2, axis=1)))
+    return float(np.mean(np.sum((prediction - target) ** 2, axis=1)) / max(scale, 1e-300))
 
 
 def starts_of(data: Trajectories) -> NDArray[np.int64]:
@@ -470,6 +522,7 @@ def horizon_errors(model: Predictor, start_obs: Array, data: Trajectories) -> di
     starts, n_obs = starts_of(data), data.clean.shape[2]
     n_u = data.actions.shape[2]
     errors: dict[str, float] = {}
+    scale = family_spread(data)
     with np.errstate(all="ignore"):
         z = model.encode(start_obs[:, starts].reshape(-1, n_obs))
         for k in range(1, max(HORIZONS) + 1):
@@ -478,7 +531,9 @@ def horizon_errors(model: Predictor, start_obs: Array, data: Trajectories) -> di
             if k in HORIZONS:
                 blown = not np.all(np.isfinite(z))
                 errors[str(k)] = (
-                    float("inf") if blown else normalised_error(targets(data, k), model.decode(z))
+                    float("inf")
+                    if blown
+                    else normalised_error(targets(data, k), model.decode(z), scale)
                 )
     return errors
 
@@ -486,7 +541,50 @@ def horizon_errors(model: Predictor, start_obs: Array, data: Trajectories) -> di
 def reconstruction_floor(model: Predictor, data: Trajectories) -> float:
     """The error of ``decode(encode(y))`` on the noise-free observations of steps ``1 .. T``."""
     y = data.clean[:, 1:].reshape(-1, data.clean.shape[2])
-    return normalised_error(y, model.decode(model.encode(y)))
+    return normalised_error(y, model.decode(model.encode(y)), family_spread(data))
+
+
+def decoder_floor(model: Predictor, data: Trajectories, iterations: int = 10) -> float:
+    """The error of the best decoded state, ``min_z |decode(z) - y|``.
+
+    For the noise-free observations of steps ``1 .. T``: what the decoder's range allows,
+    whatever the encoder.
+
+    Gauss-Newton from ``encode(y)`` with finite-difference Jacobians (exact in one step for
+    an affine decoder).
+    """
+    y = data.clean[:, 1:].reshape(-1, data.clean.shape[2])
+    z = model.encode(y)
+    eps = 1e-6 * max(float(np.abs(z).max()), 1.0)
+    for _ in range(iterations):
+        base = model.decode(z)
+        jac = np.stack(
+            [(model.decode(z + eps * e) - base) / eps for e in np.eye(z.shape[1])], axis=2
+        )  # (B, n_obs, r)
+        normal = np.einsum("bor,bos->brs", jac, jac) + 1e-12 * np.eye(z.shape[1])
+        z = z + np.linalg.solve(normal, np.einsum("bor,bo->br", jac, y - base)[..., None])[..., 0]
+    return normalised_error(y, model.decode(z), family_spread(data))
+
+
+def linear_pde_errors(case: Case, data: Trajectories) -> dict[str, float] | None:
+    """Burgers: the h-step errors of the exact linearisation at the zero field.
+
+    The forced heat equation (:func:`~symctl.controllers.physics.burgers_linearisation`)
+    rolled from the *true full state*: what no linear model can beat, so the share of each
+    error that nonlinear terms could remove at most. None for NS.
+    """
+    if case.system == "ns":
+        return None
+    lin = burgers_linearisation(case.task)
+    starts, scale = starts_of(data), family_spread(data)
+    x = data.states[:, starts].reshape(-1, data.states.shape[2])
+    errors = {}
+    for k in range(1, max(HORIZONS) + 1):
+        u = data.actions[:, starts + k - 1].reshape(-1, data.actions.shape[2])
+        x = x @ lin.A.T + u @ lin.B.T
+        if k in HORIZONS:
+            errors[str(k)] = normalised_error(targets(data, k), x @ lin.C.T, scale)
+    return errors
 
 
 # -- control response --------------------------------------------------------------------------
@@ -615,6 +713,7 @@ def measure_case(name: str, directory: str | Path, n: int) -> dict[str, Any]:
             "details": details,
             "error": errors,
             "reconstruction": {f: reconstruction_floor(model, d) for f, d in data.items()},
+            "decoder_floor": {f: decoder_floor(model, d) for f, d in data.items()},
             "response": response(model_response(model, case, setup), truth, setup.quantities),
         }
         log(f"{name}: {model_name} measured")
@@ -634,9 +733,11 @@ def measure_case(name: str, directory: str | Path, n: int) -> dict[str, Any]:
                     "steps": d.actions.shape[1],
                     "starts": len(starts_of(d)),
                     "spread": {str(h): spread(targets(d, h)) for h in HORIZONS},
+                    "family_spread": family_spread(d),
                 }
                 for family, d in data.items()
             },
+            "linear_pde": {family: linear_pde_errors(case, d) for family, d in data.items()},
             "models": results,
             "wall_time_s": time.perf_counter() - tic,
         }
@@ -673,7 +774,12 @@ def _floor_table(data: dict[str, Any]) -> list[str]:
     ]
     for case, entry in data["cases"].items():
         for model, m in entry["models"].items():
-            cells = " | ".join(_cell(m["reconstruction"][f]) for f in FAMILIES)
+            floors = m.get("decoder_floor", {})
+            cells = " | ".join(
+                _cell(m["reconstruction"][f])
+                + (f" ({_cell(floors[f])})" if floors.get(f) is not None else "")
+                for f in FAMILIES
+            )
             d = m["details"]
             if "active_terms" in d:
                 kind = "linear" if d["linear_latent_map"] else "nonlinear"
@@ -681,6 +787,43 @@ def _floor_table(data: dict[str, Any]) -> list[str]:
             else:
                 detail = f"POD energy {d['energy']:.4f}, rms residual {d['residual']:.3g}"
             lines.append(f"| `{case}` | {model} | {cells} | {m['fit_time_s']:.1f} | {detail} |")
+    return lines
+
+
+def _linear_pde_table(data: dict[str, Any]) -> list[str]:
+    head = " | ".join(f"{f} h={h}" for f in FAMILIES for h in HORIZONS)
+    lines = [f"| case | {head} |", "|---|" + "---:|" * len(FAMILIES) * len(HORIZONS)]
+    for case, entry in data["cases"].items():
+        blocks = [entry.get("linear_pde", {}).get(f) for f in FAMILIES]
+        if any(b is None for b in blocks):
+            continue
+        cells = " | ".join(_cell(b[str(h)]) for b in blocks for h in HORIZONS)
+        lines.append(f"| `{case}` | {cells} |")
+    return lines
+
+
+def _ratio_table(data: dict[str, Any]) -> list[str]:
+    lines = [
+        "| case | " + " | ".join(FAMILIES) + " |",
+        "|---|" + "---:|" * len(FAMILIES),
+    ]
+    for case, entry in data["cases"].items():
+        models = entry["models"]
+        if "output-error-quadratic" not in models:
+            continue
+        cells = []
+        for f in FAMILIES:
+            linear = {
+                m: models[m]["error"][f]["encoded"]["20"] for m in LINEAR_MODELS if m in models
+            }
+            finite_linear = {m: e for m, e in linear.items() if e is not None}
+            quadratic = models["output-error-quadratic"]["error"][f]["encoded"]["20"]
+            if not finite_linear or quadratic is None:
+                cells.append("∞" if quadratic is None else "-")
+                continue
+            best = min(finite_linear, key=finite_linear.__getitem__)
+            cells.append(f"{quadratic / finite_linear[best]:.2f} (vs {best})")
+        lines.append(f"| `{case}` | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -724,14 +867,34 @@ def markdown(data: dict[str, Any]) -> str:
         "predict the real system (`benchmarks/model_quality.py`; its docstring defines every "
         "measure). `linear-id`: the run's deployed model; `paper`: the paper's AE+SINDy-C "
         "fit of the buffer, thresholded as the paper's loop ends; `paper-dense`: the same fit "
-        "before thresholding; `dmdc`: DMDc on POD coordinates. "
+        "before thresholding; `dmdc`: DMDc on POD coordinates; `output-error`: the "
+        "output-error fit (every window's initial latent state estimated with the model) of a "
+        "linear latent map behind linear autoencoders; `output-error-quadratic`: the same with "
+        "quadratic state terms. "
         f"{settings['trajectories']} held-out trajectories per action family "
         f"({', '.join(f'{k}: {v}' for k, v in settings['families'].items())}), "
         f"fresh initial conditions (`SeedSequence({settings['entropy']:#x})`).",
         "",
-        "Errors are normalised h-step errors against the noise-free observation (mean squared "
-        "error over the starts / variance of the targets: 1 is predicting their mean, ∞ a "
-        "rollout that left the floating-point range).",
+        "Errors are normalised h-step errors against the noise-free observation: the mean "
+        "squared error over the starts divided by the spread of the family's noise-free "
+        "observations of steps 1 .. T (one denominator for every horizon and floor; 1 is "
+        "predicting the family's mean, ∞ a rollout that left the floating-point range).",
+        "",
+        "## What linear models can do at all",
+        "",
+        "Burgers: the exact linearisation at the zero field (the forced heat equation) rolled "
+        "from the true full state. No linear model does better; what is left is the share of "
+        "an error that nonlinear latent terms could remove at most. (NS: not measured.)",
+        "",
+        *_linear_pde_table(data),
+        "",
+        "## Nonlinear against linear (20 steps, from one noisy observation)",
+        "",
+        "Per family, the 20-step error of the quadratic output-error model over the best of "
+        f"the linear models ({', '.join(LINEAR_MODELS)}) of the same latent size and data, and "
+        "which linear model that is.",
+        "",
+        *_ratio_table(data),
         "",
         "## From one encoded noisy observation",
         "",
@@ -748,8 +911,10 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "## Reconstruction floor",
         "",
-        "`decode(encode(y))` of the noise-free observations, same normalisation: no rollout "
-        "can do better than this on average.",
+        "`decode(encode(y))` of the noise-free observations (the autoencoder's floor; an "
+        "encoder fitted to noisy data shrinks its codes, which raises it), and in brackets "
+        "`min_z |decode(z) - y|` (the decoder's: no rollout does better on average), same "
+        "normalisation.",
         "",
         *_floor_table(data),
         "",

@@ -118,6 +118,31 @@ def test_the_surrogate_keeps_the_mean_and_estimates_the_actuators(warmup, clean_
     assert float(kept.coefficients[0, 0].detach()) == 1.0
 
 
+def test_the_zero_field_is_a_fixed_point_at_zero_action_exactly(warmup):
+    """Bitwise in the model's dtype: not centred on the data, the zero field and the zero
+    action are latent zero, and the conserved coordinate keeps itself at zero action."""
+    model = _fit(PO, warmup[1])
+    assert torch.count_nonzero(model.state_ae.mean) == 0
+    assert torch.count_nonzero(model.control_ae.mean) == 0
+    zero_u = model.encode_control(torch.zeros(1, PO.n_actions))
+    with torch.no_grad():
+        assert torch.count_nonzero(model.encode(torch.zeros(1, PO.n_obs))) == 0
+        assert torch.count_nonzero(zero_u) == 0
+        zero_x, zero_a = torch.zeros(1, PO.n_obs), torch.zeros(1, PO.n_actions)
+        assert torch.count_nonzero(model.predict(zero_x, zero_a)) == 0
+        z = torch.randn(64, PO.n_latent_state, generator=torch.Generator().manual_seed(0))
+        z_next = model.latent_step(z, zero_u.expand(64, -1))
+        assert torch.equal(z_next[:, 0], z[:, 0])
+        # a nonzero action moves it
+        moved = model.latent_step(z, model.encode_control(torch.full((64, 8), 0.5)))
+        assert not torch.equal(moved[:, 0], z[:, 0])
+    # a free (centred) model of the same data drifts from the zero field at zero action
+    free = _fit(replace(PO, conserved_mean=False), warmup[1])
+    with torch.no_grad():
+        drift = free.predict(torch.zeros(1, PO.n_obs), torch.zeros(1, PO.n_actions))
+    assert float(drift.abs().max()) > 1e-4
+
+
 def test_thresholding_leaves_the_conserved_column_alone_and_keeps_the_actuators(warmup):
     _, buffer = warmup
     surrogate = Surrogate(PO, epochs=0, init="instrumental", warm_start_refits=False)

@@ -31,6 +31,9 @@ class Autoencoder(nn.Module):
 
     Inputs are standardised with a stored mean and scale (:meth:`set_normalisation`), so
     :math:`\varphi(x) = E((x - \mu) / \sigma)` and :math:`\psi(z) = \mu + \sigma D(z)`.
+    Without centring (``centred=False``) :math:`\mu = 0` and :math:`\sigma` is the spread
+    about zero: the zero input then stays the zero of the normalised units, which keeps an
+    equilibrium of the physics at zero (Burgers' zero field at zero action) where it is.
 
     Parameters
     ----------
@@ -67,20 +70,28 @@ class Autoencoder(nn.Module):
         self.register_buffer("mean", torch.zeros(n_in))
         self.register_buffer("scale", torch.ones(n_in))
 
-    def set_normalisation(self, data: torch.Tensor, relative_floor: float = 1e-3) -> None:
+    def set_normalisation(
+        self, data: torch.Tensor, relative_floor: float = 1e-3, centred: bool = True
+    ) -> None:
         """Store the mean and standard deviation of ``data`` (N, n_in) as the normalisation.
 
         Spreads below ``relative_floor`` times the mean spread (a feature that is constant in
         the data) are raised to that floor, so later variation of such a feature is not
-        amplified without bound.
+        amplified without bound. With ``centred=False`` the mean is zero and the spread is
+        the root mean square about zero.
         """
-        std = data.std(dim=0, unbiased=False)
+        if centred:
+            mean, std = data.mean(dim=0), data.std(dim=0, unbiased=False)
+        else:
+            mean, std = torch.zeros_like(data[0]), data.square().mean(dim=0).sqrt()
         floor = relative_floor * float(std.mean()) if float(std.mean()) > 0 else 1.0
-        self.mean.copy_(data.mean(dim=0))
+        self.mean.copy_(mean)
         self.scale.copy_(std.clamp_min(floor))
 
     @torch.no_grad()
-    def renormalise(self, data: torch.Tensor, relative_floor: float = 1e-3) -> None:
+    def renormalise(
+        self, data: torch.Tensor, relative_floor: float = 1e-3, centred: bool = True
+    ) -> None:
         r"""Move the normalisation to the statistics of ``data`` without changing the function.
 
         With the old :math:`(\mu, \sigma)` and the new :math:`(\mu', \sigma')`, the first
@@ -92,7 +103,7 @@ class Autoencoder(nn.Module):
         its own spread (the decoder's output layer can reach it).
         """
         old_mean, old_scale = self.mean.clone(), self.scale.clone()
-        self.set_normalisation(data, relative_floor)
+        self.set_normalisation(data, relative_floor, centred)
         first, last = self.encoder[0], self.decoder[-1]
         assert isinstance(first, nn.Linear) and isinstance(last, nn.Linear)  # for the type checker
         ratio = self.scale / old_scale

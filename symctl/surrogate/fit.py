@@ -375,8 +375,8 @@ class Surrogate:
                 init_instrumental(model, buffer, data.train.numpy())
             self.model_, self.history_ = model, []
         elif self.renormalise:
-            model.state_ae.renormalise(data.obs[data.train])
-            model.control_ae.renormalise(data.actions[data.train])
+            model.state_ae.renormalise(data.obs[data.train], centred=model.centred)
+            model.control_ae.renormalise(data.actions[data.train], centred=model.centred)
         streams = np.random.SeedSequence([self.seed, self._n_fits])  # one per seed and refit
         generator = torch.Generator().manual_seed(int(streams.generate_state(1)[0]))
         runs_rng = np.random.default_rng(streams)

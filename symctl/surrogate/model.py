@@ -192,9 +192,20 @@ class AESINDyC(nn.Module):
         return torch.stack(states, dim=1)
 
     def set_normalisation(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
-        """Store the input normalisation of both autoencoders from training data."""
-        self.state_ae.set_normalisation(observations)
-        self.control_ae.set_normalisation(actions)
+        """Store the input normalisation of both autoencoders from training data.
+
+        A model with a conserved mean is not centred (:meth:`Autoencoder.set_normalisation`):
+        the zero field and the zero action are then latent zero, so the zero field is a fixed
+        point at zero action exactly, as in the physics.
+        """
+        centred = self.centred
+        self.state_ae.set_normalisation(observations, centred=centred)
+        self.control_ae.set_normalisation(actions, centred=centred)
+
+    @property
+    def centred(self) -> bool:
+        """Whether the normalisation subtracts the data's mean (not with a conserved mean)."""
+        return not self.architecture.conserved_mean
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready architecture and library (the weights are stored separately)."""
