@@ -443,6 +443,11 @@ class AnalysisResult:
         or a residual above the tolerance).
     outside_region : int
         Converged starts whose root lies outside the region.
+    conserved_states : tuple of int
+        Latent coordinates the map conserves at :math:`u^*`
+        (:attr:`~symctl.symbolic.latent_model.LatentModel.conserved_states`, control terms
+        exactly zero there): the equilibria form a family along them, each with an
+        eigenvalue exactly 1, and the search held them at the target's values.
     """
 
     equilibria: tuple[EquilibriumAnalysis, ...]
@@ -455,6 +460,7 @@ class AnalysisResult:
     seed: int
     rootfinder_failures: int
     outside_region: int
+    conserved_states: tuple[int, ...] = ()
 
     @property
     def linearisation(self) -> EquilibriumAnalysis:
@@ -480,6 +486,7 @@ class AnalysisResult:
             "seed": self.seed,
             "rootfinder_failures": self.rootfinder_failures,
             "outside_region": self.outside_region,
+            "conserved_states": list(self.conserved_states),
         }
 
 
@@ -530,4 +537,5 @@ def analyse(
         seed=seed,
         rootfinder_failures=search.failures,
         outside_region=search.outside,
+        conserved_states=search.conserved,
     )

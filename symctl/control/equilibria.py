@@ -5,6 +5,12 @@ The latent plant on real commands is :math:`z_{k+1} = G(z_k, u_k) = F(z_k, \varp
 :math:`z^* = G(z^*, u^*)` at a fixed command (default ``u_ref``) by Newton's method
 (``casadi.rootfinder``) on :math:`r(z) = G(z, u^*) - z` from scrambled Sobol points in a
 :class:`LatentRegion`, de-duplicated and sorted by distance to a target.
+
+A coordinate that the latent map conserves (:attr:`LatentModel.conserved_states
+<symctl.symbolic.latent_model.LatentModel.conserved_states>`) at a command whose control
+terms vanish exactly makes every value of it an equilibrium coordinate: the equilibria form
+a family along it and Newton's Jacobian is singular there. The search then holds such
+coordinates at the target's values and solves for the others.
 """
 
 from __future__ import annotations
@@ -123,6 +129,7 @@ class _Search:
     target: Array
     failures: int
     outside: int
+    conserved: tuple[int, ...]
 
 
 def _residual_function(plant: LatentPlant) -> Any:
@@ -131,6 +138,26 @@ def _residual_function(plant: LatentPlant) -> Any:
     z = casadi.SX.sym("z", plant.n_state)
     u = casadi.SX.sym("u", plant.n_actions)
     return casadi.Function("r", [z, u], [plant.step()(z, u) - z], ["z", "u"], ["r"])
+
+
+def _held_coordinates(plant: LatentPlant, r: Any, goal: Array, u_star: Array) -> tuple[int, ...]:
+    """The conserved coordinates whose residual is exactly zero at ``u_star``."""
+    residual = np.asarray(r(goal, u_star), np.float64).ravel()
+    return tuple(j for j in plant.latent.conserved_states if residual[j] == 0.0)
+
+
+def _reduced_residual(plant: LatentPlant, held: tuple[int, ...]) -> Any:
+    """``r`` of the coordinates not held, as a function of them, the held ones and ``u``."""
+    import casadi
+
+    rest = [j for j in range(plant.n_state) if j not in held]
+    w = casadi.SX.sym("w", len(rest))
+    p = casadi.SX.sym("p", len(held))
+    u = casadi.SX.sym("u", plant.n_actions)
+    parts = {j: w[i] for i, j in enumerate(rest)} | {j: p[i] for i, j in enumerate(held)}
+    z = casadi.vertcat(*(parts[j] for j in range(plant.n_state)))
+    r = plant.step()(z, u) - z
+    return casadi.Function("r_rest", [w, p, u], [r[rest]], ["w", "p", "u"], ["r"])
 
 
 def _search(
@@ -156,30 +183,46 @@ def _search(
     box = _as_region(region, goal)
     if box.lower.shape != (plant.n_state,):
         raise ValueError(f"region has {len(box.lower)} coordinates; the plant {plant.n_state}")
-    unit = qmc.Sobol(plant.n_state, scramble=True, rng=seed).random_base2(
-        int(np.ceil(np.log2(n_starts)))
-    )[:n_starts]
-    starts = box.lower + unit * (box.upper - box.lower)
-    if box.contains(goal):
-        starts = np.vstack([goal, starts])
     r = _residual_function(plant)
-    solver = casadi.rootfinder(
-        "equilibrium",
-        "newton",
-        r,
-        {
-            "abstol": 0.1 * tol,
-            "max_iter": max_iter,
-            "error_on_fail": False,
-            "show_eval_warnings": False,
-            "print_iteration": False,
-        },
-    )
+    held = _held_coordinates(plant, r, goal, u_star)
+    rest = np.array([j for j in range(plant.n_state) if j not in held], dtype=np.int64)
     roots: list[tuple[float, Array]] = []
     failures = outside = 0
-    for z0 in starts:
+    if len(rest) == 0:  # every coordinate conserved: every point is an equilibrium
+        roots.append((float(np.linalg.norm(np.asarray(r(goal, u_star)))), goal.copy()))
+        starts = goal[None]
+    else:
+        unit = qmc.Sobol(len(rest), scramble=True, rng=seed).random_base2(
+            int(np.ceil(np.log2(n_starts)))
+        )[:n_starts]
+        starts = np.repeat(goal[None], n_starts, axis=0)
+        starts[:, rest] = box.lower[rest] + unit * (box.upper[rest] - box.lower[rest])
+        if box.contains(goal):
+            starts = np.vstack([goal, starts])
+    solver: Any = None
+    try:
+        solver = casadi.rootfinder(
+            "equilibrium",
+            "newton",
+            _reduced_residual(plant, held) if held else r,
+            {
+                "abstol": 0.1 * tol,
+                "max_iter": max_iter,
+                "error_on_fail": False,
+                "show_eval_warnings": False,
+                "print_iteration": False,
+            },
+        )
+    except RuntimeError as err:  # a structurally singular Jacobian: no isolated root anywhere
+        logger.debug("no rootfinder for this map: %s", err)
+        failures = len(starts)
+    for z0 in starts if len(rest) and solver is not None else []:
         try:
-            z = np.asarray(solver(z0, u_star), np.float64).ravel()
+            if held:
+                z = goal.copy()
+                z[rest] = np.asarray(solver(z0[rest], goal[list(held)], u_star)).ravel()
+            else:
+                z = np.asarray(solver(z0, u_star), np.float64).ravel()
         except RuntimeError as err:  # e.g. a singular Jacobian, an infinite step
             logger.debug("rootfinder failed from %s: %s", z0, err)
             failures += 1
@@ -212,7 +255,7 @@ def _search(
         failures,
         outside,
     )
-    return _Search(found, box, goal, failures, outside)
+    return _Search(found, box, goal, failures, outside, held)
 
 
 def find_equilibria(

@@ -264,6 +264,15 @@ def _analysis_section(analysis: dict[str, Any], out: Path) -> Section:
     for e in analysis["equilibria"]:
         rows.append(_equilibrium_row(e, "equilibrium"))
     blocks: list[Block] = []
+    conserved = analysis.get("conserved_states") or []
+    if conserved:
+        names = ", ".join(f"$z_{{x,{j}}}$" for j in conserved)
+        blocks.append(
+            f"The latent map conserves {names} at the reference command (its update is "
+            "itself plus control terms, which vanish there): the equilibria form a family "
+            "along it, each with an eigenvalue exactly 1, and the table's point holds it at "
+            "the encoded target's value."
+        )
     if not analysis["equilibria"]:
         blocks.append(f"No equilibrium: {analysis['fallback']['reason']}.")
         rows.append(_equilibrium_row(analysis["fallback"], "fallback (encoded target)"))

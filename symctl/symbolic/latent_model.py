@@ -98,6 +98,26 @@ class LatentModel:
         """Number of non-zero coefficients."""
         return int(np.count_nonzero(self.coefficients))
 
+    @property
+    def conserved_states(self) -> tuple[int, ...]:
+        r"""The state coordinates that keep themselves: :math:`z_j' = z_j + c_j(z_u)`.
+
+        Exactly (bitwise): the coefficient of :math:`z_j` in its own update is 1 and every
+        other term of the update that holds a state variable is 0, so only the controls move
+        :math:`z_j`. At a command whose control terms vanish every value of :math:`z_j` is
+        an equilibrium coordinate: the equilibria form a family along it, with an
+        eigenvalue exactly 1.
+        """
+        state = self.exponents[:, : self.n_state]
+        kept = []
+        for j in range(self.n_state):
+            itself = (state[:, j] == 1) & (state.sum(1) == 1)
+            others = (state.sum(1) > 0) & ~itself
+            column = self.coefficients[:, j]
+            if np.all(column[itself] == 1.0) and itself.sum() == 1 and not column[others].any():
+                kept.append(j)
+        return tuple(kept)
+
     def theta(self, z_x: ArrayLike, z_u: ArrayLike) -> NDArray[np.float64]:
         """Library values ``(..., d)`` at latent states ``(..., n_state)`` and controls."""
         w = np.concatenate([np.asarray(z_x, np.float64), np.asarray(z_u, np.float64)], axis=-1)

@@ -222,6 +222,26 @@ def test_no_equilibrium_falls_back_to_the_encoded_target():
     assert data["fallback"]["reason"] == result.fallback_reason
 
 
+def test_a_conserved_coordinate_gives_a_family_of_equilibria_with_eigenvalue_one():
+    # z1+ = z1 + 0.3 u (conserved at u = 0), z2+ = 0.5 z2 + 0.1 z1 - 0.2 z1^2 + u
+    terms = [(Z1, (1, 0.1)), (Z1_SQUARED, (0, -0.2)), (Z2, (0, 0.5)), (U, (0.3, 1))]
+    plant = _plant(terms)
+    assert plant.latent.conserved_states == (0,)
+    result = analyse(plant, target=[0.5, 0.0], region=([-2, -2], [2, 2]), n_starts=16)
+    assert result.conserved_states == (0,)
+    assert result.rootfinder_failures == 0
+    (point,) = result.equilibria  # held at the target's z1 = 0.5: z2 = (0.05 - 0.05) / 0.5
+    np.testing.assert_allclose(point.z, [0.5, 0.0], atol=1e-12)
+    assert 1.0 in point.eigenvalues.real.tolist()  # exactly
+    assert json.loads(json.dumps(result.to_dict()))["conserved_states"] == [0]
+    # at a command whose control term does not vanish z1 drifts: no equilibrium at all
+    drifting = analyse(plant, u=[0.5], target=[0.5, 0.0], n_starts=8)
+    assert drifting.conserved_states == () and drifting.equilibria == ()
+    # a coordinate whose own coefficient is not exactly 1 is not conserved
+    leaky = _plant([(Z1, (1 - 1e-12, 0)), (Z2, (0, 0.5)), (U, (0.3, 1))])
+    assert leaky.latent.conserved_states == ()
+
+
 def test_region_without_roots_reports_them_outside(cubic):
     result = analyse(cubic, region=([5, 5], [6, 6]), n_starts=8)
     assert result.equilibria == () and result.outside_region > 0
