@@ -351,3 +351,52 @@ def test_the_switch_restores_the_papers_observation_and_old_configs_read_as_off(
     obs = PDEVecEnv(ns_task, 2).reset()
     run.controller.predict(obs, None, np.ones(2, dtype=bool))
     np.testing.assert_array_equal(seen.observations[-1], obs.astype(np.float32))  # the field
+
+
+def _output_error_config():
+    """The nu = 0.01 FO linear-identification preset with the output-error fit, thresholded
+    at every refit (the experiment of benchmarks/ablations/fo-nu001-k5-output-error.toml)."""
+    base = PRESETS["burgers-fo-nu001-k5-conserved"]
+    surrogate = replace(
+        base.surrogate,
+        fit="output-error",
+        epochs=30,
+        refit_epochs=10,
+        warm_start=True,
+        horizon=5,
+        sparsity=0.0,
+        threshold=0.05,
+        threshold_every_refit=True,
+    )
+    return replace(base, name="fo-nu001-k5-output-error", surrogate=surrogate)
+
+
+def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_path):
+    from symctl.control.plant import LatentPlant  # noqa: F401  (the pipeline's plant)
+    from symctl.pipeline.control import run_plant
+    from symctl.symbolic.latent_model import LatentModel
+
+    config = _output_error_config()
+    result = train(config, seed=0, fast=True)
+    metrics = result.metrics()
+    mask = np.asarray(metrics["threshold"]["ppo_trained_on_mask"])
+    assert mask.shape == tuple(result.surrogate.model_.mask.shape)
+    np.testing.assert_array_equal(mask, result.surrogate.model_.mask.numpy())
+    assert 0 < mask[:, 1:].sum() < mask[:, 1:].size  # thresholding removed terms
+    fits = metrics["surrogate_fits"]
+    assert len(fits) == 1 + config.fast().n_collections
+    assert [f["epochs"] for f in fits] == [2] + [1] * config.fast().n_collections  # the caps
+    out = tmp_path / "run"
+    save_run(result, out)
+    assert main(["equations", str(out)]) == 0
+    latent = LatentModel.from_json((out / "latent_model.json").read_bytes())
+    plant = run_plant(out).plant
+    np.testing.assert_array_equal(plant.latent.coefficients, latent.coefficients)
+    active = latent.coefficients != 0
+    assert not np.any(active & (mask == 0))  # every printed term is one PPO trained with
+    np.testing.assert_array_equal(active[:, 1:], mask[:, 1:] > 0)
+    # the conserved mean is exact in the deployed model: the zero field rests at zero action
+    model = result.surrogate.model_
+    with torch.no_grad():
+        rest = model.predict(torch.zeros(1, model.architecture.n_obs), torch.zeros(1, 8))
+    assert torch.count_nonzero(rest) == 0

@@ -127,7 +127,12 @@ class SurrogateConfig:
     starts every refit from the initialisation on the whole buffer instead of from the last
     model, and ``epochs = 0`` (with a data-driven ``init``) keeps the initialisation itself
     as the model, without gradient steps. ``episode_steps`` is the length of the surrogate
-    env's episodes PPO trains on (0: the real task's, the paper's choice).
+    env's episodes PPO trains on (0: the real task's, the paper's choice). ``fit =
+    "output-error"`` fits by output error (:mod:`symctl.surrogate.output_error`: ``epochs``
+    full-batch iterations at ``lr`` on windows of ``horizon`` transitions, ``sparsity`` on
+    the L1 norm of Xi), where the paper's ``"gradient"`` minimises its loss on noisy
+    one-step pairs; ``refit_epochs`` (0: ``epochs``) is the iterations of a warm-started
+    refit.
     """
 
     architecture: str = "burgers-fo"
@@ -149,15 +154,24 @@ class SurrogateConfig:
     observation_noise: bool = False
     warm_start: bool = True
     episode_steps: int = 0
+    fit: str = "gradient"
+    refit_epochs: int = 0
 
     def __post_init__(self) -> None:
         from symctl.surrogate.autoencoder import ACTIVATIONS
+        from symctl.surrogate.fit import FIT_METHODS
         from symctl.surrogate.init import INITIALISATIONS
         from symctl.surrogate.model import ARCHITECTURES
 
         _check_types(self, "surrogate")
         if self.init not in INITIALISATIONS:
             raise UnknownNameError("surrogate initialisation", self.init, INITIALISATIONS)
+        if self.fit not in FIT_METHODS:
+            raise UnknownNameError("surrogate fit", self.fit, FIT_METHODS)
+        if self.fit == "output-error" and self.epochs == 0:
+            raise ConfigError(
+                '[surrogate] fit = "output-error" needs epochs >= 1 (its full-batch iterations)'
+            )
         if self.architecture not in ARCHITECTURES:
             raise UnknownNameError("surrogate architecture", self.architecture, ARCHITECTURES)
         if self.activation not in ACTIVATIONS:
@@ -182,7 +196,7 @@ class SurrogateConfig:
                 "[surrogate] threshold_every_refit needs warm_start = true (a refit from the "
                 "initialisation would bring back the terms the threshold removed)"
             )
-        _check_range(self, "surrogate", "buffer_capacity", "episode_steps", least=0)
+        _check_range(self, "surrogate", "buffer_capacity", "episode_steps", "refit_epochs", least=0)
 
 
 @dataclass(frozen=True)
@@ -221,8 +235,9 @@ class TrainConfig:
         for the grid mean, approximate for the mean of sensors that sample the field). The
         surrogate's first latent state is then the mean, kept exactly by its latent model
         (``Architecture(conserved_mean=True)``; it needs ``[surrogate] init =
-        "instrumental"`` and ``epochs = 0``), and so are the first direction of the policy's
-        projection and the first state of its filter (``[ppo] projection``, ``observer``).
+        "instrumental"`` and ``epochs = 0`` or ``fit = "output-error"``), and so are the first
+        direction of the policy's projection and the first state of its filter (``[ppo]
+        projection``, ``observer``).
         Off, the paper's choice, every direction and coefficient is estimated, and from noisy
         data the mean's persistence comes out below 1 (reports/surrogate-fidelity.md).
     """
@@ -315,11 +330,14 @@ class TrainConfig:
                 f"action, as on Burgers' periodic domain; env {self.env!r} does not conserve it"
             )
         s = self.surrogate
-        if self.method == "dyna" and (s.init != "instrumental" or s.epochs):
+        if self.method == "dyna" and (
+            s.init != "instrumental" or (s.epochs and s.fit == "gradient")
+        ):
             raise ConfigError(
                 "conserved_mean = true sets the surrogate's mean coordinate in the instrumental "
-                "initialisation and keeps it without gradient steps: it needs [surrogate] init "
-                f'= "instrumental" and epochs = 0 (got {s.init!r} and {s.epochs})'
+                "initialisation and keeps it without gradient steps or in the output-error fit: "
+                f'it needs [surrogate] init = "instrumental" and epochs = 0 or fit = '
+                f'"output-error" (got {s.init!r}, {s.epochs} and {s.fit!r})'
             )
         if self.method == "model-free" and not self.ppo.projection:
             raise ConfigError(
@@ -348,7 +366,11 @@ class TrainConfig:
             eval_every=1,
             ppo=replace(self.ppo, n_samples=32, n_envs=4, batch_size=16, n_epochs=2),
             surrogate=replace(
-                self.surrogate, epochs=min(self.surrogate.epochs, 2), threshold_rounds=1
+                self.surrogate,
+                epochs=min(self.surrogate.epochs, 2),
+                refit_epochs=min(self.surrogate.refit_epochs, 1),
+                threshold_rounds=1,
+                horizon=min(self.surrogate.horizon, 5),  # the fast episodes have 10 steps
             ),
         )
 

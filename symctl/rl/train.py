@@ -185,6 +185,8 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
         renormalise=s.renormalise,
         init=s.init,
         warm_start_refits=s.warm_start,
+        method=s.fit,
+        refit_epochs=s.refit_epochs or None,
     )
 
 
@@ -259,6 +261,15 @@ def train_dyna(
     n, steps = _members(config.steps_per_collection, task.episode_steps)
     collector = run.real_env(n)
     start = 0 if saved is None else run.restore(saved, model, collector, rng)
+    every_refit = config.surrogate.threshold_every_refit
+    last: tuple[Any, int, Any] | None = None  # the last refit's thresholding (every_refit)
+
+    def thresholded() -> tuple[Any, int, Any]:
+        """The dense model, its fit count, and the thresholding of it (refit, mask frozen)."""
+        dense, fits_so_far = copy.deepcopy(surrogate.model_), surrogate.n_fits_
+        s = config.surrogate
+        return dense, fits_so_far, threshold(surrogate, buffer, s.threshold, s.threshold_rounds)
+
     for collection in range(start, config.n_collections):
         if collection:  # the refit moved the encoder: a fresh surrogate env
             env = surrogate_env(surrogate)
@@ -269,25 +280,32 @@ def train_dyna(
         surrogate.fit(buffer)
         fit_filter()
         fits.append(asdict(surrogate.result_))
-        if config.surrogate.threshold_every_refit:
-            threshold(
-                surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
-            )
+        if every_refit:
+            last = thresholded()
         run.surrogate_divergences.append(_diverged(env))  # episodes PPO saw blow up
         if (collection + 1) % config.eval_every == 0:
             run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
         run.checkpoint(collection + 1, buffer, surrogate, model, fits, collector, rng)
-    dense, dense_fits = copy.deepcopy(surrogate.model_), surrogate.n_fits_
-    sparse = threshold(
-        surrogate, buffer, config.surrogate.threshold, config.surrogate.threshold_rounds
-    )
+    if every_refit:
+        # the last refit was thresholded already; PPO's last updates run on that sparse model
+        # (no real steps: the budget is unchanged), so the model it trained on last is the
+        # one the equations, the MPCs and the analysis use
+        dense, dense_fits, sparse = last if last is not None else thresholded()
+        env = surrogate_env(surrogate)
+        model.set_env(env)
+        env.seed(run.next_seed())
+        model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
+        run.surrogate_divergences.append(_diverged(env))
+    else:
+        dense, dense_fits, sparse = thresholded()
+    ppo_mask = surrogate.model_.mask.numpy().astype(int).tolist() if every_refit else None
     return run.finish(
         model,
         surrogate=surrogate,
         dense_model=dense,
         buffer=buffer,
         fits=fits,
-        threshold={**sparse.to_dict(), "dense_fits": dense_fits},
+        threshold={**sparse.to_dict(), "dense_fits": dense_fits, "ppo_trained_on_mask": ppo_mask},
     )
 
 

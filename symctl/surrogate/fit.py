@@ -6,6 +6,11 @@ of the best validation loss, and reports the loss terms, the held-out one-step a
 rollout errors (normalised by the targets' variance: predicting their mean scores 1) and the
 wall time. Calling ``fit`` again warm-starts from the current weights, as the Dyna loop does
 after each collection. Everything is seeded and deterministic on the CPU.
+
+``Surrogate(method="output-error")`` fits by output error instead
+(:mod:`symctl.surrogate.output_error`): full-batch iterations on windows of ``horizon``
+transitions, each window's initial latent state estimated with the model, so that sensor
+noise does not bias the latent map.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from symctl.data.buffer import TransitionBuffer
 from symctl.errors import (
     ActionError,
     DataError,
+    DivergenceError,
     NotFittedError,
     ObservationError,
     UnknownNameError,
@@ -31,8 +37,12 @@ from symctl.errors import (
 from symctl.surrogate.init import INITIALISATIONS, init_instrumental, init_predictive
 from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
 from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
+from symctl.surrogate.output_error import OutputErrorFit, fit_output_error
 
-__all__ = ["FitResult", "Surrogate", "normalised_error"]
+__all__ = ["FIT_METHODS", "FitResult", "Surrogate", "normalised_error"]
+
+FIT_METHODS = ("gradient", "output-error")
+"""Values of ``Surrogate(method=...)``: the paper's minibatch loss, or output error."""
 
 logger = logging.getLogger(__name__)
 Callback = Callable[[dict[str, Any]], None]
@@ -207,6 +217,15 @@ class Surrogate:
         again from the initialisation on the whole buffer (``False``; with ``epochs = 0``
         and a data-driven ``init`` this re-estimates the linear model on all the data
         every time). Thresholding always refits from the current model, its mask kept.
+    method : {"gradient", "output-error"}
+        The paper's minibatch loss (``weights``), or the output-error fit
+        (:func:`~symctl.surrogate.output_error.fit_output_error`) on the training episodes:
+        ``epochs`` full-batch iterations at ``lr`` on windows of ``weights.horizon``
+        transitions (starting every half window), with ``weights.sparsity`` on
+        the L1 norm of Xi; the other weights are not used.
+    refit_epochs : int or None
+        Epochs (iterations) of a warm-started refit, which starts near its answer (default:
+        ``epochs``).
 
     Notes
     -----
@@ -243,7 +262,15 @@ class Surrogate:
         renormalise: bool = False,
         init: str = "random",
         warm_start_refits: bool = True,
+        method: str = "gradient",
+        refit_epochs: int | None = None,
     ) -> None:
+        if method not in FIT_METHODS:
+            raise UnknownNameError("surrogate fit method", method, FIT_METHODS)
+        if refit_epochs is not None and refit_epochs < 1:
+            raise ValueError(f"refit_epochs must be >= 1, got {refit_epochs}")
+        if method == "output-error" and epochs < 1:
+            raise ValueError("the output-error fit needs epochs >= 1 (its iterations)")
         if batch_size < 1 or epochs < 0 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
             raise ValueError(
                 "need batch_size >= 1, epochs >= 0, lr > 0, grad_clip > 0 and "
@@ -261,11 +288,13 @@ class Surrogate:
             if architecture not in ARCHITECTURES:
                 raise UnknownNameError("architecture", architecture, ARCHITECTURES)
             architecture = ARCHITECTURES[architecture]
-        if architecture.conserved_mean and (init != "instrumental" or epochs):
+        if architecture.conserved_mean and (
+            init != "instrumental" or (epochs and method == "gradient")
+        ):
             raise ValueError(
-                "a conserved mean is set by the instrumental initialisation and kept without "
-                f"gradient steps: it needs init='instrumental' and epochs=0, got {init!r} and "
-                f"{epochs}"
+                "a conserved mean is set by the instrumental initialisation and kept by the "
+                "output-error fit or without gradient steps: it needs init='instrumental' and "
+                f"epochs=0 or method='output-error', got {init!r}, {epochs} and {method!r}"
             )
         self.architecture = architecture
         self.weights = weights or LossWeights()
@@ -277,6 +306,7 @@ class Surrogate:
             raise UnknownNameError("surrogate initialisation", init, INITIALISATIONS)
         self.init = init
         self.warm_start_refits = warm_start_refits
+        self.method, self.refit_epochs = method, refit_epochs
         self._n_fits = 0
 
     @property
@@ -377,6 +407,8 @@ class Surrogate:
         elif self.renormalise:
             model.state_ae.renormalise(data.obs[data.train], centred=model.centred)
             model.control_ae.renormalise(data.actions[data.train], centred=model.centred)
+        if self.method == "output-error":
+            return self._fit_output_error(data, buffer, fresh, tic)
         streams = np.random.SeedSequence([self.seed, self._n_fits])  # one per seed and refit
         generator = torch.Generator().manual_seed(int(streams.generate_state(1)[0]))
         runs_rng = np.random.default_rng(streams)
@@ -454,6 +486,48 @@ class Surrogate:
             n_validation=len(data.val),
             diverged=diverged_epoch is not None,
             diverged_epoch=diverged_epoch,
+        )
+        return self
+
+    def _fit_output_error(
+        self, data: _Data, buffer: TransitionBuffer, fresh: bool, tic: float
+    ) -> Surrogate:
+        """The ``method="output-error"`` fit on the training episodes, then the same records."""
+        model = self.model_
+        iterations = self.epochs if fresh or self.refit_epochs is None else self.refit_epochs
+        horizon = self.weights.horizon
+        settings = OutputErrorFit(
+            horizon=horizon,
+            stride=max(1, horizon // 2),
+            iterations=iterations,
+            lr=self.lr,
+            sparsity=self.weights.sparsity,
+        )
+        train: dict[str, float] = {}
+        diverged = False
+        try:
+            result = fit_output_error(model, buffer, data.train.numpy(), settings)
+            train = {"output": result.output_error, "encoder": result.encoder_error}
+        except DivergenceError as err:  # restored to where it started
+            logger.warning("%s", err)
+            diverged = True
+        model.eval()
+        with torch.no_grad():
+            validation = self._loss(data, data.val, data.val_runs, None).item()
+        self._n_fits += 1
+        one_step, rollout = self._errors(data)
+        self.result_ = FitResult(
+            epochs=iterations,
+            best_epoch=-1 if diverged else iterations - 1,
+            train=train,
+            validation=validation,
+            one_step_error=one_step,
+            rollout_error=rollout,
+            rollout_horizon=self.rollout_horizon,
+            wall_time_s=time.perf_counter() - tic,
+            n_train=len(data.train),
+            n_validation=len(data.val),
+            diverged=diverged,
         )
         return self
 

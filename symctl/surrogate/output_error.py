@@ -37,7 +37,11 @@ full-batch (the windows of a Dyna buffer are a few hundred), with Adam and a cli
 The fit starts from the model it is given: a data-driven initialisation
 (``Surrogate(init="instrumental")``, whose linear model sensor noise does not bias) puts it
 in the right basin; the initial states start at the encodings of the windows' first
-observations.
+observations. The mask of :math:`\Xi` is kept (masked terms stay zero, a conserved
+coordinate keeps its structure), and a model that is not centred
+(:attr:`AESINDyC.centred <symctl.surrogate.model.AESINDyC.centred>`, a conserved mean) keeps
+its autoencoders' biases, so the zero field stays latent zero and a fixed point at zero
+action.
 """
 
 from __future__ import annotations
@@ -179,7 +183,10 @@ def fit_output_error(
     start = {k: v.clone() for k, v in model.state_dict().items()}
     with torch.no_grad():
         zeta = torch.nn.Parameter(sx.encoder(target[:, 0]).clone())
-    params = [*model.parameters(), zeta]
+    fitted = [
+        p for name, p in model.named_parameters() if model.centred or not name.endswith("bias")
+    ]
+    params = [*fitted, zeta]
     optimiser = torch.optim.Adam(params, lr=s.lr)
     n_obs = target.shape[-1]
     history: list[float] = []
