@@ -327,6 +327,7 @@ def fit_by_output_error(case: Case, degree: int) -> Fitted:
         "windows": result.windows,
         "output_error": result.output_error,
         "encoder_error": result.encoder_error,
+        "diverged_iteration": result.diverged_iteration,
     }
     return TorchModel(model), details, time.perf_counter() - tic
 

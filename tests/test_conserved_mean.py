@@ -118,10 +118,20 @@ def test_the_surrogate_keeps_the_mean_and_estimates_the_actuators(warmup, clean_
     assert float(kept.coefficients[0, 0].detach()) == 1.0
 
 
-def test_the_zero_field_is_a_fixed_point_at_zero_action_exactly(warmup):
+def _output_error_fit(architecture, buffer):
+    surrogate = Surrogate(
+        architecture, epochs=60, init="instrumental", method="output-error", lr=3e-3
+    )
+    return surrogate.fit(buffer).model_
+
+
+@pytest.mark.parametrize("fit", [_fit, _output_error_fit], ids=["instrumental", "output-error"])
+def test_the_zero_field_is_a_fixed_point_at_zero_action_exactly(warmup, fit):
     """Bitwise in the model's dtype: not centred on the data, the zero field and the zero
-    action are latent zero, and the conserved coordinate keeps itself at zero action."""
-    model = _fit(PO, warmup[1])
+    action are latent zero, and the conserved coordinate keeps itself at zero action (also
+    through the gradient steps of the output-error fit)."""
+    model = fit(PO, warmup[1])
+    assert float(model.coefficients[0, 0].detach()) == 1.0
     assert torch.count_nonzero(model.state_ae.mean) == 0
     assert torch.count_nonzero(model.control_ae.mean) == 0
     zero_u = model.encode_control(torch.zeros(1, PO.n_actions))
@@ -137,7 +147,7 @@ def test_the_zero_field_is_a_fixed_point_at_zero_action_exactly(warmup):
         moved = model.latent_step(z, model.encode_control(torch.full((64, 8), 0.5)))
         assert not torch.equal(moved[:, 0], z[:, 0])
     # a free (centred) model of the same data drifts from the zero field at zero action
-    free = _fit(replace(PO, conserved_mean=False), warmup[1])
+    free = fit(replace(PO, conserved_mean=False), warmup[1])
     with torch.no_grad():
         drift = free.predict(torch.zeros(1, PO.n_obs), torch.zeros(1, PO.n_actions))
     assert float(drift.abs().max()) > 1e-4

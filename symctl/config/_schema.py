@@ -132,7 +132,8 @@ class SurrogateConfig:
     full-batch iterations at ``lr`` on windows of ``horizon`` transitions, ``sparsity`` on
     the L1 norm of Xi), where the paper's ``"gradient"`` minimises its loss on noisy
     one-step pairs; ``refit_epochs`` (0: ``epochs``) is the iterations of a warm-started
-    refit.
+    refit. ``state_degree`` (0: the architecture's, 3 for every preset's) is the largest
+    degree of the state terms of the library.
     """
 
     architecture: str = "burgers-fo"
@@ -156,6 +157,7 @@ class SurrogateConfig:
     episode_steps: int = 0
     fit: str = "gradient"
     refit_epochs: int = 0
+    state_degree: int = 0
 
     def __post_init__(self) -> None:
         from symctl.surrogate.autoencoder import ACTIVATIONS
@@ -196,7 +198,15 @@ class SurrogateConfig:
                 "[surrogate] threshold_every_refit needs warm_start = true (a refit from the "
                 "initialisation would bring back the terms the threshold removed)"
             )
-        _check_range(self, "surrogate", "buffer_capacity", "episode_steps", "refit_epochs", least=0)
+        _check_range(
+            self,
+            "surrogate",
+            "buffer_capacity",
+            "episode_steps",
+            "refit_epochs",
+            "state_degree",
+            least=0,
+        )
 
 
 @dataclass(frozen=True)

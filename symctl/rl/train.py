@@ -172,7 +172,12 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
     s = config.surrogate
     arch = ARCHITECTURES[s.architecture]
     arch = Architecture(
-        **{**asdict(arch), "activation": s.activation, "conserved_mean": config.conserved_mean}
+        **{
+            **asdict(arch),
+            "activation": s.activation,
+            "conserved_mean": config.conserved_mean,
+            "state_degree": s.state_degree or arch.state_degree,
+        }
     )
     weights = LossWeights(s.reconstruction, s.sparsity, s.consistency, s.multistep, s.horizon)
     return Surrogate(

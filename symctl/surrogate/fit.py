@@ -505,20 +505,29 @@ class Surrogate:
         )
         train: dict[str, float] = {}
         diverged = False
+        diverged_at: int | None = None
         try:
             result = fit_output_error(model, buffer, data.train.numpy(), settings)
             train = {"output": result.output_error, "encoder": result.encoder_error}
-        except DivergenceError as err:  # restored to where it started
+            diverged_at = result.diverged_iteration
+            if diverged_at is not None:
+                logger.warning(
+                    "the output-error loss became non-finite at iteration %d; kept the "
+                    "iterate before it",
+                    diverged_at,
+                )
+        except DivergenceError as err:  # left where it started
             logger.warning("%s", err)
-            diverged = True
+            diverged_at = 0
+        diverged = diverged_at is not None
         model.eval()
         with torch.no_grad():
             validation = self._loss(data, data.val, data.val_runs, None).item()
         self._n_fits += 1
         one_step, rollout = self._errors(data)
         self.result_ = FitResult(
-            epochs=iterations,
-            best_epoch=-1 if diverged else iterations - 1,
+            epochs=iterations if diverged_at is None else diverged_at,
+            best_epoch=iterations - 1 if diverged_at is None else diverged_at - 1,
             train=train,
             validation=validation,
             one_step_error=one_step,
@@ -528,6 +537,7 @@ class Surrogate:
             n_train=len(data.train),
             n_validation=len(data.val),
             diverged=diverged,
+            diverged_epoch=diverged_at,
         )
         return self
 

@@ -139,6 +139,20 @@ class AESINDyC(nn.Module):
         return (0,) if self.architecture.conserved_mean else ()
 
     @property
+    def fixed_entries(self) -> torch.Tensor:
+        r"""0/1 entries of :math:`\Xi` whose value is imposed (a fit must not move them).
+
+        The coefficient 1 of a conserved coordinate in its own update (``conserved_mean``).
+        """
+        fixed = torch.zeros_like(self.mask)
+        if self.architecture.conserved_mean:
+            e = self.library.exponents
+            n = self.architecture.n_latent_state
+            itself = (e[:, 0] == 1) & (e[:, :n].sum(1) == 1) & (e[:, n:].sum(1) == 0)
+            fixed[torch.as_tensor(itself), 0] = 1.0
+        return fixed
+
+    @property
     def coefficients(self) -> torch.Tensor:
         r"""The masked coefficients :math:`\Xi \odot M`, shape ``(d, n_latent_state)``."""
         return self.xi * self.mask

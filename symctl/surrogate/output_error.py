@@ -119,6 +119,10 @@ class OutputErrorResult:
     wall_time_s : float
     history : list of float
         The loss every 100 iterations.
+    diverged_iteration : int or None
+        The iteration at which the loss left the floating-point range (a rollout of the
+        current model blew up on a window); the fit stopped there and kept the iterate
+        before it.
     """
 
     windows: int
@@ -127,6 +131,7 @@ class OutputErrorResult:
     initial_states: np.ndarray
     wall_time_s: float
     history: list[float] = field(default_factory=list)
+    diverged_iteration: int | None = None
 
 
 def _windows(
@@ -170,7 +175,9 @@ def fit_output_error(
     DataError
         If the data hold no run of ``horizon`` consecutive transitions.
     DivergenceError
-        If the loss leaves the floating-point range (the model is restored to its start).
+        If the loss of the model it starts from is not finite (the model is left as it was).
+        Later, a loss that leaves the floating-point range stops the fit at the iterate
+        before it (``OutputErrorResult.diverged_iteration``).
     """
     s = settings or OutputErrorFit()
     tic = time.perf_counter()
@@ -187,6 +194,8 @@ def fit_output_error(
         p for name, p in model.named_parameters() if model.centred or not name.endswith("bias")
     ]
     params = [*fitted, zeta]
+    free = 1.0 - model.fixed_entries  # a conserved coordinate keeps its coefficient 1
+    hook = model.xi.register_hook(lambda grad: grad * free)
     optimiser = torch.optim.Adam(params, lr=s.lr)
     n_obs = target.shape[-1]
     history: list[float] = []
@@ -198,21 +207,37 @@ def fit_output_error(
         loss = output + s.encoder_weight * encoder + s.sparsity * model.coefficients.abs().sum()
         return loss, output, encoder
 
-    model.train()
-    for iteration in range(s.iterations):
-        loss, _, _ = terms()
-        if not torch.isfinite(loss):
-            model.load_state_dict(start)
-            raise DivergenceError(
-                f"the output-error loss became non-finite at iteration {iteration}; the model "
-                "was restored to where the fit started (lower lr or a shorter horizon)"
-            )
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, s.grad_clip)
-        optimiser.step()
-        if iteration % 100 == 0:
-            history.append(float(loss.detach()))
+    try:
+        model.train()
+        diverged: int | None = None
+        previous = start, zeta.detach().clone()
+        for iteration in range(s.iterations):
+            loss, _, _ = terms()
+            if not torch.isfinite(loss):
+                model.load_state_dict(previous[0])
+                if iteration == 0:
+                    raise DivergenceError(
+                        "the output-error loss of the model the fit starts from is not finite (a "
+                        "rollout over the windows leaves the floating-point range); the model was "
+                        "left as it was: start from a stable model or shorten the horizon"
+                    )
+                with torch.no_grad():
+                    zeta.copy_(previous[1])
+                diverged = iteration
+                break
+            if iteration:
+                previous = (
+                    {k: v.clone() for k, v in model.state_dict().items()},
+                    zeta.detach().clone(),
+                )
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, s.grad_clip)
+            optimiser.step()
+            if iteration % 100 == 0:
+                history.append(float(loss.detach()))
+    finally:
+        hook.remove()
     model.eval()
     with torch.no_grad():
         _, output, encoder = terms()
@@ -223,4 +248,5 @@ def fit_output_error(
         initial_states=zeta.detach().numpy().astype(np.float64),
         wall_time_s=time.perf_counter() - tic,
         history=history,
+        diverged_iteration=diverged,
     )

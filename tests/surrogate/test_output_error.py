@@ -147,7 +147,19 @@ def test_a_fit_that_leaves_the_floating_point_range_is_reported_and_undone():
     with torch.no_grad():
         model.xi.fill_(1e30)  # the first rollout overflows
     before = {k: v.clone() for k, v in model.state_dict().items()}
-    with pytest.raises(DivergenceError, match="restored"):
+    with pytest.raises(DivergenceError, match="left as it was"):
         fit_output_error(model, buffer, settings=OutputErrorFit(iterations=5))
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, before[key]), key
+
+
+def test_a_step_that_leaves_the_floating_point_range_stops_the_fit_at_the_iterate_before():
+    buffer = known_system_buffer(4, seed=0, n_obs=N_OBS)
+    model = Surrogate(Architecture(N_OBS, 2, 2, 2, 8, 4), epochs=1).fit(buffer).model_
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    settings = OutputErrorFit(iterations=50, lr=1e12, grad_clip=1e12)  # the first step explodes
+    result = fit_output_error(model, buffer, settings=settings)
+    assert result.diverged_iteration == 1  # the first step's iterate blew up: the start kept
+    assert np.isfinite(result.output_error)
     for key, value in model.state_dict().items():
         assert torch.equal(value, before[key]), key
