@@ -1,12 +1,16 @@
 """How well each loss recovers a known latent system (a quality benchmark, not a test).
 
-Run: ``.venv/bin/python benchmarks/known_system.py [--markdown FILE]``.
+Run: ``.venv/bin/python benchmarks/known_system.py --markdown reports/known-system.md``.
 
-Data: :func:`symctl.data.synthetic.known_system_buffer`, 60 episodes of 20 steps for the fit
-and 20 new episodes to score on, 64 observations with noise 0.01. Each row fits a 2 + 2
-latent AE+SINDy-C model (hidden width 16) for 100 epochs and scores its one-step and 20-step
-rollout errors on the new episodes (normalised: predicting the mean scores 1; ``inf``: a
-rollout blew up).
+Data: :func:`symctl.data.synthetic.known_system_buffer`, 60 episodes of 20 steps for the fit,
+scored on 20 new episodes without noise (the dynamics, not the noise, are measured). Two
+settings: 64 observations with noise 0.01 (the paper's regime), and 16 observations with
+noise half the observations' spread (Burgers' regime: an encoder cannot average the noise
+away). Each row fits a 2 + 2 latent AE+SINDy-C model (hidden width 16, quadratic library)
+and scores its one-step and 20-step rollout errors (normalised: predicting the mean scores
+1; ``inf``: a rollout blew up) and the largest distance of the eigenvalues of its latent
+map's Jacobian at the rest point from the true ``0.85 ± 0.13i`` (they do not depend on the
+latent coordinates).
 """
 
 from __future__ import annotations
@@ -14,52 +18,123 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from symctl.data.synthetic import known_system_buffer
-from symctl.surrogate import Architecture, LossWeights, Surrogate
+import numpy as np
+import torch
 
-SETTINGS = [
-    ("paper loss (λ1 = λ2 = 1)", "sigmoid", LossWeights(), 1e-3, 64),
-    ("paper loss", "tanh", LossWeights(), 1e-3, 64),
-    ("λ2 = 1e-3", "tanh", LossWeights(sparsity=1e-3), 1e-3, 64),
-    ("λ2 = 1e-3, consistency", "tanh", LossWeights(sparsity=1e-3, consistency=1.0), 1e-3, 64),
+from symctl.data.synthetic import known_system_buffer
+from symctl.surrogate import AESINDyC, Architecture, LossWeights, Surrogate
+
+LIFT_SEED = 1234
+TRUE_EIGENVALUES = np.sort_complex(np.linalg.eigvals([[0.9, -0.2], [0.1, 0.8]]))
+GRADIENT = {"epochs": 100}
+OUTPUT_ERROR = {"epochs": 800, "method": "output-error"}
+SETTINGS = [  # label, activation, weights, lr, minibatch, fit
+    ("paper loss (λ1 = λ2 = 1)", "sigmoid", LossWeights(), 1e-3, 64, GRADIENT),
+    ("paper loss", "tanh", LossWeights(), 1e-3, 64, GRADIENT),
+    ("λ2 = 1e-3", "tanh", LossWeights(sparsity=1e-3), 1e-3, 64, GRADIENT),
+    (
+        "λ2 = 1e-3, consistency",
+        "tanh",
+        LossWeights(sparsity=1e-3, consistency=1.0),
+        1e-3,
+        64,
+        GRADIENT,
+    ),
     (
         "λ2 = 1e-3, consistency, 5-step",
         "tanh",
         LossWeights(sparsity=1e-3, consistency=1.0, multistep=1.0, horizon=5),
         3e-3,
         128,
+        GRADIENT,
     ),
     (
-        "λ2 = 1e-3, consistency, 5-step",
-        "sigmoid",
-        LossWeights(sparsity=1e-3, consistency=1.0, multistep=1.0, horizon=5),
-        3e-3,
-        128,
+        "output error, 20-step windows",
+        "tanh",
+        LossWeights(sparsity=0.0, horizon=20),
+        1e-2,
+        0,
+        OUTPUT_ERROR,
     ),
 ]
+
+
+def rest_eigenvalues(model: AESINDyC, n_obs: int) -> np.ndarray:
+    """Eigenvalues of the latent map's Jacobian at its fixed point under zero action.
+
+    Newton from the encoding of the true origin's noise-free observation.
+    """
+    rng = np.random.default_rng(LIFT_SEED)
+    rng.normal(size=(2, n_obs))
+    origin = torch.tensor(np.tanh(0.5 * rng.normal(size=n_obs)), dtype=torch.float64)[None]
+    m = model.double()
+    try:
+        with torch.no_grad():
+            z = m.encode(origin)[0]
+            zu = m.encode_control(torch.zeros(1, 2, dtype=torch.float64))
+
+        def f(v: torch.Tensor) -> torch.Tensor:
+            return m.latent_step(v[None], zu)[0]
+
+        for _ in range(50):
+            jac = torch.autograd.functional.jacobian(f, z)
+            z = z - torch.linalg.solve(jac - torch.eye(len(z), dtype=z.dtype), f(z) - z)
+        jac = torch.autograd.functional.jacobian(f, z)
+        if not torch.all(torch.isfinite(jac)):
+            return np.full(2, np.nan)
+        return np.sort_complex(np.linalg.eigvals(jac.numpy()))
+    finally:
+        model.float()
+
+
+def block(n_obs: int, noise: float | None) -> list[str]:
+    """One table: every setting fitted to 60 noisy episodes, scored on 20 clean ones."""
+    clean = known_system_buffer(60, seed=0, noise=0.0, n_obs=n_obs)
+    sigma = 0.5 * float(clean.observations.std(axis=0).mean()) if noise is None else noise
+    train = known_system_buffer(60, seed=0, noise=sigma, n_obs=n_obs)
+    test = known_system_buffer(20, seed=99, noise=0.0, n_obs=n_obs)
+    lines = [
+        f"## {n_obs} observations, noise {sigma:.3g}"
+        + (" (half the observations' spread)" if noise is None else ""),
+        "",
+        "| loss | activation | lr | minibatch | one-step error | 20-step error | "
+        "eigenvalue error | diverged |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, activation, weights, lr, batch, fit in SETTINGS:
+        arch = Architecture(n_obs, 2, 2, 2, 16, 4, activation=activation, state_degree=2)
+        s = Surrogate(arch, weights=weights, lr=lr, batch_size=max(batch, 1), seed=0, **fit)
+        s.fit(train)
+        score = s.score(test, horizon=20)
+        gap = np.max(np.abs(rest_eigenvalues(s.model_, n_obs) - TRUE_EIGENVALUES))
+        lines.append(
+            f"| {label} | {activation} | {lr:g} | {batch or 'full batch'} | "
+            f"{score['one_step_error']:.4f} | {score['rollout_error']:.4f} | {gap:.3f} | "
+            f"{s.result_.diverged} |"
+        )
+        print(lines[-1], flush=True)
+    return lines
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--markdown", type=Path)
     args = parser.parse_args()
-    train, test = known_system_buffer(60, seed=0), known_system_buffer(20, seed=99)
     lines = [
-        "Known 2-D polynomial system behind 64 noisy observations; errors on 20 new episodes.",
+        "<!-- generated by `python benchmarks/known_system.py --markdown "
+        "reports/known-system.md` -->",
         "",
-        "| loss | activation | lr | minibatch | one-step error | 20-step error | diverged |",
-        "|---|---|---|---|---|---|---|",
+        "# A known latent system behind noisy observations",
+        "",
+        "Fits of `symctl.data.synthetic.known_system_buffer` (60 episodes of 20 steps), "
+        "scored on 20 new noise-free episodes: normalised one-step and 20-step errors, and "
+        "the largest distance of the latent map's eigenvalues at rest from the true "
+        "0.85 ± 0.13i (`benchmarks/known_system.py` defines them).",
+        "",
+        *block(64, 0.01),
+        "",
+        *block(16, None),
     ]
-    for label, activation, weights, lr, batch in SETTINGS:
-        arch = Architecture(64, 2, 2, 2, hidden_state=16, hidden_control=4, activation=activation)
-        s = Surrogate(arch, weights=weights, lr=lr, batch_size=batch, epochs=100, seed=0)
-        s.fit(train)
-        score = s.score(test, horizon=20)
-        lines.append(
-            f"| {label} | {activation} | {lr:g} | {batch} | {score['one_step_error']:.4f} | "
-            f"{score['rollout_error']:.4f} | {s.result_.diverged} |"
-        )
-        print(lines[-1], flush=True)
     if args.markdown:
         args.markdown.write_text("\n".join(lines) + "\n")
 

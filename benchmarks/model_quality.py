@@ -785,6 +785,12 @@ def _floor_table(data: dict[str, Any]) -> list[str]:
             if "active_terms" in d:
                 kind = "linear" if d["linear_latent_map"] else "nonlinear"
                 detail = f"{d['active_terms']} active terms ({kind}), {d['activation']} AE"
+                if d.get("diverged_iteration") is not None:
+                    detail += (
+                        f"; stopped at iteration {d['diverged_iteration']} of "
+                        f"{d['settings']['iterations']} (the loss left the floating-point "
+                        "range; the iterate before it is kept)"
+                    )
             else:
                 detail = f"POD energy {d['energy']:.4f}, rms residual {d['residual']:.3g}"
             lines.append(f"| `{case}` | {model} | {cells} | {m['fit_time_s']:.1f} | {detail} |")
