@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import copy_run
 
 from symctl.cli import BENCHMARK_CONTROLLERS, main
+from symctl.config import load_config
 from symctl.pipeline.control import CONTROLLERS
+from symctl.rl import train
+from symctl.runs import save_run
+
+OUTPUT_ERROR = Path(__file__).parents[2] / "benchmarks/ablations/fo-nu001-k5-output-error.toml"
 
 
 def test_stages_say_which_command_to_run_first(po_run, po_baseline_run, tmp_path, capsys):
@@ -61,6 +68,33 @@ def test_analyze_then_benchmark_every_controller(po_run, po_baseline_run, tmp_pa
     assert "--baseline" in capsys.readouterr().err
     assert main(["benchmark", str(run), "--controllers", "nmcp", "--seeds", "42"]) == 2
     assert "did you mean 'nmpc'" in capsys.readouterr().err
+
+
+def test_the_model_based_controllers_of_an_actuated_learned_model_beat_zero(tmp_path):
+    """nu = 0.01 FO, the output-error fit on 400 random-action steps (the fast budget
+    otherwise): NMPC, LMPC and LQR behind the run's filter each beat zero control on the
+    real PDE. Measured (seeds 42, 123): train -31.2 (NMPC, LMPC), -31.5 (LQR) against zero's
+    -59.2; extrapolation -17.4, -17.4, -13.9 against -19.4."""
+    fast = load_config(OUTPUT_ERROR).fast()
+    config = replace(fast, warmup_steps=400, surrogate=replace(fast.surrogate, epochs=200))
+    run = tmp_path / "run"
+    save_run(train(config, seed=0), run)
+    for stage in ("equations", "analyze"):
+        assert main([stage, str(run)]) == 0
+    names = "nmpc,lmpc,lqr,zero"
+    args = ["benchmark", str(run), "--controllers", names, "--seeds", "42,123", "--horizon", "5"]
+    assert main(args) == 0
+    scores = {
+        name: entry["cases"]["nominal"]["windows"]
+        for name, entry in json.loads((run / "benchmark.json").read_text())["controllers"].items()
+    }
+    zero = scores.pop("zero")
+    for name, windows in scores.items():  # rewards are negative costs
+        assert windows["train"]["per_step_mean"] > 0.7 * zero["train"]["per_step_mean"], name
+        assert (
+            windows["extrapolation"]["per_step_mean"]
+            > 0.97 * zero["extrapolation"]["per_step_mean"]
+        ), name
 
 
 def test_navier_stokes_benchmark_has_its_baselines(ns_pipeline, tmp_path):
