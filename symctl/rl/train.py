@@ -4,7 +4,10 @@
 buffer and the surrogate is fitted; then, per collection, PPO updates ``k_dyn - 1`` times on
 the batched surrogate env, the current deterministic policy collects real data, and the
 surrogate is refit (by default from the last model, a warm start). PPO only ever trains on
-the surrogate ``VecEnv``; real data comes through ``policy.predict``.
+the surrogate ``VecEnv``; real data comes through ``policy.predict``. The surrogate is
+thresholded once after the last PPO update (the paper's order), or, with ``[surrogate]
+threshold_every_refit``, at every refit, and then PPO's last updates run on the last refit's
+sparse model, so that the model PPO trained on last is the one that is deployed.
 :func:`train_model_free` trains the same PPO on the real env alone. Every real env-step
 taken for training is counted (a batched step of B members counts B) and is the x-axis of
 the learning curve; evaluation runs on separate envs. With ``[ppo] observer`` the policy
