@@ -395,6 +395,11 @@ def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_p
     active = latent.coefficients != 0
     assert not np.any(active & (mask == 0))  # every printed term is one PPO trained with
     np.testing.assert_array_equal(active[:, 1:], mask[:, 1:] > 0)
+    # the analysis finds the family of equilibria along the conserved mean
+    assert main(["analyze", str(out)]) == 0
+    analysis = json.loads((out / "analysis.json").read_text())
+    assert analysis["conserved_states"] == [0] and analysis["equilibria"]
+    assert [1.0, 0.0] in analysis["equilibria"][0]["eigenvalues"]
     # the conserved mean is exact in the deployed model: the zero field rests at zero action
     model = result.surrogate.model_
     with torch.no_grad():

@@ -266,7 +266,7 @@ def _analysis_section(analysis: dict[str, Any], out: Path) -> Section:
     blocks: list[Block] = []
     conserved = analysis.get("conserved_states") or []
     if conserved:
-        names = ", ".join(f"$z_{{x,{j}}}$" for j in conserved)
+        names = ", ".join(f"$z_{{x,{j + 1}}}$" for j in conserved)  # 1-based, as printed
         blocks.append(
             f"The latent map conserves {names} at the reference command (its update is "
             "itself plus control terms, which vanish there): the equilibria form a family "
