@@ -42,15 +42,19 @@ Burgers trajectories run :data:`STEPS` ``["burgers"]`` steps, NS trajectories it
 rolled forward with the true actions and its decoded prediction compared with the
 *noise-free* observation: the normalised ``h``-step error, for ``h`` in :data:`HORIZONS`, is
 the mean over the starts of :math:`\lVert \hat y_{t+h} - y_{t+h}\rVert^2` divided by the
-mean of :math:`\lVert y_{t+h} - \bar y\rVert^2` over the same targets (1: predicting their
-mean). Starts: (a) ``encoded``: the encoding of the one noisy observation at ``t``; (b)
+mean of :math:`\lVert y_s - \bar y\rVert^2` over the family's noise-free observations of
+steps :math:`s = 1 .. T` (1: predicting the family's mean; the same denominator for every
+horizon, so that a family whose field dies out is not judged by its tiny late spread).
+Starts: (a) ``encoded``: the encoding of the one noisy observation at ``t``; (b)
 ``kalman``: for the deployed model of a run whose policy acts through a Kalman filter
 (``observer.npz``), the encoding of the filter's reconstruction at ``t`` (what the run's
 model-based controllers are given: the filter started at ``t = 0`` and run on the noisy
 observations and the applied actions). The ``paper``, ``paper-dense`` and ``dmdc`` models
-were not fitted with an estimator of their own: (a) only. **Reconstruction floor**: the error of
-``decode(encode(y))`` for the noise-free observations of steps ``1 .. T``, same
-normalisation.
+were not fitted with an estimator of their own: (a) only. **Reconstruction floor**: the
+error of ``decode(encode(y))`` for the noise-free observations of steps ``1 .. T``, same
+normalisation, and the decoder's floor ``min_z |decode(z) - y|`` (Gauss-Newton).
+**Linearisation** (Burgers): the errors of the exact linearisation at the zero field rolled
+from the true full state, a yardstick of how far from linear the trajectories are.
 
 **Control response.** From the zero state (Burgers) or the reference flow's first field
 (NS), one step with a unit step on one actuator (Burgers ``+1``; NS the lid ``2 + 1``) minus
@@ -556,6 +560,7 @@ def decoder_floor(model: Predictor, data: Trajectories, iterations: int = 10) ->
     """
     y = data.clean[:, 1:].reshape(-1, data.clean.shape[2])
     z = model.encode(y)
+    best = model.decode(z)
     eps = 1e-6 * max(float(np.abs(z).max()), 1.0)
     for _ in range(iterations):
         base = model.decode(z)
@@ -564,15 +569,19 @@ def decoder_floor(model: Predictor, data: Trajectories, iterations: int = 10) ->
         )  # (B, n_obs, r)
         normal = np.einsum("bor,bos->brs", jac, jac) + 1e-12 * np.eye(z.shape[1])
         z = z + np.linalg.solve(normal, np.einsum("bor,bo->br", jac, y - base)[..., None])[..., 0]
-    return normalised_error(y, model.decode(z), family_spread(data))
+        decoded = model.decode(z)
+        better = np.sum((decoded - y) ** 2, 1) < np.sum((best - y) ** 2, 1)  # (undamped steps
+        best[better] = decoded[better]  # can overshoot: each row keeps its best iterate)
+    return normalised_error(y, best, family_spread(data))
 
 
 def linear_pde_errors(case: Case, data: Trajectories) -> dict[str, float] | None:
     """Burgers: the h-step errors of the exact linearisation at the zero field.
 
     The forced heat equation (:func:`~symctl.controllers.physics.burgers_linearisation`)
-    rolled from the *true full state*: what no linear model can beat, so the share of each
-    error that nonlinear terms could remove at most. None for NS.
+    rolled from the *true full state*, for reference: how far from linear the trajectories
+    are. (A linear model fitted to data can do somewhat better than the tangent linearisation
+    where the nonlinearity matters: a yardstick, not a bound.) None for NS.
     """
     if case.system == "ns":
         return None
@@ -777,8 +786,7 @@ def _floor_table(data: dict[str, Any]) -> list[str]:
         for model, m in entry["models"].items():
             floors = m.get("decoder_floor", {})
             cells = " | ".join(
-                _cell(m["reconstruction"][f])
-                + (f" ({_cell(floors[f])})" if floors.get(f) is not None else "")
+                _cell(m["reconstruction"][f]) + _floor_cell(floors.get(f), m["reconstruction"][f])
                 for f in FAMILIES
             )
             d = m["details"]
@@ -795,6 +803,18 @@ def _floor_table(data: dict[str, Any]) -> list[str]:
                 detail = f"POD energy {d['energy']:.4f}, rms residual {d['residual']:.3g}"
             lines.append(f"| `{case}` | {model} | {cells} | {m['fit_time_s']:.1f} | {detail} |")
     return lines
+
+
+def _floor_cell(decoder: float | None, reconstruction: float | None) -> str:
+    """The decoder's floor in brackets, "(-)" where Gauss-Newton did not improve on it.
+
+    (Results written before each row kept its best iterate can hold such a floor.)
+    """
+    if decoder is None:
+        return ""
+    if reconstruction is not None and decoder > reconstruction * (1 + 1e-6):
+        return " (-)"
+    return f" ({_cell(decoder)})"
 
 
 def _linear_pde_table(data: dict[str, Any]) -> list[str]:
@@ -887,11 +907,13 @@ def markdown(data: dict[str, Any]) -> str:
         "observations of steps 1 .. T (one denominator for every horizon and floor; 1 is "
         "predicting the family's mean, ∞ a rollout that left the floating-point range).",
         "",
-        "## What linear models can do at all",
+        "## How far from linear the trajectories are",
         "",
         "Burgers: the exact linearisation at the zero field (the forced heat equation) rolled "
-        "from the true full state. No linear model does better; what is left is the share of "
-        "an error that nonlinear latent terms could remove at most. (NS: not measured.)",
+        "from the true full state, for reference. It is a yardstick, not a bound (a linear "
+        "model fitted to data can do somewhat better than the tangent linearisation where the "
+        "nonlinearity matters), but its size says how much of an error nonlinear latent terms "
+        "could address at all. (NS: not measured.)",
         "",
         *_linear_pde_table(data),
         "",
@@ -920,8 +942,8 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "`decode(encode(y))` of the noise-free observations (the autoencoder's floor; an "
         "encoder fitted to noisy data shrinks its codes, which raises it), and in brackets "
-        "`min_z |decode(z) - y|` (the decoder's: no rollout does better on average), same "
-        "normalisation.",
+        "`min_z |decode(z) - y|` (the decoder's: no rollout does better on average; -: "
+        "Gauss-Newton did not improve on the encoder's point), same normalisation.",
         "",
         *_floor_table(data),
         "",

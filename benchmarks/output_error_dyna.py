@@ -9,6 +9,10 @@ initial conditions; the table gives the mean over the training seeds of the per-
 reward, and the paired difference (output error minus instrumental) with a t interval over
 the seeds. This is the tuning set: a claim needs the ``test`` set of the leaderboard.
 
+The arms differ in more than the fit (:data:`DIFFERENCES`): the ablation's settings follow
+from its fit, but the comparison is of the two configurations, not of the fit alone.
+
+
 Make the runs (``OMP_NUM_THREADS=1``; about 5 minutes each on 2 cores)::
 
     symctl run benchmarks/ablations/fo-nu001-k5-output-error.toml \
@@ -40,6 +44,17 @@ SEEDS = (0, 1, 2)
 CONTROLLERS = ("ppo", "nmpc", "lmpc", "lqr", "zero", "p")
 WINDOWS = ("train", "extrapolation")
 SITUATIONS = ("nominal", "bell")
+DIFFERENCES = (
+    "the fit: output error (the linear autoencoders learned with it) against instrumental "
+    "variables behind a fixed projection",
+    "the library: linear (state_degree = 1) against cubic with every nonlinear row zero",
+    "thresholding: at 0.01 at every refit, the mask frozen, against 0.15 once at the end",
+    "refits: warm-started (100 iterations) against re-estimated from the whole buffer",
+    "PPO: one more round of updates (8 x 4 against 7 x 4), on the final sparse model, with no "
+    "more real steps",
+    "the instrumental runs were trained before models with a conserved mean stopped "
+    "centring on their data; the output-error runs after",
+)
 
 
 def run_figures(directory: Path) -> dict[str, Any]:
@@ -122,7 +137,9 @@ def markdown(data: dict[str, Any]) -> str:
         "on `test` is made here). Per-step mean reward, mean over the training seeds; "
         "difference: output error minus instrumental, paired by training seed (the same "
         "warm-up data), 95 % t interval over the three seeds. "
-        "(`benchmarks/output_error_dyna.py`.)",
+        "(`benchmarks/output_error_dyna.py`.) The arms differ in more than the fit:",
+        "",
+        *(f"- {d}" for d in data.get("differences", DIFFERENCES)),
         "",
     ]
     for case, entry in data["cases"].items():
@@ -172,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         argv_used = sys.argv[1:] if argv is None else list(argv)
         command = shlex.join(["python", "benchmarks/output_error_dyna.py", *argv_used])
         cases = measure(args.runs, args.leaderboard)
-        write_result(args.json, FORMAT, {"cases": cases}, command)
+        write_result(args.json, FORMAT, {"cases": cases, "differences": list(DIFFERENCES)}, command)
     source = args.json if args.source is None else args.source
     atomic_write_text(args.markdown, markdown(read_result(source, FORMAT)))
 

@@ -372,13 +372,18 @@ def _output_error_config():
 
 
 def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_path):
-    from symctl.control.plant import LatentPlant  # noqa: F401  (the pipeline's plant)
     from symctl.pipeline.control import run_plant
     from symctl.symbolic.latent_model import LatentModel
 
     config = _output_error_config()
     result = train(config, seed=0, fast=True)
     metrics = result.metrics()
+    fast = config.fast()
+    # one more round of PPO updates than collections, on the sparse model, then evaluated
+    rounds = fast.n_collections + 1
+    assert result.model.num_timesteps == rounds * fast.ppo_updates_per_collection * 32
+    assert metrics["curve"][-1]["after_final_updates"] is True
+    assert metrics["final"]["windows"] == metrics["curve"][-1]["windows"]
     mask = np.asarray(metrics["threshold"]["ppo_trained_on_mask"])
     assert mask.shape == tuple(result.surrogate.model_.mask.shape)
     np.testing.assert_array_equal(mask, result.surrogate.model_.mask.numpy())
@@ -405,3 +410,19 @@ def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_p
     with torch.no_grad():
         rest = model.predict(torch.zeros(1, model.architecture.n_obs), torch.zeros(1, 8))
     assert torch.count_nonzero(rest) == 0
+
+
+def test_a_run_resumed_from_its_last_checkpoint_ends_as_the_uninterrupted_one(tmp_path):
+    """With thresholding at every refit the run's end needs the last refit's dense model and
+    thresholding record: the last checkpoint holds both, so nothing is thresholded twice."""
+    config = _output_error_config()
+    whole = train(config, seed=2, fast=True, log_dir=tmp_path)
+    assert (tmp_path / f"checkpoint-{config.fast().n_collections:05d}" / "surrogate-dense").is_dir()
+    resumed = train(config, seed=2, fast=True, log_dir=tmp_path, resume=True)
+    assert timeless(whole.metrics())["threshold"] == timeless(resumed.metrics())["threshold"]
+    for a, b in (
+        (whole.surrogate.model_, resumed.surrogate.model_),
+        (whole.dense_model, resumed.dense_model),
+    ):
+        for key, value in a.state_dict().items():
+            assert torch.equal(value, b.state_dict()[key]), key

@@ -174,6 +174,12 @@ class SurrogateConfig:
             raise ConfigError(
                 '[surrogate] fit = "output-error" needs epochs >= 1 (its full-batch iterations)'
             )
+        if self.fit == "gradient" and self.refit_epochs:
+            raise ConfigError(
+                '[surrogate] refit_epochs is the output-error fit\'s (fit = "output-error"); the '
+                "gradient fit runs epochs per refit"
+            )
+
         if self.architecture not in ARCHITECTURES:
             raise UnknownNameError("surrogate architecture", self.architecture, ARCHITECTURES)
         if self.activation not in ACTIVATIONS:
@@ -348,6 +354,12 @@ class TrainConfig:
                 "initialisation and keeps it without gradient steps or in the output-error fit: "
                 f'it needs [surrogate] init = "instrumental" and epochs = 0 or fit = '
                 f'"output-error" (got {s.init!r}, {s.epochs} and {s.fit!r})'
+            )
+        if s.fit == "output-error" and s.activation in ("sigmoid", "softmax"):
+            raise ConfigError(
+                'conserved_mean = true with [surrogate] fit = "output-error" keeps the zero '
+                "field at latent zero through units whose act(0) = 0 (identity, tanh, relu, "
+                f"elu), not {s.activation!r}"
             )
         if self.method == "model-free" and not self.ppo.projection:
             raise ConfigError(

@@ -160,6 +160,27 @@ def _reduced_residual(plant: LatentPlant, held: tuple[int, ...]) -> Any:
     return casadi.Function("r_rest", [w, p, u], [r[rest]], ["w", "p", "u"], ["r"])
 
 
+def _rootfinder(residual: Any, tol: float, max_iter: int) -> Any:
+    """CasADi's Newton rootfinder on ``residual``'s first input, or None.
+
+    None when the Jacobian is structurally singular: no isolated root exists.
+    """
+    import casadi
+
+    options = {
+        "abstol": 0.1 * tol,
+        "max_iter": max_iter,
+        "error_on_fail": False,
+        "show_eval_warnings": False,
+        "print_iteration": False,
+    }
+    try:
+        return casadi.rootfinder("equilibrium", "newton", residual, options)
+    except RuntimeError as err:
+        logger.debug("no rootfinder for this map: %s", err)
+        return None
+
+
 def _search(
     plant: LatentPlant,
     u: ArrayLike | None,
@@ -171,7 +192,6 @@ def _search(
     merge_tol: float,
     max_iter: int,
 ) -> _Search:
-    import casadi
     from scipy.stats import qmc
 
     if n_starts < 1:
@@ -199,43 +219,28 @@ def _search(
         starts[:, rest] = box.lower[rest] + unit * (box.upper[rest] - box.lower[rest])
         if box.contains(goal):
             starts = np.vstack([goal, starts])
-    solver: Any = None
-    try:
-        solver = casadi.rootfinder(
-            "equilibrium",
-            "newton",
-            _reduced_residual(plant, held) if held else r,
-            {
-                "abstol": 0.1 * tol,
-                "max_iter": max_iter,
-                "error_on_fail": False,
-                "show_eval_warnings": False,
-                "print_iteration": False,
-            },
-        )
-    except RuntimeError as err:  # a structurally singular Jacobian: no isolated root anywhere
-        logger.debug("no rootfinder for this map: %s", err)
-        failures = len(starts)
-    for z0 in starts if len(rest) and solver is not None else []:
-        try:
-            if held:
-                z = goal.copy()
-                z[rest] = np.asarray(solver(z0[rest], goal[list(held)], u_star)).ravel()
+        solver = _rootfinder(_reduced_residual(plant, held) if held else r, tol, max_iter)
+        if solver is None:  # a structurally singular Jacobian: no isolated root anywhere
+            failures = len(starts)
+        for z0 in starts if solver is not None else []:
+            try:
+                if held:
+                    z = goal.copy()
+                    z[rest] = np.asarray(solver(z0[rest], goal[list(held)], u_star)).ravel()
+                else:
+                    z = np.asarray(solver(z0, u_star), np.float64).ravel()
+            except RuntimeError as err:  # e.g. a singular Jacobian, an infinite step
+                logger.debug("rootfinder failed from %s: %s", z0, err)
+                failures += 1
+                continue
+            finite = np.all(np.isfinite(z))
+            residual = float(np.linalg.norm(np.asarray(r(z, u_star)))) if finite else np.inf
+            if not residual < tol:  # Newton may report success on NaN or stop early
+                failures += 1
+            elif not box.contains(z):
+                outside += 1
             else:
-                z = np.asarray(solver(z0, u_star), np.float64).ravel()
-        except RuntimeError as err:  # e.g. a singular Jacobian, an infinite step
-            logger.debug("rootfinder failed from %s: %s", z0, err)
-            failures += 1
-            continue
-        residual = (
-            float(np.linalg.norm(np.asarray(r(z, u_star)))) if np.all(np.isfinite(z)) else np.inf
-        )
-        if not residual < tol:  # Newton may report success on NaN or stop early
-            failures += 1
-        elif not box.contains(z):
-            outside += 1
-        else:
-            roots.append((residual, z))
+                roots.append((residual, z))
     kept: list[list[Any]] = []  # [residual, z, hits], best residual first
     for residual, z in sorted(roots, key=lambda item: item[0]):
         near = [k for k in kept if np.linalg.norm(k[1] - z) <= merge_tol]

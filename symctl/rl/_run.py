@@ -118,7 +118,8 @@ class _Run:
         self.eval_seeds = SEEDS[:1] if fast else SEEDS
         self.real_envs: list[InteractionCounter] = []
         self.curve: list[dict[str, Any]] = []
-        self.surrogate_divergences: list[int] = []  # per Dyna collection
+        # per Dyna collection (and the final round of PPO updates with threshold_every_refit)
+        self.surrogate_divergences: list[int] = []
         self.faults: dict[str, Any] = {}
         self.observer: LinearObserver | None = None  # with [ppo] observer, once fitted
         self.logger = None
@@ -186,13 +187,24 @@ class _Run:
         fits: list[dict[str, Any]],
         collector: InteractionCounter,
         rng: np.random.Generator,
+        last_threshold: tuple[Any, int, dict[str, Any]] | None = None,
     ) -> None:
-        """Write a Dyna run's state after ``done`` collections (no run directory: nothing)."""
+        """Write a Dyna run's state after ``done`` collections (no run directory: nothing).
+
+        ``last_threshold``: the last refit's dense model, its fit count and the record of its
+        thresholding (``threshold_every_refit``), which the run's end needs.
+        """
         if self.log_dir is None:
             return
         state = self._state(model, _generators(collector))
         state.update(fits=fits, n_fits=surrogate.n_fits_, warmup_actions=generator_state(rng))
-        write_checkpoint(self.log_dir, done, state, model, buffer, surrogate.model_)
+        dense = None
+        if last_threshold is not None:
+            dense, dense_fits, record = last_threshold
+            state.update(last_threshold={"dense_fits": dense_fits, "record": record})
+        write_checkpoint(
+            self.log_dir, done, state, model, buffer, surrogate.model_, dense_model=dense
+        )
 
     def restore(
         self,

@@ -13,6 +13,8 @@ rest of the run depends on:
                    warm-up actions'), SB3's counters, and the config it belongs to
     buffer.npz     the transition buffer (Dyna)
     surrogate/     the surrogate model (Dyna; symctl.surrogate.io)
+    surrogate-dense/  with ``threshold_every_refit``: the last refit's model before its
+                   thresholding (the state holds that thresholding's record)
     arrays.npz     the real training env's states and SB3's last observations (model-free:
                    that env carries on between PPO updates)
     ppo.pt         the policy's and its optimiser's state_dicts and torch's RNG state
@@ -123,6 +125,7 @@ def write_checkpoint(
     buffer: Any = None,
     surrogate_model: Any = None,
     arrays: dict[str, np.ndarray] | None = None,
+    dense_model: Any = None,
 ) -> Path:
     """Write checkpoint ``done`` into ``directory`` (state.json last) and drop older ones.
 
@@ -139,6 +142,8 @@ def write_checkpoint(
         buffer.save(path / "buffer.npz")
     if surrogate_model is not None:
         save_model(surrogate_model, path / "surrogate")
+    if dense_model is not None:
+        save_model(dense_model, path / "surrogate-dense")
     if arrays:
         np.savez(path / "arrays.npz", allow_pickle=False, **arrays)
     torch.save(

@@ -60,18 +60,25 @@ from symctl.surrogate import (
     load_model,
     threshold,
 )
-from symctl.surrogate.env import initial_observations, surrogate_vec_env
+from symctl.surrogate.env import SurrogateSolver, initial_observations, surrogate_vec_env
 
 __all__ = ["TrainResult", "make_surrogate", "train", "train_dyna", "train_model_free"]
 
 
+LastThreshold = tuple[Any, int, dict[str, Any]]  # dense model, its fit count, the record
+
+
 def _restored_data(
     saved: Checkpoint, config: TrainConfig, seed: int
-) -> tuple[TransitionBuffer, Surrogate, list[dict[str, Any]]]:
+) -> tuple[TransitionBuffer, Surrogate, list[dict[str, Any]], LastThreshold | None]:
     buffer = TransitionBuffer.load(saved.directory / "buffer.npz")
     model = load_model(saved.directory / "surrogate")
     surrogate = make_surrogate(config, seed).warm_start(model, n_fits=saved.state["n_fits"])
-    return buffer, surrogate, list(saved.state["fits"])
+    last = saved.state.get("last_threshold")
+    if last is not None:
+        dense = load_model(saved.directory / "surrogate-dense")
+        last = (dense, int(last["dense_fits"]), dict(last["record"]))
+    return buffer, surrogate, list(saved.state["fits"]), last
 
 
 def _collect(
@@ -253,12 +260,13 @@ def train_dyna(
     n, steps = _members(config.warmup_steps, task.episode_steps)
     warmup = run.real_env(n)
     saved = run.latest_checkpoint() if resume else None
+    last: LastThreshold | None = None  # the last refit's thresholding (threshold_every_refit)
     if saved is None:
         _collect(warmup, steps, _random_actions(config, task.n_actions, rng), buffer, warmup=True)
         surrogate = make_surrogate(config, seed).fit(buffer)
         fits = [asdict(surrogate.result_)]
     else:  # the buffer and surrogate of the last completed collection
-        buffer, surrogate, fits = _restored_data(saved, config, seed)
+        buffer, surrogate, fits, last = _restored_data(saved, config, seed)
     fit_filter()
     env = surrogate_env(surrogate)
     model = make_ppo(ppo, env, seed)  # SB3 seeds the policy (and the env) with `seed`
@@ -270,13 +278,13 @@ def train_dyna(
     collector = run.real_env(n)
     start = 0 if saved is None else run.restore(saved, model, collector, rng)
     every_refit = config.surrogate.threshold_every_refit
-    last: tuple[Any, int, Any] | None = None  # the last refit's thresholding (every_refit)
 
-    def thresholded() -> tuple[Any, int, Any]:
-        """The dense model, its fit count, and the thresholding of it (refit, mask frozen)."""
+    def thresholded() -> LastThreshold:
+        """The dense model, its fit count and the record of thresholding it (mask frozen)."""
         dense, fits_so_far = copy.deepcopy(surrogate.model_), surrogate.n_fits_
         s = config.surrogate
-        return dense, fits_so_far, threshold(surrogate, buffer, s.threshold, s.threshold_rounds)
+        result = threshold(surrogate, buffer, s.threshold, s.threshold_rounds)
+        return dense, fits_so_far, result.to_dict()
 
     for collection in range(start, config.n_collections):
         if collection:  # the refit moved the encoder: a fresh surrogate env
@@ -293,28 +301,39 @@ def train_dyna(
         run.surrogate_divergences.append(_diverged(env))  # episodes PPO saw blow up
         if (collection + 1) % config.eval_every == 0:
             run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
-        run.checkpoint(collection + 1, buffer, surrogate, model, fits, collector, rng)
+        run.checkpoint(collection + 1, buffer, surrogate, model, fits, collector, rng, last)
+    ppo_mask = None
     if every_refit:
-        # the last refit was thresholded already; PPO's last updates run on that sparse model
-        # (no real steps: the budget is unchanged), so the model it trained on last is the
-        # one the equations, the MPCs and the analysis use
-        dense, dense_fits, sparse = last if last is not None else thresholded()
+        # the last refit was thresholded already (a run resumed from its last checkpoint reads
+        # that thresholding back); PPO's last updates run on that sparse model (no real steps:
+        # the budget is unchanged), so the model it trained on last is the one the equations,
+        # the MPCs and the analysis use, and the final evaluation is of the policy after them
+        dense, dense_fits, record = last if last is not None else thresholded()
         env = surrogate_env(surrogate)
         model.set_env(env)
         env.seed(run.next_seed())
         model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
         run.surrogate_divergences.append(_diverged(env))
+        ppo_mask = _mask_of(env)
+        run.record(model, after_final_updates=True)
     else:
-        dense, dense_fits, sparse = thresholded()
-    ppo_mask = surrogate.model_.mask.numpy().astype(int).tolist() if every_refit else None
+        dense, dense_fits, record = thresholded()
     return run.finish(
         model,
         surrogate=surrogate,
         dense_model=dense,
         buffer=buffer,
         fits=fits,
-        threshold={**sparse.to_dict(), "dense_fits": dense_fits, "ppo_trained_on_mask": ppo_mask},
+        threshold={**record, "dense_fits": dense_fits, "ppo_trained_on_mask": ppo_mask},
     )
+
+
+def _mask_of(env: VecEnv) -> list[list[int]]:
+    """The 0/1 mask of the surrogate model that the (wrapped) surrogate env steps."""
+    inner: Any = env
+    while not isinstance(getattr(getattr(inner, "task", None), "solver", None), SurrogateSolver):
+        inner = inner.venv
+    return inner.task.solver.model.mask.numpy().astype(int).tolist()
 
 
 def train_model_free(

@@ -271,6 +271,8 @@ class Surrogate:
             raise ValueError(f"refit_epochs must be >= 1, got {refit_epochs}")
         if method == "output-error" and epochs < 1:
             raise ValueError("the output-error fit needs epochs >= 1 (its iterations)")
+        if method == "gradient" and refit_epochs is not None:
+            raise ValueError("refit_epochs is the output-error fit's; the gradient fit has epochs")
         if batch_size < 1 or epochs < 0 or lr <= 0 or grad_clip <= 0 or rollout_horizon < 1:
             raise ValueError(
                 "need batch_size >= 1, epochs >= 0, lr > 0, grad_clip > 0 and "
@@ -288,6 +290,16 @@ class Surrogate:
             if architecture not in ARCHITECTURES:
                 raise UnknownNameError("architecture", architecture, ARCHITECTURES)
             architecture = ARCHITECTURES[architecture]
+        if (
+            architecture.conserved_mean
+            and method == "output-error"
+            and architecture.activation in ("sigmoid", "softmax")
+        ):
+            raise ValueError(
+                "the output-error fit keeps a conserved mean exact by keeping the zero biases "
+                "of the autoencoders, which holds the zero field at latent zero only for units "
+                f"with act(0) = 0 (identity, tanh, relu, elu), not {architecture.activation!r}"
+            )
         if architecture.conserved_mean and (
             init != "instrumental" or (epochs and method == "gradient")
         ):
@@ -526,8 +538,9 @@ class Surrogate:
         self._n_fits += 1
         one_step, rollout = self._errors(data)
         self.result_ = FitResult(
+            # diverged at iteration k: the k-th step was undone, the iterate of step k - 1 kept
             epochs=iterations if diverged_at is None else diverged_at,
-            best_epoch=iterations - 1 if diverged_at is None else diverged_at - 1,
+            best_epoch=iterations - 1 if diverged_at is None else max(diverged_at - 2, -1),
             train=train,
             validation=validation,
             one_step_error=one_step,

@@ -49,8 +49,10 @@ class Architecture:
         that structure from the start, and thresholding leaves the column alone). Burgers on
         its periodic domain conserves the mean of its field; only the forcing moves it. The
         data-driven initialisation sets the encoder's first direction to the mean
-        (:func:`~symctl.surrogate.init.init_instrumental`); gradient steps would move both,
-        so such a model is kept as initialised (``epochs = 0``).
+        (:func:`~symctl.surrogate.init.init_instrumental`), and the model is not centred on
+        its data (:attr:`AESINDyC.centred`). The paper's gradient steps would move both, so
+        with ``method="gradient"`` it is kept as initialised (``epochs = 0``); the
+        output-error fit keeps the column's structure and coefficient 1 and moves the rest.
     """
 
     n_obs: int

@@ -38,14 +38,16 @@ The fit starts from the model it is given: a data-driven initialisation
 (``Surrogate(init="instrumental")``, whose linear model sensor noise does not bias) puts it
 in the right basin; the initial states start at the encodings of the windows' first
 observations. The mask of :math:`\Xi` is kept (masked terms stay zero, a conserved
-coordinate keeps its structure), and a model that is not centred
+coordinate keeps its structure and its coefficient 1), and a model that is not centred
 (:attr:`AESINDyC.centred <symctl.surrogate.model.AESINDyC.centred>`, a conserved mean) keeps
-its autoencoders' biases, so the zero field stays latent zero and a fixed point at zero
-action.
+its autoencoders' biases, so with units whose activation is zero at zero (identity, tanh;
+``Surrogate`` refuses sigmoid and softmax here) the zero field stays latent zero and a fixed
+point at zero action.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -58,6 +60,8 @@ from symctl.errors import DataError, DivergenceError
 from symctl.surrogate.model import AESINDyC
 
 __all__ = ["OutputErrorFit", "OutputErrorResult", "fit_output_error"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -145,7 +149,10 @@ def _windows(
             "or shorten the horizon"
         )
     steps = buffer.steps[runs[:, 0]]
-    return runs[steps % stride == 0] if np.any(steps % stride == 0) else runs[:1]
+    if not np.any(steps % stride == 0):
+        logger.warning("no window starts at a multiple of %d steps; fitting the first", stride)
+        return runs[:1]
+    return runs[steps % stride == 0]
 
 
 def fit_output_error(
@@ -190,9 +197,8 @@ def fit_output_error(
     start = {k: v.clone() for k, v in model.state_dict().items()}
     with torch.no_grad():
         zeta = torch.nn.Parameter(sx.encoder(target[:, 0]).clone())
-    fitted = [
-        p for name, p in model.named_parameters() if model.centred or not name.endswith("bias")
-    ]
+    kept = [p for n, p in model.named_parameters() if not model.centred and n.endswith("bias")]
+    fitted = [p for p in model.parameters() if all(p is not q for q in kept)]
     params = [*fitted, zeta]
     free = 1.0 - model.fixed_entries  # a conserved coordinate keeps its coefficient 1
     hook = model.xi.register_hook(lambda grad: grad * free)
@@ -207,6 +213,8 @@ def fit_output_error(
         loss = output + s.encoder_weight * encoder + s.sparsity * model.coefficients.abs().sum()
         return loss, output, encoder
 
+    for p in kept:  # not fitted: no gradients either
+        p.requires_grad_(False)
     try:
         model.train()
         diverged: int | None = None
@@ -238,6 +246,8 @@ def fit_output_error(
                 history.append(float(loss.detach()))
     finally:
         hook.remove()
+        for p in kept:
+            p.requires_grad_(True)
     model.eval()
     with torch.no_grad():
         _, output, encoder = terms()

@@ -108,10 +108,10 @@ class LatentModel:
         an equilibrium coordinate: the equilibria form a family along it, with an
         eigenvalue exactly 1.
         """
-        state = self.exponents[:, : self.n_state]
+        state, control = self.exponents[:, : self.n_state], self.exponents[:, self.n_state :]
         kept = []
         for j in range(self.n_state):
-            itself = (state[:, j] == 1) & (state.sum(1) == 1)
+            itself = (state[:, j] == 1) & (state.sum(1) == 1) & (control.sum(1) == 0)
             others = (state.sum(1) > 0) & ~itself
             column = self.coefficients[:, j]
             if np.all(column[itself] == 1.0) and itself.sum() == 1 and not column[others].any():

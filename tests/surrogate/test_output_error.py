@@ -3,10 +3,13 @@ one-step least-squares fit of the same data is biased."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
+from symctl.config import PRESETS, ConfigError
 from symctl.data.synthetic import known_system_buffer
 from symctl.errors import DataError, DivergenceError
 from symctl.surrogate import (
@@ -139,6 +142,23 @@ def test_bad_settings_and_data_are_refused():
     model = Surrogate(Architecture(N_OBS, 2, 2, 2, 8, 4), epochs=1).fit(buffer).model_
     with pytest.raises(DataError, match="consecutive"):
         fit_output_error(model, buffer, settings=OutputErrorFit(horizon=10, iterations=1))
+    conserved = Architecture(N_OBS, 2, 2, 2, 8, 4, activation="sigmoid", conserved_mean=True)
+    with pytest.raises(ValueError, match=r"act\(0\) = 0"):
+        Surrogate(conserved, init="instrumental", method="output-error")
+    with pytest.raises(ValueError, match="refit_epochs is the output-error fit's"):
+        Surrogate(Architecture(N_OBS, 2), refit_epochs=5)
+
+
+def test_configs_refuse_what_the_fit_cannot_do():
+    base = PRESETS["burgers-fo-nu001-k5-conserved"]
+    with pytest.raises(ConfigError, match="refit_epochs"):
+        replace(base.surrogate, refit_epochs=3)  # the gradient fit
+    oe = replace(base.surrogate, fit="output-error", epochs=10, warm_start=True)
+    with pytest.raises(ConfigError, match=r"act\(0\) = 0"):
+        replace(base, surrogate=replace(oe, activation="sigmoid"))
+    with pytest.raises(ConfigError, match="epochs >= 1"):
+        replace(oe, epochs=0, warm_start=False)
+    assert replace(base, surrogate=replace(oe, activation="tanh")).surrogate.fit == "output-error"
 
 
 def test_a_fit_that_leaves_the_floating_point_range_is_reported_and_undone():
