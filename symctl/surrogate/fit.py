@@ -483,13 +483,26 @@ class Surrogate:
         if self.epochs == 0:  # the initialisation is the model: its validation terms
             with torch.no_grad():
                 best = (*best[:3], {}, self._loss(data, data.val, data.val_runs, None).item())
+        return self._record(data, tic, epoch + 1, best[1], best[3], best[4], diverged_epoch)
+
+    def _record(
+        self,
+        data: _Data,
+        tic: float,
+        epochs: int,
+        best_epoch: int,
+        train: dict[str, float],
+        validation: dict[str, float],
+        diverged_epoch: int | None,
+    ) -> Surrogate:
+        """Count the fit, measure the held-out errors and store :attr:`result_`."""
         self._n_fits += 1
         one_step, rollout = self._errors(data)
         self.result_ = FitResult(
-            epochs=epoch + 1,
-            best_epoch=best[1],
-            train=best[3],
-            validation=best[4],
+            epochs=epochs,
+            best_epoch=best_epoch,
+            train=train,
+            validation=validation,
             one_step_error=one_step,
             rollout_error=rollout,
             rollout_horizon=self.rollout_horizon,
@@ -516,7 +529,6 @@ class Surrogate:
             sparsity=self.weights.sparsity,
         )
         train: dict[str, float] = {}
-        diverged = False
         diverged_at: int | None = None
         try:
             result = fit_output_error(model, buffer, data.train.numpy(), settings)
@@ -531,28 +543,14 @@ class Surrogate:
         except DivergenceError as err:  # left where it started
             logger.warning("%s", err)
             diverged_at = 0
-        diverged = diverged_at is not None
         model.eval()
         with torch.no_grad():
             validation = self._loss(data, data.val, data.val_runs, None).item()
-        self._n_fits += 1
-        one_step, rollout = self._errors(data)
-        self.result_ = FitResult(
-            # diverged at iteration k: the k-th step was undone, the iterate of step k - 1 kept
-            epochs=iterations if diverged_at is None else diverged_at,
-            best_epoch=iterations - 1 if diverged_at is None else max(diverged_at - 2, -1),
-            train=train,
-            validation=validation,
-            one_step_error=one_step,
-            rollout_error=rollout,
-            rollout_horizon=self.rollout_horizon,
-            wall_time_s=time.perf_counter() - tic,
-            n_train=len(data.train),
-            n_validation=len(data.val),
-            diverged=diverged,
-            diverged_epoch=diverged_at,
-        )
-        return self
+        if diverged_at is None:
+            return self._record(data, tic, iterations, iterations - 1, train, validation, None)
+        # diverged at iteration k: the k-th step was undone, the iterate of step k - 1 kept
+        best = max(diverged_at - 2, -1)
+        return self._record(data, tic, diverged_at, best, train, validation, diverged_at)
 
     def _loss(
         self,
