@@ -21,10 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from symctl.data.synthetic import known_system_buffer
+from symctl.data.synthetic import known_system_buffer, lift
 from symctl.surrogate import AESINDyC, Architecture, LossWeights, Surrogate
 
-LIFT_SEED = 1234
 TRUE_EIGENVALUES = np.sort_complex(np.linalg.eigvals([[0.9, -0.2], [0.1, 0.8]]))
 GRADIENT = {"epochs": 100}
 OUTPUT_ERROR = {"epochs": 800, "method": "output-error"}
@@ -64,9 +63,7 @@ def rest_eigenvalues(model: AESINDyC, n_obs: int) -> np.ndarray:
 
     Newton from the encoding of the true origin's noise-free observation.
     """
-    rng = np.random.default_rng(LIFT_SEED)
-    rng.normal(size=(2, n_obs))
-    origin = torch.tensor(np.tanh(0.5 * rng.normal(size=n_obs)), dtype=torch.float64)[None]
+    origin = torch.tensor(lift(np.zeros((1, 2)), n_obs), dtype=torch.float64)
     m = model.double()
     try:
         with torch.no_grad():

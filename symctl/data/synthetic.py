@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from symctl.data.buffer import TransitionBuffer
 
-__all__ = ["known_system_buffer", "latent_map"]
+__all__ = ["known_system_buffer", "latent_map", "lift"]
 
 N_LATENT = N_CONTROL = 2
 
@@ -34,6 +34,16 @@ def latent_map(z: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.flo
         ],
         axis=-1,
     )
+
+
+def lift(z: NDArray[np.float64], n_obs: int = 64, lift_seed: int = 1234) -> NDArray[np.float64]:
+    """The noise-free observations ``tanh(0.8 z W + b)`` (..., n_obs) of latent states ``z``.
+
+    ``W`` and ``b`` are drawn from ``lift_seed``, as :func:`known_system_buffer` draws them.
+    """
+    rng = np.random.default_rng(lift_seed)
+    w, b = rng.normal(size=(N_LATENT, n_obs)), 0.5 * rng.normal(size=n_obs)
+    return np.tanh(0.8 * np.asarray(z, dtype=np.float64) @ w + b)
 
 
 def known_system_buffer(
@@ -64,8 +74,6 @@ def known_system_buffer(
     TransitionBuffer
         ``n_episodes * steps`` transitions of width ``n_obs`` and 2 actions.
     """
-    lift_rng = np.random.default_rng(lift_seed)
-    w, b = lift_rng.normal(size=(N_LATENT, n_obs)), 0.5 * lift_rng.normal(size=n_obs)
     rng = np.random.default_rng(seed)
     buffer = TransitionBuffer(n_obs, N_CONTROL, capacity=n_episodes * steps)
     for _ in range(n_episodes):
@@ -76,6 +84,6 @@ def known_system_buffer(
             z = latent_map(z, u)
             zs.append(z)
             us.append(u)
-        obs = np.tanh(0.8 * np.array(zs) @ w + b) + noise * rng.normal(size=(steps + 1, n_obs))
+        obs = lift(np.array(zs), n_obs, lift_seed) + noise * rng.normal(size=(steps + 1, n_obs))
         buffer.add_episode(obs, np.array(us))
     return buffer

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -125,12 +126,16 @@ class AESINDyC(nn.Module):
         with torch.no_grad():  # start from the identity map on the linear state terms
             self.xi[: a.n_latent_state].copy_(torch.eye(a.n_latent_state))
             if a.conserved_mean:  # z_0' = z_0 + (linear control terms)
-                exponents = self.library.exponents
-                state, control = exponents[:, : a.n_latent_state], exponents[:, a.n_latent_state :]
-                itself = (state[:, 0] == 1) & (state.sum(1) == 1) & (control.sum(1) == 0)
+                state = self.library.exponents[:, : a.n_latent_state]
+                control = self.library.exponents[:, a.n_latent_state :]
                 actuated = (state.sum(1) == 0) & (control.sum(1) == 1)
-                self.mask[:, 0] = torch.as_tensor(itself | actuated, dtype=torch.float32)
+                self.mask[:, 0] = torch.as_tensor(self._own_term() | actuated, dtype=torch.float32)
                 self.xi.mul_(self.mask)
+
+    def _own_term(self) -> np.ndarray:
+        """Which library row is latent state 0 alone (its own term in a conserved update)."""
+        e, n = self.library.exponents, self.architecture.n_latent_state
+        return (e[:, 0] == 1) & (e[:, :n].sum(1) == 1) & (e[:, n:].sum(1) == 0)
 
     @property
     def fixed_columns(self) -> tuple[int, ...]:
@@ -148,10 +153,7 @@ class AESINDyC(nn.Module):
         """
         fixed = torch.zeros_like(self.mask)
         if self.architecture.conserved_mean:
-            e = self.library.exponents
-            n = self.architecture.n_latent_state
-            itself = (e[:, 0] == 1) & (e[:, :n].sum(1) == 1) & (e[:, n:].sum(1) == 0)
-            fixed[torch.as_tensor(itself), 0] = 1.0
+            fixed[torch.as_tensor(self._own_term()), 0] = 1.0
         return fixed
 
     @property

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from symctl.config import PRESETS, ConfigError
-from symctl.data.synthetic import known_system_buffer
+from symctl.data.synthetic import known_system_buffer, lift
 from symctl.errors import DataError, DivergenceError
 from symctl.surrogate import (
     AESINDyC,
@@ -21,15 +21,12 @@ from symctl.surrogate import (
 )
 
 N_OBS = 16  # few sensors: an encoder cannot average the noise away
-LIFT_SEED = 1234
 TRUE_EIGENVALUES = np.sort_complex(np.linalg.eigvals([[0.9, -0.2], [0.1, 0.8]]))  # 0.85 ± 0.13i
 
 
 def lift_of_origin() -> torch.Tensor:
-    """The noise-free observation of the true latent origin (the lift of known_system_buffer)."""
-    rng = np.random.default_rng(LIFT_SEED)
-    rng.normal(size=(2, N_OBS))
-    return torch.tensor(np.tanh(0.5 * rng.normal(size=N_OBS)), dtype=torch.float32)[None]
+    """The noise-free observation of the true latent origin."""
+    return torch.tensor(lift(np.zeros((1, 2)), N_OBS), dtype=torch.float32)
 
 
 def windows(buffer, horizon=20):
