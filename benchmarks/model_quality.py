@@ -14,8 +14,9 @@ run's ``buffer.npz``):
 - ``linear-id``: the run's deployed model (``surrogate/``), as loaded: on these presets linear
   system identification (instrumental variables) behind a fixed linear projection;
 - ``paper``: the paper's AE+SINDy-C fit, ``Surrogate(...).fit(buffer)`` with the surrogate
-  settings of the paper's preset of the run's env (``burgers-fo-k5``, ``burgers-po-k5``, their
-  ``-nu001`` variants, ``ns-k5-lat8``) on the run's architecture (its latent sizes), then the
+  settings of the paper's preset of the run's env (``burgers-fo-k5-paper``,
+  ``burgers-po-k5-paper``, their ``-nu001`` variants, ``ns-k5-lat8-paper``) on the run's
+  architecture (its latent sizes), then the
   paper's sequential thresholding (0.15, at most 3 rounds). One 100-epoch fit on the final
   buffer, where the paper's Dyna loop warm-starts one per collection as the buffer grows;
 - ``paper-dense``: the same fit before thresholding (the paper's thresholding removes every
@@ -136,11 +137,11 @@ SYSTEMS = {"burgers": 1, "ns": 2}  # the spawn key of each system's trajectories
 EXPLORATION = 0.1  # closed-loop noise, either side, as a fraction of the warm-up box's width
 N_SINES = 3
 PAPER_PRESET = {
-    "burgers-fo": "burgers-fo-k5",
-    "burgers-po": "burgers-po-k5",
-    "burgers-fo-nu001": "burgers-fo-nu001-k5",
-    "burgers-po-nu001": "burgers-po-nu001-k5",
-    "ns": "ns-k5-lat8",
+    "burgers-fo": "burgers-fo-k5-paper",
+    "burgers-po": "burgers-po-k5-paper",
+    "burgers-fo-nu001": "burgers-fo-nu001-k5-paper",
+    "burgers-po-nu001": "burgers-po-nu001-k5-paper",
+    "ns": "ns-k5-lat8-paper",
 }
 DESCRIPTIONS = {
     "linear-id": "the run's deployed model as loaded (surrogate/)",

@@ -1,22 +1,22 @@
-r"""The output-error ablation of the nu = 0.01 linear-identification presets, on ``dev``.
+r"""The recommended Dyna presets against the linear-identification ones they start from, on ``dev``.
 
-Compares, per case (Burgers nu = 0.01 FO and PO), the Dyna runs of
-``benchmarks/ablations/{fo,po}-nu001-k5-output-error.toml`` with those of the preset they
-modify (``burgers-{fo,po}-nu001-k5-conserved``), training seed by training seed (a seed draws
-the same warm-up data in both). Every controller of each run's ``symctl benchmark`` (PPO, the
-latent NMPC, LMPC and LQR behind the run's filter, zero, P) is scored on the five ``dev``
-initial conditions; the table gives the mean over the training seeds of the per-step mean
-reward, and the paired difference (output error minus instrumental) with a t interval over
-the seeds. This is the tuning set: a claim needs the ``test`` set of the leaderboard.
+Compares, per Burgers case (FO and PO at nu = 1 and nu = 0.01), the Dyna runs of the
+output-error preset (``burgers-fo-k5``, ...; the surrogate fitted by
+:func:`symctl.surrogate.fit_output_error`) with those of its ``-linear-id`` preset (the
+instrumental-variable model behind a fixed projection), training seed by training seed (a
+seed draws the same warm-up data in both). Every controller of each run's ``symctl
+benchmark`` (PPO, the latent NMPC, LMPC and LQR behind the run's filter, zero, P) is scored on
+the five ``dev`` initial conditions; the table gives the mean over the training seeds of the
+per-step mean reward, and the paired difference (output error minus linear identification)
+with a t interval over the seeds. This is the tuning set: the claims on ``test`` are the
+leaderboard's.
 
-The arms differ in more than the fit (:data:`DIFFERENCES`): the ablation's settings follow
-from its fit, but the comparison is of the two configurations, not of the fit alone.
+The arms differ in more than the fit (:data:`DIFFERENCES`): the settings of the output-error
+presets follow from their fit, but the comparison is of the two presets, not of the fit alone.
 
+The runs are the leaderboard's (``benchmarks/leaderboard/sweep.toml``)::
 
-Make the runs (``OMP_NUM_THREADS=1``; about 5 minutes each on 2 cores)::
-
-    symctl run benchmarks/ablations/fo-nu001-k5-output-error.toml \
-        --out runs/oe/fo-nu001-k5-output-error/seed-0 --seed 0      # seeds 0-2, fo and po
+    symctl sweep benchmarks/leaderboard/sweep.toml --out runs/leaderboard
 
 then ``python benchmarks/output_error_dyna.py`` writes ``results/output-error-dyna.json``
 and ``reports/output-error-dyna.md`` (``--from`` re-renders the Markdown from the JSON).
@@ -38,8 +38,9 @@ from scipy import stats
 from symctl.artifacts import atomic_write_text
 from symctl.results import read_result, write_result
 
-FORMAT = ("symctl-output-error-dyna", 1)
-CASES = {"fo": "burgers-fo-nu001-k5-conserved", "po": "burgers-po-nu001-k5-conserved"}
+FORMAT = ("symctl-output-error-dyna", 2)
+CASES = ("burgers-fo-k5", "burgers-po-k5", "burgers-fo-nu001-k5", "burgers-po-nu001-k5")
+ARMS = {"output-error": "", "linear-id": "-linear-id"}  # the preset's name, and its suffix
 SEEDS = (0, 1, 2)
 CONTROLLERS = ("ppo", "nmpc", "lmpc", "lqr", "zero", "p")
 WINDOWS = ("train", "extrapolation")
@@ -50,10 +51,7 @@ DIFFERENCES = (
     "the library: linear (state_degree = 1) against cubic with every nonlinear row zero",
     "thresholding: at 0.01 at every refit, the mask frozen, against 0.15 once at the end",
     "refits: warm-started (100 iterations) against re-estimated from the whole buffer",
-    "PPO: one more round of updates (8 x 4 against 7 x 4), on the final sparse model, with no "
-    "more real steps",
-    "the instrumental runs were trained before models with a conserved mean stopped "
-    "centring on their data; the output-error runs after",
+    "PPO: one more round of updates, on the final sparse model, with no more real steps",
 )
 
 
@@ -91,22 +89,20 @@ def paired(a: list[float], b: list[float]) -> dict[str, float]:
     return {"mean": float(d.mean()), "low": float(d.mean() - half), "high": float(d.mean() + half)}
 
 
-def measure(runs: Path, leaderboard: Path) -> dict[str, Any]:
-    """Both arms of both cases, and their paired differences."""
+def measure(runs: Path) -> dict[str, Any]:
+    """Both arms of every case, and their paired differences."""
     out: dict[str, Any] = {}
-    for case, preset in CASES.items():
+    for preset in CASES:
         arms = {
-            "output-error": [
-                run_figures(runs / f"{case}-nu001-k5-output-error" / f"seed-{s}") for s in SEEDS
-            ],
-            "instrumental": [run_figures(leaderboard / preset / f"seed-{s}") for s in SEEDS],
+            arm: [run_figures(runs / f"{preset}{suffix}" / f"seed-{s}") for s in SEEDS]
+            for arm, suffix in ARMS.items()
         }
         differences = {
             name: {
                 situation: {
                     w: paired(
                         [r["scores"][name][situation][w] for r in arms["output-error"]],
-                        [r["scores"][name][situation][w] for r in arms["instrumental"]],
+                        [r["scores"][name][situation][w] for r in arms["linear-id"]],
                     )
                     for w in WINDOWS
                 }
@@ -114,7 +110,7 @@ def measure(runs: Path, leaderboard: Path) -> dict[str, Any]:
             }
             for name in CONTROLLERS
         }
-        out[case] = {"preset": preset, "arms": arms, "differences": differences}
+        out[preset] = {"preset": preset, "arms": arms, "differences": differences}
     return out
 
 
@@ -129,13 +125,13 @@ def markdown(data: dict[str, Any]) -> str:
         f"<!-- generated by `{prov['command']}`; re-render with `python "
         "benchmarks/output_error_dyna.py --from results/output-error-dyna.json` -->",
         "",
-        "# Output error against instrumental variables in the Dyna loop (nu = 0.01, dev)",
+        "# Output error against linear identification in the Dyna loop (dev)",
         "",
-        "The runs of `benchmarks/ablations/{fo,po}-nu001-k5-output-error.toml` against those "
-        "of the presets they modify, training seeds 0-2, every controller of each run's "
+        "The runs of the output-error presets (`burgers-fo-k5`, ...) against those of their "
+        "`-linear-id` presets, training seeds 0-2, every controller of each run's "
         "`symctl benchmark` on the five `dev` initial conditions (the tuning set; no claim "
         "on `test` is made here). Per-step mean reward, mean over the training seeds; "
-        "difference: output error minus instrumental, paired by training seed (the same "
+        "difference: output error minus linear identification, paired by training seed (the same "
         "warm-up data), 95 % t interval over the three seeds. "
         "(`benchmarks/output_error_dyna.py`.) The arms differ in more than the fit:",
         "",
@@ -144,16 +140,15 @@ def markdown(data: dict[str, Any]) -> str:
     ]
     for case, entry in data["cases"].items():
         lines += [
-            f"## {case.upper()}, nu = 0.01 (`{entry['preset']}` and its output-error ablation)",
+            f"## `{case}` against `{case}-linear-id`",
             "",
-            "| controller | situation | window | instrumental | output error | difference "
-            "[95 % CI] |",
+            "| controller | situation | window | linear-id | output error | difference [95 % CI] |",
             "|---|---|---|---:|---:|---|",
         ]
         for name in CONTROLLERS:
             for situation in SITUATIONS:
                 for w in WINDOWS:
-                    iv = _mean(entry["arms"]["instrumental"], name, situation, w)
+                    iv = _mean(entry["arms"]["linear-id"], name, situation, w)
                     oe = _mean(entry["arms"]["output-error"], name, situation, w)
                     d = entry["differences"][name][situation][w]
                     lines.append(
@@ -179,8 +174,7 @@ def markdown(data: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", type=Path, default=Path("runs/oe"))
-    parser.add_argument("--leaderboard", type=Path, default=Path("runs/leaderboard"))
+    parser.add_argument("--runs", type=Path, default=Path("runs/leaderboard"))
     parser.add_argument("--json", type=Path, default=Path("results/output-error-dyna.json"))
     parser.add_argument("--markdown", type=Path, default=Path("reports/output-error-dyna.md"))
     parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
@@ -188,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.source is None:
         argv_used = sys.argv[1:] if argv is None else list(argv)
         command = shlex.join(["python", "benchmarks/output_error_dyna.py", *argv_used])
-        cases = measure(args.runs, args.leaderboard)
+        cases = measure(args.runs)
         write_result(args.json, FORMAT, {"cases": cases, "differences": list(DIFFERENCES)}, command)
     source = args.json if args.source is None else args.source
     atomic_write_text(args.markdown, markdown(read_result(source, FORMAT)))

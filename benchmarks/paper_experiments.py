@@ -4,7 +4,7 @@ Run every point (a sweep, :func:`symctl.sweep.run_sweep`: finished run directori
 skipped, so it can be restarted; ``--max-parallel N`` runs N at once, one thread each)::
 
     .venv/bin/python benchmarks/paper_experiments.py run --out runs/paper --seeds 0,1,2 \
-        --presets burgers-fo-baseline,burgers-fo-k5,...
+        --presets burgers-fo-baseline,burgers-fo-k5-paper,...
 
 and write the report's table and figures from whatever has finished::
 
@@ -98,11 +98,11 @@ def baselines_table() -> list[str]:
 
 
 GROUPS = {
-    "burgers-fo": ("burgers-fo-baseline", "burgers-fo-k5", "burgers-fo-k10"),
-    "burgers-po": ("burgers-po-baseline", "burgers-po-k5", "burgers-po-k10"),
-    "burgers-fo-nu001": ("burgers-fo-nu001-baseline", "burgers-fo-nu001-k5"),
-    "burgers-po-nu001": ("burgers-po-nu001-baseline", "burgers-po-nu001-k5"),
-    "ns": ("ns-baseline", "ns-k5-lat8", "ns-k5-lat4"),
+    "burgers-fo": ("burgers-fo-baseline", "burgers-fo-k5-paper", "burgers-fo-k10-paper"),
+    "burgers-po": ("burgers-po-baseline", "burgers-po-k5-paper", "burgers-po-k10-paper"),
+    "burgers-fo-nu001": ("burgers-fo-nu001-baseline", "burgers-fo-nu001-k5-paper"),
+    "burgers-po-nu001": ("burgers-po-nu001-baseline", "burgers-po-nu001-k5-paper"),
+    "ns": ("ns-baseline", "ns-k5-lat8-paper", "ns-k5-lat4-paper"),
     **{  # beyond the paper: the policy on the persistent projection, and behind a filter
         f"{env}-projected": (
             f"{env}-baseline-projected",
@@ -111,7 +111,7 @@ GROUPS = {
         )
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
-    "ns-projected": ("ns-baseline-projected", "ns-k5-projected", "ns-baseline"),
+    "ns-projected": ("ns-baseline-projected", "ns-k5-linear-id", "ns-baseline"),
     **{  # the policy a residual on the P controller
         f"{env}-residual": (f"{env}-baseline-residual", f"{env}-k5-residual")
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")

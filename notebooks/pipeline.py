@@ -41,16 +41,16 @@ from symctl.symbolic import to_sympy
 
 FAST = os.environ.get("SYMCTL_FAST") == "1"
 SEEDS = (42,) if FAST else (42, 123, 789, 2024, 5678)
-run_dir = Path(tempfile.mkdtemp()) / "burgers-fo-k5"
+run_dir = Path(tempfile.mkdtemp()) / "burgers-fo-k5-paper"
 
 # %% [markdown]
 # ## 1. Train
 #
 # `train` runs paper Algorithm 1 on stable-baselines3 and counts every real env-step; the
-# full `burgers-fo-k5` budget is 2,400 real steps (about 70 s on 2 cores).
+# full `burgers-fo-k5-paper` budget is 2,400 real steps (about 70 s on 2 cores).
 
 # %%
-result = train(PRESETS["burgers-fo-k5"], seed=0, fast=FAST)
+result = train(PRESETS["burgers-fo-k5-paper"], seed=0, fast=FAST)
 save_run(result, run_dir)
 print(result.fom_interactions, "real steps;", result.final["windows"]["train"])
 assert len(result.buffer) == result.fom_interactions  # every real step is a stored transition

@@ -37,7 +37,7 @@ from symctl.symbolic.plots import plot_coefficients
 from symctl.symbolic.sweep import threshold_sweep
 
 FAST = os.environ.get("SYMCTL_FAST") == "1"
-PRESET_NAMES = ("burgers-fo-k5", "burgers-po-k5")
+PRESET_NAMES = ("burgers-fo-k5-paper", "burgers-po-k5-paper")
 TRAIN_SEEDS = (0, 1) if FAST else (0, 1, 2)
 THRESHOLDS = (0.0, 1e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.15, 0.3)
 

@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # Regenerate the committed reports of the reference runs (reports/<preset>/): the whole
 # pipeline at the full budget, training seed 0, single-threaded as the other reports. About
-# 22 minutes on 2 cores (ns-k5-lat8 alone takes about 9, ns-k5-projected about 5). The run
-# directories go to runs/reference/ (kept out of git); the ns-k5-lat8 latent model is refit
+# 22 minutes on 2 cores (ns-k5-lat8-paper alone takes about 9, ns-k5-linear-id about 5). The run
+# directories go to runs/reference/ (kept out of git); the ns-k5-lat8-paper latent model is refit
 # at threshold 0.01, at which it keeps 9 terms (the paper's 0.15 leaves none).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export OMP_NUM_THREADS=1
 mkdir -p runs/reference
-for spec in burgers-fo-k5 burgers-po-k5 burgers-fo-k5-predictive ns-k5-lat8:0.01 ns-k5-projected; do
+for spec in burgers-fo-k5-paper burgers-po-k5-paper burgers-fo-k5-predictive ns-k5-lat8-paper:0.01 ns-k5-linear-id; do
     preset=${spec%%:*}
     threshold=${spec#*:}
     run=runs/reference/$preset

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up (scripts/setup.sh), then run the main job: the classical baselines on every
-# evaluation case of both PDEs, then the whole pipeline on burgers-fo-k5-conserved
+# evaluation case of both PDEs, then the whole pipeline on burgers-fo-k5-linear-id
 # (Dyna-style PPO at the k5 budget of 2,400 real steps, on the instrumental-variable
 # AE+SINDy-C surrogate that conserves the field's mean, with a Kalman filter fitted to the
 # data between the sensors and the policy):
@@ -18,4 +18,4 @@ if [ -e "$run" ]; then
     mv "$run" "$run.previous"
 fi
 .venv/bin/symctl baselines "$@"
-.venv/bin/symctl run burgers-fo-k5-conserved --out "$run" --seed 0
+.venv/bin/symctl run burgers-fo-nu001-k5 --out "$run" --seed 0

@@ -57,8 +57,8 @@ def _shared(
 
 @pytest.fixture(scope="session")
 def po_trained() -> TrainResult:
-    """``burgers-po-k5`` trained at the cut budget (``--fast``), in memory."""
-    return train(PRESETS["burgers-po-k5"], seed=SEED, fast=True)
+    """``burgers-po-k5-paper`` trained at the cut budget (``--fast``), in memory."""
+    return train(PRESETS["burgers-po-k5-paper"], seed=SEED, fast=True)
 
 
 @pytest.fixture(scope="session")
@@ -67,7 +67,10 @@ def po_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
     def build(path: Path) -> None:
         assert (
-            main(["train", "burgers-po-k5", "--fast", "--seed", str(SEED), "--out", str(path)]) == 0
+            main(
+                ["train", "burgers-po-k5-paper", "--fast", "--seed", str(SEED), "--out", str(path)]
+            )
+            == 0
         )
 
     yield from _shared(tmp_path_factory, "po-run", build)
@@ -85,12 +88,13 @@ def po_baseline_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
 @pytest.fixture(scope="session")
 def po_pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
-    """``symctl run burgers-po-k5 --fast``: every stage, the report included."""
+    """``symctl run burgers-po-k5-paper --fast``: every stage, the report included."""
 
     def build(path: Path) -> None:
         matplotlib.use("Agg")
         assert (
-            main(["run", "burgers-po-k5", "--fast", "--seed", str(SEED), "--out", str(path)]) == 0
+            main(["run", "burgers-po-k5-paper", "--fast", "--seed", str(SEED), "--out", str(path)])
+            == 0
         )
 
     yield from _shared(tmp_path_factory, "po-pipeline", build)
@@ -98,10 +102,10 @@ def po_pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
 @pytest.fixture(scope="session")
 def ns_pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
-    """``symctl run ns-k5-lat4 --fast``: the Navier-Stokes pipeline, every stage."""
+    """``symctl run ns-k5-lat4-paper --fast``: the Navier-Stokes pipeline, every stage."""
 
     def build(path: Path) -> None:
         matplotlib.use("Agg")
-        _symctl("run", "ns-k5-lat4", "--fast", "--seed", str(SEED), "--out", str(path))
+        _symctl("run", "ns-k5-lat4-paper", "--fast", "--seed", str(SEED), "--out", str(path))
 
     yield from _shared(tmp_path_factory, "ns-pipeline", build)

@@ -142,7 +142,7 @@ def test_a_process_killed_in_the_middle_of_a_save_leaves_the_old_file(tmp_path):
 def test_a_fast_run_verifies_and_its_manifest_lists_every_artifact(po_run):
     manifest = verify_run(po_run)
     assert set(manifest.files) == TRAIN_FILES
-    assert manifest.preset == "burgers-po-k5" and manifest.symctl_version
+    assert manifest.preset == "burgers-po-k5-paper" and manifest.symctl_version
     stored = json.loads((po_run / MANIFEST).read_text())
     assert (stored["schema"], stored["schema_version"]) == ("symctl-run", 1)
     for name, record in manifest.files.items():
@@ -151,7 +151,7 @@ def test_a_fast_run_verifies_and_its_manifest_lists_every_artifact(po_run):
         data = json.loads((po_run / name).read_text())
         assert (data["format"], data["format_version"]) == runs.JSON_SCHEMAS[name]
     info = read_run(po_run)
-    assert "format" not in info.metrics and info.metrics["preset"] == "burgers-po-k5"
+    assert "format" not in info.metrics and info.metrics["preset"] == "burgers-po-k5-paper"
     assert load_run(po_run).surrogate is not None
 
 
@@ -210,7 +210,7 @@ def test_a_run_without_a_manifest_is_unfinished_or_older(run_copy, tmp_path):
     with pytest.raises(UnfinishedRunError, match="no such directory"):
         read_run(tmp_path / "nothing")
     # without verification the files are still read, each checked for its format version
-    assert read_run(run_copy, verify=False).config.name == "burgers-po-k5"
+    assert read_run(run_copy, verify=False).config.name == "burgers-po-k5-paper"
 
 
 def test_another_schema_version_is_refused(run_copy):
@@ -238,19 +238,21 @@ def test_a_file_of_another_format_version_is_refused_even_when_resealed(run_copy
 def test_a_config_edited_to_another_preset_is_refused(run_copy):
     path = run_copy / "config.json"
     config = json.loads(path.read_text())
-    path.write_text(json.dumps({**config, "name": "burgers-fo-k5"}))
-    with pytest.raises(PresetMismatchError, match="config.json belongs to preset 'burgers-fo-k5'"):
+    path.write_text(json.dumps({**config, "name": "burgers-fo-k5-paper"}))
+    with pytest.raises(
+        PresetMismatchError, match="config.json belongs to preset 'burgers-fo-k5-paper'"
+    ):
         load_run(run_copy)
     _reseal(run_copy, "config.json")  # a consistent checksum does not help
     with pytest.raises(PresetMismatchError, match="config.json"):
         read_run(run_copy)
     path.write_text(json.dumps(config))
     _reseal(run_copy, "config.json")
-    verify_run(run_copy, preset="burgers-po-k5")
-    with pytest.raises(PresetMismatchError, match="not 'burgers-fo-k5'"):
-        verify_run(run_copy, preset="burgers-fo-k5")
+    verify_run(run_copy, preset="burgers-po-k5-paper")
+    with pytest.raises(PresetMismatchError, match="not 'burgers-fo-k5-paper'"):
+        verify_run(run_copy, preset="burgers-fo-k5-paper")
     policy = json.loads((run_copy / "policy.json").read_text())
-    (run_copy / "policy.json").write_text(json.dumps({**policy, "preset": "ns-k5-lat4"}))
+    (run_copy / "policy.json").write_text(json.dumps({**policy, "preset": "ns-k5-lat4-paper"}))
     _reseal(run_copy, "policy.json")
     with pytest.raises(PresetMismatchError, match="policy.json"):
         load_run(run_copy)

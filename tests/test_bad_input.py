@@ -95,7 +95,7 @@ def _ids(entries: list[tuple[str, str, str, str]]) -> list[str]:
     ]
 
 
-GOOD_TOML = """preset = "burgers-fo-k5"
+GOOD_TOML = """preset = "burgers-fo-k5-paper"
 n_collections = 3
 [ppo]
 learning_rate = 1e-3
@@ -160,11 +160,16 @@ USER_ERRORS = [  # main prints one line "symctl: error: ..." and returns 2
     ("evaluate --env burgers-po --policy {run} _", "", "--controller zero", ONE_OF),
     (
         "train _ --out {new}",
-        "burgers-po-k5",
+        "burgers-po-k5-paper",
         "no-such-preset",
         r"unknown training preset 'no-such-preset'; known: burgers-",
     ),
-    ("train _ --out {new}", "burgers-po-k5", "burgers-po-k6", r"did you mean 'burgers-po-k5'\?"),
+    (
+        "train _ --out {new}",
+        "burgers-po-k5-paper",
+        "burgers-po-k6",
+        r"did you mean 'burgers-po-k5'\?",
+    ),
     ("train _ --out {dir}", "{tmp}/good.toml", "{missing}.toml", r"missing\.toml: No such file"),
     ("train _ --out {dir}", "{tmp}/good.toml", "{tmp}/bad.toml", r"bad\.toml is not a valid TOML"),
     (
@@ -220,7 +225,7 @@ USER_ERRORS = [  # main prints one line "symctl: error: ..." and returns 2
         r"eval_case 'burgers-fo' runs another system than env 'burgers-po'",
     ),
     (
-        "train burgers-po-k5 --fast --out _",
+        "train burgers-po-k5-paper --fast --out _",
         "{new}",
         "{run}",
         r"run is not empty; a run directory is never overwritten",
@@ -264,32 +269,37 @@ ARGPARSE_ERRORS = [  # argparse prints the usage and "symctl COMMAND: error: ...
         r"argument --controller: invalid choice: 'lqr' \(choose from 'zero', ",
     ),
     (
-        "train burgers-fo-k5 --out _",
+        "train burgers-fo-k5-paper --out _",
         "{new}",
         "{file}",
         r"argument --out: \S*a-file exists and is not a directory$",
     ),
     (
-        "train burgers-fo-k5 --out {new} --seed _",
+        "train burgers-fo-k5-paper --out {new} --seed _",
         "3",
         "-1",
         r"argument --seed: must be >= 0, got -1$",
     ),
     (
-        "train burgers-fo-k5 --out {new} --seed _",
+        "train burgers-fo-k5-paper --out {new} --seed _",
         "3",
         "1.5",
         r"argument --seed: expected an integer, got '1\.5'$",
     ),
-    ("train burgers-fo-k5 _", "--out {new}", "", r"the following arguments are required: --out$"),
     (
-        "run burgers-fo-k5 --out _",
+        "train burgers-fo-k5-paper _",
+        "--out {new}",
+        "",
+        r"the following arguments are required: --out$",
+    ),
+    (
+        "run burgers-fo-k5-paper --out _",
         "{new}",
         "{file}",
         r"argument --out: \S*a-file exists and is not a directory$",
     ),
     (
-        "run burgers-fo-k5 --out {new} --threshold _",
+        "run burgers-fo-k5-paper --out {new} --threshold _",
         "0.1",
         "-0.1",
         r"argument --threshold: must be a finite number >= 0, got '-0\.1'$",
@@ -368,7 +378,7 @@ def test_a_bad_argument_is_an_argparse_error(template, good, bad, message, place
 
 def test_the_valid_config_file_loads(places):
     config = load_config(Path(places["tmp"]) / "good.toml")
-    preset = PRESETS["burgers-fo-k5"]
+    preset = PRESETS["burgers-fo-k5-paper"]
     assert config == replace(
         preset,
         name="good",
@@ -560,6 +570,9 @@ def _valid_config_dict(preset: str | None) -> st.SearchStrategy[dict[str, Any]]:
     alone, and so are the epochs of a preset that keeps its initialisation (``epochs = 0``).
     """
     base = PRESETS[preset] if preset is not None else TrainConfig()
+    activations = set(ACTIVATIONS)
+    if base.conserved_mean and base.surrogate.fit == "output-error":
+        activations -= {"sigmoid", "softmax"}  # the zero field stays at zero where act(0) = 0
     envs = st.integers(1, 16).flatmap(
         lambda n: st.integers(2, 32).map(lambda k: {"n_envs": n, "n_samples": n * k})
     )
@@ -582,7 +595,7 @@ def _valid_config_dict(preset: str | None) -> st.SearchStrategy[dict[str, Any]]:
     surrogate = st.fixed_dictionaries(
         {},
         optional={
-            "activation": st.sampled_from(sorted(ACTIVATIONS)),
+            "activation": st.sampled_from(sorted(activations)),
             **{name: st.floats(0.0, 10.0) for name in weights},
             "threshold": st.one_of(st.floats(0.0, 2.0), st.just(0)),
             "lr": st.floats(1e-6, 1.0),
@@ -730,7 +743,7 @@ def _check_config_case(label: str, data: dict, expected: tuple | None) -> None:
                 assert getattr(config, key) == value, key
 
 
-_A_VALID_DICT = {"preset": "ns-k5-lat4", "ppo": {"n_envs": 2, "n_samples": 6}, "name": "x"}
+_A_VALID_DICT = {"preset": "ns-k5-lat4-paper", "ppo": {"n_envs": 2, "n_samples": 6}, "name": "x"}
 
 
 @settings(max_examples=400, deadline=None)

@@ -306,7 +306,7 @@ def test_run_with_a_threshold_and_a_baseline(
     out = tmp_path / "run"
     done = _symctl(
         capsys,
-        *("run", "burgers-po-k5", "--fast", "--seed", 0, "--out", out),
+        *("run", "burgers-po-k5-paper", "--fast", "--seed", 0, "--out", out),
         *("--threshold", value, "--baseline", po_baseline_run),
     )
     assert done.code == 0, done.err
@@ -419,8 +419,8 @@ def test_evaluate_paper_protocol_shares_one_initial_condition_and_the_papers_win
 
 # -- symctl sweep and symctl aggregate -------------------------------------------------------
 
-SPEC = 'presets = ["burgers-po-k5"]\nseeds = [0]\nfast = true\npipeline = false\n'
-POINT = "burgers-po-k5/seed-0"
+SPEC = 'presets = ["burgers-po-k5-paper"]\nseeds = [0]\nfast = true\npipeline = false\n'
+POINT = "burgers-po-k5-paper/seed-0"
 
 # A full-budget (not --fast) run that is cheap: one PPO update of the model-free preset on a
 # coarser grid. The evaluation protocol, and so its five evaluation seeds, is the full one.
@@ -469,7 +469,7 @@ def test_sweep_writes_a_run_per_point_and_a_rerun_skips_it(local_sweep, tmp_path
     record = json.loads((out / "sweep.json").read_text())
     assert record["engine"] == "local" and record["finished"]
     assert record["spec"] == {
-        "presets": ["burgers-po-k5"],
+        "presets": ["burgers-po-k5-paper"],
         "seeds": [0],
         "k_dyn": [],
         "architecture": [],
@@ -481,7 +481,7 @@ def test_sweep_writes_a_run_per_point_and_a_rerun_skips_it(local_sweep, tmp_path
     entry = record["points"][POINT]
     assert entry["status"] == "done" and entry["error"] is None and entry["cpu_s"] > 0
     info = read_run(out / POINT)  # an ordinary finished run directory (train only)
-    assert (info.config.name, info.seed, info.fast) == ("burgers-po-k5", 0, True)
+    assert (info.config.name, info.seed, info.fast) == ("burgers-po-k5-paper", 0, True)
     assert not (out / POINT / "latent_model.json").exists()  # pipeline = false
 
     again = copy_run(out, tmp_path, "sweep")
@@ -508,9 +508,9 @@ def test_aggregate_tabulates_the_runs_and_full_only_leaves_out_fast_ones(
     config.write_text(TINY_FULL)
     trained = _symctl(capsys, "train", config, "--out", tree / "tiny-full" / "seed-0")
     assert trained.code == 0, trained.err
-    runs = {"burgers-po-k5": tree / POINT, "tiny-full": tree / "tiny-full" / "seed-0"}
+    runs = {"burgers-po-k5-paper": tree / POINT, "tiny-full": tree / "tiny-full" / "seed-0"}
     metrics = {key: read_run(run).metrics for key, run in runs.items()}
-    assert (metrics["burgers-po-k5"]["fast"], metrics["tiny-full"]["fast"]) == (True, False)
+    assert (metrics["burgers-po-k5-paper"]["fast"], metrics["tiny-full"]["fast"]) == (True, False)
 
     done = _symctl(capsys, "aggregate", tree)
     assert done.code == 0, done.err
@@ -518,7 +518,7 @@ def test_aggregate_tabulates_the_runs_and_full_only_leaves_out_fast_ones(
     assert done.out == md  # prints the table it wrote
     assert (tree / "sample-efficiency.png").read_bytes()[:4] == b"\x89PNG"
     data = json.loads((tree / "aggregate.json").read_text())
-    assert list(data["groups"]) == ["burgers-po-k5", "tiny-full"] and data["skipped"] == []
+    assert list(data["groups"]) == ["burgers-po-k5-paper", "tiny-full"] and data["skipped"] == []
     cost = json.loads((tree / "sweep.json").read_text())["points"][POINT]
     for key, group in data["groups"].items():
         m = metrics[key]
@@ -536,7 +536,7 @@ def test_aggregate_tabulates_the_runs_and_full_only_leaves_out_fast_ones(
         row = f"| (preset) | 1 | {m['fom_interactions']} | {train:.4g} | {extrapolation:.4g} |"
         assert f"## {key}\n" in md and row in md
     # what sweep.json measured of the sweep's point; the other run was no sweep's
-    assert data["groups"]["burgers-po-k5"]["cost"]["cpu_s"]["mean"] == cost["cpu_s"]
+    assert data["groups"]["burgers-po-k5-paper"]["cost"]["cpu_s"]["mean"] == cost["cpu_s"]
     assert "cost" not in data["groups"]["tiny-full"]
 
     done = _symctl(capsys, "aggregate", tree, "--full-only")
@@ -544,7 +544,7 @@ def test_aggregate_tabulates_the_runs_and_full_only_leaves_out_fast_ones(
     data = json.loads((tree / "aggregate.json").read_text())
     assert list(data["groups"]) == ["tiny-full"]
     assert done.out == (tree / "aggregate.md").read_text()
-    assert "## tiny-full\n" in done.out and "burgers-po-k5" not in done.out
+    assert "## tiny-full\n" in done.out and "burgers-po-k5-paper" not in done.out
 
     fast_only = copy_run(local_sweep.out, tmp_path, "fast-only")
     done = _symctl(capsys, "aggregate", fast_only, "--full-only")  # nothing left to aggregate
@@ -656,7 +656,9 @@ def test_ray_engine_on_a_cluster_by_address_gives_the_local_runs(
     assert done.code == 0, done.err
     remote_groups = json.loads((out / "aggregate.json").read_text())["groups"]
     local_groups = aggregate(local_sweep.out)["groups"]
-    assert list(remote_groups) == list(local_groups) == ["burgers-po-k5"]
+    assert list(remote_groups) == list(local_groups) == ["burgers-po-k5-paper"]
     numbers = ("final", "curve", "fom_interactions", "seeds", "runs", "benchmark")
     for key in numbers:
-        assert remote_groups["burgers-po-k5"][key] == local_groups["burgers-po-k5"][key], key
+        assert (
+            remote_groups["burgers-po-k5-paper"][key] == local_groups["burgers-po-k5-paper"][key]
+        ), key

@@ -210,9 +210,9 @@ def test_the_lqr_of_a_conserved_model_behind_its_filter_beats_p():
 
 def test_conserved_mean_is_refused_where_it_cannot_hold():
     with pytest.raises(ConfigError, match="does not conserve"):
-        config_from_dict({"preset": "ns-k5-projected", "conserved_mean": True})
+        config_from_dict({"preset": "ns-k5-linear-id", "conserved_mean": True})
     with pytest.raises(ConfigError, match="instrumental"):
-        config_from_dict({"preset": "burgers-po-k5", "conserved_mean": True})
+        config_from_dict({"preset": "burgers-po-k5-paper", "conserved_mean": True})
     with pytest.raises(ConfigError, match="projection"):
         config_from_dict({"preset": "burgers-po-baseline", "conserved_mean": True})
     with pytest.raises(ValueError, match="epochs=0"):

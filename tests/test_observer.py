@@ -156,7 +156,7 @@ def test_bad_observers_and_files_are_refused(tmp_path):
     with pytest.raises(ValueError, match="process_floor must be a finite number >= 0"):
         fit_observer(_synthetic_buffer(episodes=4), 2, 0.5, process_floor=-0.1)
     with pytest.raises(ConfigError, match="observer = true filters the projection"):
-        config_from_dict({"preset": "burgers-fo-k5", "ppo": {"observer": True}})
+        config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"observer": True}})
     with pytest.raises(ValueError, match="noise_std must be a finite number"):
         fit_observer(_synthetic_buffer(episodes=4), 2, float("nan"))
     noiseless = {"ppo": {"observer": True}, "surrogate": {"observation_noise": False}}

@@ -171,7 +171,7 @@ def test_feedback_gain_is_refused_where_there_is_no_p_controller():
     with pytest.raises(ConfigError, match="feedback_gain .* env 'ns' has none"):
         config_from_dict({"preset": "ns-baseline", "ppo": {"feedback_gain": 5.0}})
     with pytest.raises(ConfigError, match="feedback_gain must be >= 0"):
-        config_from_dict({"preset": "burgers-fo-k5", "ppo": {"feedback_gain": -1.0}})
+        config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"feedback_gain": -1.0}})
     assert PRESETS["burgers-po-nu001-k5-residual"].ppo.feedback_gain == 5.0
     assert PRESETS["burgers-po-nu001-k5-residual"].ppo.observer  # the observed preset's
 
@@ -180,7 +180,7 @@ def test_ppo_trains_on_scaled_rewards_and_the_reported_ones_are_not():
     from symctl.rl.train import _policy_env
 
     task = make_task("burgers-fo", episode_steps=3)[0]
-    config = config_from_dict({"preset": "burgers-fo-k5", "ppo": {"reward_scale": 1e-3}})
+    config = config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"reward_scale": 1e-3}})
     scaled, plain = _policy_env(PDEVecEnv(task, 2), task, config.ppo), PDEVecEnv(task, 2)
     scaled.seed(4)
     plain.seed(4)
@@ -192,10 +192,10 @@ def test_ppo_trains_on_scaled_rewards_and_the_reported_ones_are_not():
         expected = plain.step(actions * 10)[1]
         np.testing.assert_allclose(rewards, 1e-3 * expected, rtol=1e-12)
     result = train(config, seed=0, fast=True)
-    unscaled = train(PRESETS["burgers-fo-k5"], seed=0, fast=True)
+    unscaled = train(PRESETS["burgers-fo-k5-paper"], seed=0, fast=True)
     final = result.metrics()["final"]["windows"]["train"]["per_step_mean"]
     again = evaluate(result.controller, "burgers-fo", seeds=SEEDS[:1])  # the task's rewards
     assert final == again.windows["train"].per_step_mean
     assert final != unscaled.metrics()["final"]["windows"]["train"]["per_step_mean"]
     with pytest.raises(ConfigError, match="reward_scale must be > 0"):
-        config_from_dict({"preset": "burgers-fo-k5", "ppo": {"reward_scale": 0.0}})
+        config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"reward_scale": 0.0}})

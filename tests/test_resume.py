@@ -59,7 +59,7 @@ def _finished(process: subprocess.Popen, log: Path) -> None:
 @pytest.mark.parametrize(
     "preset",
     [
-        "burgers-po-k5",
+        "burgers-po-k5-paper",
         "burgers-po-baseline",
         "burgers-po-k5-projected",
         "burgers-po-baseline-projected",
@@ -100,12 +100,12 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
 
 
 def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path):
-    config = PRESETS["burgers-po-k5"]
+    config = PRESETS["burgers-po-k5-paper"]
     train(config, seed=1, fast=True, log_dir=tmp_path)
     with pytest.raises(CheckpointError, match=r"differs in seed\)"):
         latest_checkpoint(Path(tmp_path), config.fast(), 2, True)
     with pytest.raises(CheckpointError, match="differs in name, env, eval_case, surrogate.arch"):
-        latest_checkpoint(Path(tmp_path), PRESETS["burgers-fo-k5"].fast(), 1, True)
+        latest_checkpoint(Path(tmp_path), PRESETS["burgers-fo-k5-paper"].fast(), 1, True)
     # a checkpoint written before a config key existed resumes (the key takes its default) ...
     state_file = tmp_path / "checkpoint-00002" / "state.json"
     state = json.loads(state_file.read_text())

@@ -27,8 +27,8 @@ from symctl.sweep import (
     write_aggregate,
 )
 
-SPEC = {"presets": ["burgers-po-k5"], "seeds": [0, 1], "fast": True, "pipeline": False}
-NAMES = ["burgers-po-k5/seed-0", "burgers-po-k5/seed-1"]
+SPEC = {"presets": ["burgers-po-k5-paper"], "seeds": [0, 1], "fast": True, "pipeline": False}
+NAMES = ["burgers-po-k5-paper/seed-0", "burgers-po-k5-paper/seed-1"]
 
 
 def _final(directory):
@@ -51,7 +51,7 @@ def local_sweep(tmp_path_factory):
 
 def test_points_name_only_the_varied_grids_and_set_every_grid(tmp_path):
     spec = SweepSpec(
-        presets=["burgers-fo-k5", "burgers-fo-baseline"],
+        presets=["burgers-fo-k5-paper", "burgers-fo-baseline"],
         seeds=[2, 3],
         k_dyn=[5, 10],
         architecture=["burgers-fo"],
@@ -60,7 +60,7 @@ def test_points_name_only_the_varied_grids_and_set_every_grid(tmp_path):
     found = {p.name: p for p in points(spec)}
     assert list(found) == [
         *(
-            f"burgers-fo-k5/k{k}-t{t}/seed-{s}"
+            f"burgers-fo-k5-paper/k{k}-t{t}/seed-{s}"
             for k in (5, 10)
             for t in ("0.15", "0.01")
             for s in (2, 3)
@@ -68,7 +68,7 @@ def test_points_name_only_the_varied_grids_and_set_every_grid(tmp_path):
         "burgers-fo-baseline/seed-2",  # the grids vary Dyna presets only
         "burgers-fo-baseline/seed-3",
     ]
-    point = found["burgers-fo-k5/k10-t0.01/seed-3"]
+    point = found["burgers-fo-k5-paper/k10-t0.01/seed-3"]
     assert point.seed == 3 and point.pipeline and not point.fast
     assert point.config.ppo_updates_per_collection == 9
     assert point.config.surrogate.threshold == 0.01
@@ -80,7 +80,9 @@ def test_points_name_only_the_varied_grids_and_set_every_grid(tmp_path):
 
 def test_load_spec_reads_toml_and_resolves_config_paths_against_the_file(tmp_path):
     (tmp_path / "configs").mkdir()
-    (tmp_path / "configs" / "slow.toml").write_text('preset = "burgers-po-k5"\nn_collections = 3\n')
+    (tmp_path / "configs" / "slow.toml").write_text(
+        'preset = "burgers-po-k5-paper"\nn_collections = 3\n'
+    )
     path = tmp_path / "sweep.toml"
     path.write_text('presets = ["configs/slow.toml"]\nseeds = [0]\nfast = true\npipeline = false\n')
     (point,) = points(load_spec(path))
@@ -91,27 +93,43 @@ def test_load_spec_reads_toml_and_resolves_config_paths_against_the_file(tmp_pat
 @pytest.mark.parametrize(
     ("text", "error", "match"),
     [
-        ('presets = ["burgers-po-k5"]\nseed = [0]', SweepSpecError, "did you mean 'seeds'"),
+        ('presets = ["burgers-po-k5-paper"]\nseed = [0]', SweepSpecError, "did you mean 'seeds'"),
         (
-            'presets = ["burgers-po-k5"]\nseeds = [0]\nthreshhold = [0.1]',
+            'presets = ["burgers-po-k5-paper"]\nseeds = [0]\nthreshhold = [0.1]',
             SweepSpecError,
             "did you mean 'threshold'",
         ),
-        ('presets = ["burgers-po-k5"]\nseeds = "0"', SweepSpecTypeError, "list of integers"),
-        ('presets = ["burgers-po-k5"]\nseeds = [true]', SweepSpecTypeError, "list of integers"),
-        ('presets = ["burgers-po-k5"]\nseeds = [0]\nk_dyn = [5.5]', SweepSpecTypeError, "k_dyn"),
-        ('presets = ["burgers-po-k5"]\nseeds = [0]\nfast = "yes"', SweepSpecTypeError, "fast"),
-        ('presets = "burgers-po-k5"\nseeds = [0]', SweepSpecTypeError, "presets must be a list"),
-        ('presets = ["burgers-po-k5"]\nseeds = [0, 0]', SweepSpecError, "repeats"),
-        ('presets = ["burgers-po-k5"]\nseeds = [-1]', SweepSpecError, ">= 0"),
-        ('presets = ["burgers-po-k5"]\nseeds = [0]\nk_dyn = [0]', SweepSpecError, ">= 1"),
+        ('presets = ["burgers-po-k5-paper"]\nseeds = "0"', SweepSpecTypeError, "list of integers"),
         (
-            'presets = ["burgers-po-k5"]\nseeds = [0]\narchitecture = ["ns-lat9"]',
+            'presets = ["burgers-po-k5-paper"]\nseeds = [true]',
+            SweepSpecTypeError,
+            "list of integers",
+        ),
+        (
+            'presets = ["burgers-po-k5-paper"]\nseeds = [0]\nk_dyn = [5.5]',
+            SweepSpecTypeError,
+            "k_dyn",
+        ),
+        (
+            'presets = ["burgers-po-k5-paper"]\nseeds = [0]\nfast = "yes"',
+            SweepSpecTypeError,
+            "fast",
+        ),
+        (
+            'presets = "burgers-po-k5-paper"\nseeds = [0]',
+            SweepSpecTypeError,
+            "presets must be a list",
+        ),
+        ('presets = ["burgers-po-k5-paper"]\nseeds = [0, 0]', SweepSpecError, "repeats"),
+        ('presets = ["burgers-po-k5-paper"]\nseeds = [-1]', SweepSpecError, ">= 0"),
+        ('presets = ["burgers-po-k5-paper"]\nseeds = [0]\nk_dyn = [0]', SweepSpecError, ">= 1"),
+        (
+            'presets = ["burgers-po-k5-paper"]\nseeds = [0]\narchitecture = ["ns-lat9"]',
             SweepSpecError,
             "did you mean 'ns-lat8'",
         ),
-        ('presets = ["burgers-po-k5"]', SweepSpecError, "no 'seeds'"),
-        ('presets = ["burgers-po-k5"]\nseeds = [0', SweepSpecError, "not a valid TOML"),
+        ('presets = ["burgers-po-k5-paper"]', SweepSpecError, "no 'seeds'"),
+        ('presets = ["burgers-po-k5-paper"]\nseeds = [0', SweepSpecError, "not a valid TOML"),
     ],
 )
 def test_spec_errors_are_typed_and_say_what_to_fix(tmp_path, text, error, match):
@@ -128,10 +146,10 @@ def test_spec_errors_of_combinations(tmp_path):
     with pytest.raises(SweepSpecError, match="Dyna presets only"):
         points(SweepSpec(presets=["burgers-po-baseline"], seeds=[0], k_dyn=[5, 10]))
     with pytest.raises(SweepSpecError, match="is for 882 observations"):
-        points(SweepSpec(presets=["burgers-po-k5"], seeds=[0], architecture=["ns-lat8"]))
+        points(SweepSpec(presets=["burgers-po-k5-paper"], seeds=[0], architecture=["ns-lat8"]))
     for d in ("a", "b"):
         (tmp_path / d).mkdir()
-        (tmp_path / d / "same.toml").write_text('preset = "burgers-po-k5"\n')
+        (tmp_path / d / "same.toml").write_text('preset = "burgers-po-k5-paper"\n')
     twins = [str(tmp_path / d / "same.toml") for d in ("a", "b")]
     with pytest.raises(SweepSpecError, match="share the directory 'same/seed-0'"):
         points(SweepSpec(presets=twins, seeds=[0]))
@@ -154,10 +172,10 @@ def test_local_sweep_writes_one_run_directory_per_point(local_sweep):
     out, result = local_sweep
     assert [(r.name, r.status) for r in result.results] == [(n, "done") for n in NAMES]
     record = json.loads((out / "sweep.json").read_text())
-    assert record["spec"]["presets"] == ["burgers-po-k5"] and record["finished"]
+    assert record["spec"]["presets"] == ["burgers-po-k5-paper"] and record["finished"]
     for seed, name in enumerate(NAMES):
         info = read_run(out / name)  # an ordinary, finished run directory
-        assert info.seed == seed and info.fast and info.config.name == "burgers-po-k5"
+        assert info.seed == seed and info.fast and info.config.name == "burgers-po-k5-paper"
         entry = record["points"][name]
         assert entry["status"] == "done" and entry["error"] is None
         assert entry["cpu_s"] > 0 and entry["peak_rss_mb"] > 50  # torch alone is more
@@ -204,22 +222,24 @@ def test_ray_engine_gives_bitwise_the_local_numbers(local_sweep, tmp_path):
     for name in NAMES:
         assert _final(tmp_path / name) == _final(out / name)
     local, remote = aggregate(out), aggregate(tmp_path)
-    assert list(local["groups"]) == list(remote["groups"]) == ["burgers-po-k5"]
-    assert _numbers(remote["groups"]["burgers-po-k5"]) == _numbers(local["groups"]["burgers-po-k5"])
+    assert list(local["groups"]) == list(remote["groups"]) == ["burgers-po-k5-paper"]
+    assert _numbers(remote["groups"]["burgers-po-k5-paper"]) == _numbers(
+        local["groups"]["burgers-po-k5-paper"]
+    )
 
 
 @pytest.mark.slow
 def test_a_failing_point_is_recorded_a_crashed_one_redone_and_the_pipeline_run(tmp_path):
     bad = tmp_path / "bad-nu.toml"  # a valid config whose env fails when it is built
-    bad.write_text('preset = "burgers-po-k5"\n\n[env_overrides]\nnu = -1.0\n')
+    bad.write_text('preset = "burgers-po-k5-paper"\n\n[env_overrides]\nnu = -1.0\n')
     out = tmp_path / "sweep"
-    run = out / "burgers-po-k5" / "seed-0"  # a point left half-written by a crash
+    run = out / "burgers-po-k5-paper" / "seed-0"  # a point left half-written by a crash
     run.mkdir(parents=True)
     (run / "config.json").write_text('{"format": "symctl-run-con')
-    spec = SweepSpec(presets=["burgers-po-k5", str(bad)], seeds=[0], fast=True, pipeline=True)
+    spec = SweepSpec(presets=["burgers-po-k5-paper", str(bad)], seeds=[0], fast=True, pipeline=True)
     result = run_sweep(spec, out, max_parallel=2)
     statuses = {r.name: r.status for r in result.results}
-    assert statuses == {"burgers-po-k5/seed-0": "done", "bad-nu/seed-0": "failed"}, result
+    assert statuses == {"burgers-po-k5-paper/seed-0": "done", "bad-nu/seed-0": "failed"}, result
     entry = json.loads((out / "sweep.json").read_text())["points"]["bad-nu/seed-0"]
     assert entry["status"] == "failed" and entry["error"]["type"] == "ValueError"
     assert "nu" in entry["error"]["message"] and "Traceback" in entry["error"]["traceback"]
@@ -228,16 +248,16 @@ def test_a_failing_point_is_recorded_a_crashed_one_redone_and_the_pipeline_run(t
     assert read_run(run).seed == 0
     assert (run / "report" / "report.md").is_file() and (run / "benchmark.json").is_file()
     data = write_aggregate(out)
-    assert list(data["groups"]) == ["burgers-po-k5"]  # the failed point is not in it
+    assert list(data["groups"]) == ["burgers-po-k5-paper"]  # the failed point is not in it
     benchmark = json.loads((run / "benchmark.json").read_text())["controllers"]
-    group = data["groups"]["burgers-po-k5"]
+    group = data["groups"]["burgers-po-k5-paper"]
     assert "ppo" in group["benchmark"]
     for name, entry in group["benchmark"].items():
         window = entry["cases"]["nominal"]["windows"]["train"]
         expected = benchmark[name]["cases"]["nominal"]["windows"]["train"]["per_step_mean"]
         assert window["per_step_mean"] == expected and window["per_step_std"] == 0  # one seed
     table = (out / "aggregate.md").read_text()
-    assert "## burgers-po-k5" in table and "| (preset) | ppo |" in table
+    assert "## burgers-po-k5-paper" in table and "| (preset) | ppo |" in table
     assert (out / "sample-efficiency.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -280,7 +300,7 @@ def test_aggregate_groups_seeds_and_writes_the_tables_and_figure(local_sweep):
     out, _ = local_sweep
     data = write_aggregate(out)
     assert json.loads((out / "aggregate.json").read_text()) == data
-    group = data["groups"]["burgers-po-k5"]
+    group = data["groups"]["burgers-po-k5-paper"]
     assert group["seeds"] == [0, 1] and group["runs"] == NAMES
     assert group["k_dyn"] == 2  # what the runs trained with: --fast caps the PPO updates at 1
     metrics = [read_run(out / n).metrics for n in NAMES]
@@ -293,6 +313,6 @@ def test_aggregate_groups_seeds_and_writes_the_tables_and_figure(local_sweep):
     assert set(group["cost"]) == {"cpu_s", "peak_rss_mb", "wall_s"}
     assert group["benchmark"] is None  # train-only points
     table = (out / "aggregate.md").read_text()
-    assert "## burgers-po-k5" in table and "| (preset) | 2 | 40 |" in table
+    assert "## burgers-po-k5-paper" in table and "| (preset) | 2 | 40 |" in table
     assert (out / "sample-efficiency.png").read_bytes()[:4] == b"\x89PNG"
     assert aggregate(out, fast=False)["groups"] == {}

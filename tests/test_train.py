@@ -12,7 +12,7 @@ from helpers import reloads_the_same, timeless
 
 from symctl import artifacts
 from symctl.cli import main
-from symctl.config import PRESETS, config_from_dict, config_to_dict, load_config
+from symctl.config import PRESETS, RENAMED, config_from_dict, config_to_dict, load_config
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.evaluation import evaluate, evaluation_task
@@ -39,23 +39,42 @@ from symctl.runs import RunFileError, load_run, save_run
 def test_presets_have_the_paper_budgets():
     budgets = {name: cfg.real_step_budget for name, cfg in PRESETS.items()}
     assert budgets["burgers-fo-baseline"] == budgets["burgers-po-baseline"] == 15_360
-    assert budgets["burgers-fo-k5"] == budgets["burgers-po-nu001-k5"] == 2_400
-    assert budgets["burgers-fo-k10"] == 1_200
+    assert budgets["burgers-fo-k5-paper"] == budgets["burgers-po-nu001-k5-paper"] == 2_400
+    assert budgets["burgers-fo-k10-paper"] == 1_200
     assert budgets["ns-baseline"] == 97_280
-    assert budgets["ns-k5-lat8"] == budgets["ns-k5-lat4"] == 1990 + 21 * 199
-    assert PRESETS["burgers-fo-nu001-k5"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 41
-    assert PRESETS["ns-k5-projected"].real_step_budget == budgets["ns-k5-lat8"]
+    assert budgets["ns-k5-lat8-paper"] == budgets["ns-k5-lat4-paper"] == 1990 + 21 * 199
+    assert PRESETS["burgers-fo-nu001-k5-paper"].env_overrides == {"nu": 0.01}
+    assert len(PRESETS) == 46
+    assert PRESETS["ns-k5-linear-id"].real_step_budget == budgets["ns-k5-lat8-paper"]
     assert PRESETS["ns-baseline-projected"].real_step_budget == 1990 + 97_280
     projected = PRESETS["burgers-fo-baseline-projected"]
     assert projected.real_step_budget == 200 + 15_360  # the warm-up for the projection
     assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
     observed = PRESETS["burgers-fo-k5-observed"]  # the k5 budget, a longer random warm-up
     assert observed.real_step_budget == 1000 + 7 * 200 == 2_400
-    conserved = PRESETS["burgers-po-nu001-k5-conserved"]  # the observed preset, 3 changes
+    conserved = PRESETS["burgers-po-nu001-k5-linear-id"]  # the observed preset, 3 changes
     assert conserved.conserved_mean and conserved.surrogate.activation == "identity"
     assert conserved.ppo.n_epochs == 1
     assert conserved.real_step_budget == 2_400
+    for name in ("burgers-fo-k5", "burgers-po-nu001-k5", "ns-k5"):  # the output-error fit
+        config, linear = PRESETS[name], PRESETS[f"{name}-linear-id"]
+        assert config.surrogate.fit == "output-error" and config.surrogate.threshold_every_refit
+        assert config.surrogate.state_degree == 1 and config.surrogate.activation == "identity"
+        assert config.real_step_budget == linear.real_step_budget
+        assert (config.ppo, config.conserved_mean) == (linear.ppo, linear.conserved_mean)
+
+
+def test_old_preset_names_resolve_to_the_new_ones_with_a_notice(tmp_path, capsys):
+    assert set(RENAMED.values()) <= set(PRESETS) and not set(RENAMED) & set(PRESETS)
+    assert load_config("burgers-fo-nu001-k5-conserved") == PRESETS["burgers-fo-nu001-k5-linear-id"]
+    assert "'burgers-fo-nu001-k5-conserved' is now called" in capsys.readouterr().err
+    path = tmp_path / "old.toml"
+    path.write_text('preset = "ns-k5-projected"\nn_collections = 3\n')
+    config = load_config(path)
+    assert config.surrogate == PRESETS["ns-k5-linear-id"].surrogate and config.name == "old"
+    assert "'ns-k5-projected' is now called 'ns-k5-linear-id'" in capsys.readouterr().err
+    assert load_config("burgers-fo-k5") == PRESETS["burgers-fo-k5"]  # a new name: no notice
+    assert capsys.readouterr().err == ""
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
@@ -78,7 +97,7 @@ def test_every_preset_trains_fast_and_writes_valid_metrics(preset, tmp_path):
 
 
 def test_interaction_count_equals_the_real_steps_taken(po_trained):
-    config = PRESETS["burgers-po-k5"].fast()
+    config = PRESETS["burgers-po-k5-paper"].fast()
     result = po_trained
     assert (
         result.fom_interactions
@@ -121,7 +140,7 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
     assert abs(directions[0] @ np.ones(64) / 8) > 0.95
     with pytest.raises(ValueError, match="1 <= k <= n_obs"):
         persistent_projection(obs[:-1], obs[1:], 65)
-    config = PRESETS["burgers-po-k5"].ppo  # no projection
+    config = PRESETS["burgers-po-k5-paper"].ppo  # no projection
     env = RescaleActions(PDEVecEnv(make_task("burgers-po")[0], config.n_envs))
     with pytest.raises(TypeError, match="no PersistentProjection"):
         set_projection(make_ppo(config, env, seed=0), directions, 0.0, 1.0)
@@ -143,10 +162,10 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
 
 @pytest.mark.slow
 def test_two_seeded_fast_runs_give_identical_metrics():
-    a = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
-    b = timeless(train(PRESETS["burgers-fo-k5"], seed=3, fast=True).metrics())
+    a = timeless(train(PRESETS["burgers-fo-k5-paper"], seed=3, fast=True).metrics())
+    b = timeless(train(PRESETS["burgers-fo-k5-paper"], seed=3, fast=True).metrics())
     assert a == b
-    c = timeless(train(PRESETS["burgers-fo-k5"], seed=4, fast=True).metrics())
+    c = timeless(train(PRESETS["burgers-fo-k5-paper"], seed=4, fast=True).metrics())
     assert c["final"] != a["final"]
 
 
@@ -161,7 +180,11 @@ def test_a_run_directory_reloads_and_evaluates_without_retraining(po_trained, tm
 
 @pytest.mark.parametrize(
     ("preset", "paper"),
-    [("burgers-po-k5", "burgers-po"), ("burgers-fo-k5", "burgers-fo"), ("ns-k5-lat8", "ns")],
+    [
+        ("burgers-po-k5-paper", "burgers-po"),
+        ("burgers-fo-k5-paper", "burgers-fo"),
+        ("ns-k5-lat8-paper", "ns"),
+    ],
 )
 def test_parameter_counts_match_the_paper(preset, paper):
     config = PRESETS[preset]
@@ -173,27 +196,29 @@ def test_parameter_counts_match_the_paper(preset, paper):
 
 
 def test_the_paper_ppo_settings_are_the_presets():
-    burgers, ns = PRESETS["burgers-fo-k10"], PRESETS["ns-k5-lat4"]
+    burgers, ns = PRESETS["burgers-fo-k10-paper"], PRESETS["ns-k5-lat4-paper"]
     ppo = burgers.ppo
     assert (ppo.learning_rate, ppo.gamma, ppo.gae_lambda, ppo.clip_range) == (3e-4, 0.99, 0.95, 0.3)
     assert (ppo.n_epochs, ppo.batch_size, ppo.max_grad_norm, ppo.hidden) == (30, 128, 0.5, 128)
     assert ppo.n_samples == 256 and ns.ppo.n_samples == 128
     assert burgers.ppo_updates_per_collection == 9
-    assert PRESETS["burgers-po-k5"].ppo_updates_per_collection == 4
+    assert PRESETS["burgers-po-k5-paper"].ppo_updates_per_collection == 4
     assert ns.surrogate.architecture == "ns-lat4"
-    assert PRESETS["ns-k5-lat8"].surrogate.architecture == "ns-lat8"
+    assert PRESETS["ns-k5-lat8-paper"].surrogate.architecture == "ns-lat8"
 
 
 def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
     for config in PRESETS.values():
         assert config_from_dict(json.loads(json.dumps(config_to_dict(config)))) == config
     path = tmp_path / "my.toml"
-    path.write_text('preset = "burgers-fo-k5"\nn_collections = 3\n[ppo]\nlearning_rate = 1e-4\n')
+    path.write_text(
+        'preset = "burgers-fo-k5-paper"\nn_collections = 3\n[ppo]\nlearning_rate = 1e-4\n'
+    )
     config = load_config(path)
     assert config.n_collections == 3 and config.ppo.learning_rate == 1e-4
     assert config.name == "my"  # a changed config is not labelled as the paper's preset
-    assert config.surrogate == PRESETS["burgers-fo-k5"].surrogate
-    path.write_text('preset = "burgers-fo-k5"\n[ppo]\nlearnig_rate = 1e-4\n')
+    assert config.surrogate == PRESETS["burgers-fo-k5-paper"].surrogate
+    path.write_text('preset = "burgers-fo-k5-paper"\n[ppo]\nlearnig_rate = 1e-4\n')
     with pytest.raises(
         ValueError, match=r"unknown key 'learnig_rate' in \[ppo\]; did you mean 'learning_rate'"
     ):
@@ -201,7 +226,7 @@ def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
     path.write_text("n_colections = 3\n")
     with pytest.raises(ValueError, match="did you mean 'n_collections'"):
         load_config(path)
-    with pytest.raises(KeyError, match="did you mean 'burgers-fo-k5'"):
+    with pytest.raises(KeyError, match="did you mean 'burgers-fo-k5-paper'"):
         load_config("burgers-fo-k6")
 
 
@@ -270,7 +295,7 @@ def test_the_ns_presets_show_the_phase_and_the_ablation_is_the_papers_observatio
     assert all(c.ppo.phase for c in PRESETS.values() if c.env == "ns")
     assert not any(c.ppo.phase for c in PRESETS.values() if c.env != "ns")
     paper = load_config("benchmarks/ablations/ns-k5-projected-no-time.toml")
-    timed = PRESETS["ns-k5-projected"]
+    timed = PRESETS["ns-k5-linear-id"]
     assert paper.name == "ns-k5-projected-no-time" and not paper.ppo.phase
     assert replace(paper, name=timed.name, ppo=replace(paper.ppo, phase=True)) == timed
     with pytest.raises(ValueError, match="time-invariant"):
@@ -354,25 +379,15 @@ def test_the_switch_restores_the_papers_observation_and_old_configs_read_as_off(
 
 
 def _output_error_config():
-    """The nu = 0.01 FO linear-identification preset with the output-error fit, thresholded
-    at every refit (the experiment of benchmarks/ablations/fo-nu001-k5-output-error.toml)."""
-    base = PRESETS["burgers-fo-nu001-k5-conserved"]
-    surrogate = replace(
-        base.surrogate,
-        fit="output-error",
-        epochs=30,
-        refit_epochs=10,
-        warm_start=True,
-        horizon=5,
-        sparsity=0.0,
-        threshold=0.05,
-        threshold_every_refit=True,
-    )
+    """The nu = 0.01 FO output-error preset with smaller fits (the fast budget cuts them)."""
+    base = PRESETS["burgers-fo-nu001-k5"]
+    surrogate = replace(base.surrogate, epochs=30, refit_epochs=10, horizon=5, threshold=0.2)
     return replace(base, name="fo-nu001-k5-output-error", surrogate=surrogate)
 
 
-def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_path):
-    from symctl.pipeline.control import run_plant
+def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_path, capsys):
+    from symctl.control.nmpc import LatentNMPC
+    from symctl.pipeline.control import build_controller, run_plant
     from symctl.symbolic.latent_model import LatentModel
 
     config = _output_error_config()
@@ -393,10 +408,28 @@ def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_p
     assert [f["epochs"] for f in fits] == [2] + [1] * config.fast().n_collections  # the caps
     out = tmp_path / "run"
     save_run(result, out)
-    assert main(["equations", str(out)]) == 0
+    assert main(["equations", str(out), "--format", "json"]) == 0
+    printed = json.loads(capsys.readouterr().out)["terms"]
     latent = LatentModel.from_json((out / "latent_model.json").read_bytes())
     plant = run_plant(out).plant
     np.testing.assert_array_equal(plant.latent.coefficients, latent.coefficients)
+    # the printed equations are what the NMPC evaluates, term by term: the coefficients of
+    # its latent map, recovered by least squares on the library's monomials at random points
+    nmpc = build_controller("nmpc", run_plant(out), 5, None, make_task("burgers-fo")).policy
+    assert isinstance(nmpc, LatentNMPC)
+    points = np.random.default_rng(0).normal(size=(64, latent.n_state + latent.n_control))
+    f = nmpc.plant.latent_map()
+    values = np.array([f(p[: latent.n_state], p[latent.n_state :]).full().ravel() for p in points])
+    monomials = np.prod(points[:, None, :] ** latent.exponents[None], axis=2)
+    recovered = np.linalg.lstsq(monomials, values, rcond=None)[0]
+    evaluated = {
+        (tuple(latent.exponents[row]), eq + 1): recovered[row, eq]
+        for row, eq in zip(*np.nonzero(np.abs(recovered) > 1e-9), strict=True)
+    }
+    shown = {(tuple(t["exponents"]), t["equation"]): t["coefficient"] for t in printed}
+    assert set(shown) == set(evaluated) and len(shown) == latent.active_terms
+    for term, coefficient in shown.items():
+        assert evaluated[term] == pytest.approx(coefficient, rel=1e-9, abs=1e-12), term
     active = latent.coefficients != 0
     assert not np.any(active & (mask == 0))  # every printed term is one PPO trained with
     np.testing.assert_array_equal(active[:, 1:], mask[:, 1:] > 0)

@@ -2,11 +2,11 @@
 
 A config's fields are the keyword arguments of the objects it builds (PPO, the surrogate,
 the Dyna loop); each fact lives in one place and the rest is derived (the real-step budget,
-for one, follows from the loop's fields). ``load_config("burgers-fo-k5")`` returns a preset;
+for one, follows from the loop's fields). ``load_config("burgers-fo-k5-paper")`` returns a preset;
 ``load_config("my.toml")`` reads a file with the same keys, where ``preset = "..."`` starts
 from a preset and unknown keys are errors that suggest the close match::
 
-    preset = "burgers-fo-k5"
+    preset = "burgers-fo-k5-paper"
     n_collections = 20
 
     [ppo]
@@ -20,13 +20,14 @@ reading and writing in ``_files``.
 """
 
 from symctl.config._files import config_from_dict, config_to_dict, load_config
-from symctl.config._presets import PAPER_RESULTS, PRESETS
+from symctl.config._presets import PAPER_RESULTS, PRESETS, RENAMED, resolve_preset
 from symctl.config._schema import PPOConfig, SurrogateConfig, TrainConfig
 from symctl.errors import ConfigError
 
 __all__ = [
     "PAPER_RESULTS",
     "PRESETS",
+    "RENAMED",
     "ConfigError",
     "PPOConfig",
     "SurrogateConfig",
@@ -34,4 +35,5 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "load_config",
+    "resolve_preset",
 ]

@@ -8,7 +8,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from symctl.config._presets import PRESETS
+from symctl.config._presets import PRESETS, resolve_preset
 from symctl.config._schema import PPOConfig, SurrogateConfig, TrainConfig
 from symctl.errors import ConfigError, UnknownNameError, suggest
 
@@ -59,6 +59,7 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
 def _preset_name(name: Any) -> str:
     if not isinstance(name, str):
         raise ConfigError(f"preset must be a string, got {name!r}")
+    name = resolve_preset(name)
     if name not in PRESETS:
         raise UnknownNameError("training preset", name, PRESETS)
     return name

@@ -1,13 +1,14 @@
-"""The paper's experiments (DESIGN.md's budget table) and the presets beyond it."""
+"""The training presets: the paper's, the recommended method, linear identification."""
 
 from __future__ import annotations
 
+import sys
 from dataclasses import replace
 from typing import Any
 
 from symctl.config._schema import BURGERS_LOG_STD, PPOConfig, SurrogateConfig, TrainConfig
 
-__all__ = ["PAPER_RESULTS", "PRESETS"]
+__all__ = ["PAPER_RESULTS", "PRESETS", "RENAMED", "resolve_preset"]
 
 
 def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) -> TrainConfig:
@@ -72,10 +73,36 @@ def _ns(
 
 def _conserved(config: TrainConfig) -> TrainConfig:
     """``config`` with the mean conserved, a linear autoencoder, one PPO epoch (PRESETS)."""
-    name = config.name.rsplit("-", 1)[0] + "-conserved"
+    name = config.name.rsplit("-", 1)[0] + "-linear-id"
     surrogate = replace(config.surrogate, activation="identity")
     ppo = replace(config.ppo, n_epochs=1)
     return replace(config, name=name, conserved_mean=True, surrogate=surrogate, ppo=ppo)
+
+
+def _output_error(config: TrainConfig, name: str) -> TrainConfig:
+    """``config`` with its surrogate fitted by output error, thresholded at every refit.
+
+    The recommended Dyna presets (see PRESETS): the linear-identification preset's
+    autoencoders (linear) and SINDy-C model learned jointly by
+    :func:`~symctl.surrogate.fit_output_error` from its instrumental starting point, the
+    library linear (the quadratic one predicts no better on held-out data and its refits
+    blow up on the policy's data: reports/model-quality.md), thresholded at 0.01 at every
+    refit with the mask frozen, and PPO's last updates on that sparse model.
+    """
+    surrogate = replace(
+        config.surrogate,
+        fit="output-error",
+        activation="identity",
+        state_degree=1,
+        epochs=1500,
+        refit_epochs=100,
+        warm_start=True,
+        horizon=20,
+        sparsity=0.0,
+        threshold=0.01,
+        threshold_every_refit=True,
+    )
+    return replace(config, name=name, surrogate=surrogate)
 
 
 def _residual(config: TrainConfig) -> TrainConfig:
@@ -89,7 +116,7 @@ PRESETS: dict[str, TrainConfig] = {
     for cfg in [
         *(
             _burgers(
-                f"{env}-{kind}",
+                f"{env}-{kind}" if kind == "baseline" else f"{env}-{kind}-paper",
                 env,
                 "model-free" if kind == "baseline" else "dyna",
                 None if kind == "baseline" else int(kind[1:]),
@@ -99,7 +126,7 @@ PRESETS: dict[str, TrainConfig] = {
         ),
         *(
             _burgers(
-                f"{env}-nu001-{kind}",
+                f"{env}-nu001-baseline" if kind == "baseline" else f"{env}-nu001-k5-paper",
                 env,
                 "model-free" if kind == "baseline" else "dyna",
                 None if kind == "baseline" else 5,
@@ -109,10 +136,10 @@ PRESETS: dict[str, TrainConfig] = {
             for kind in ("baseline", "k5")
         ),
         _ns("ns-baseline", "model-free", "ns-lat8"),
-        _ns("ns-k5-lat8", "dyna", "ns-lat8"),
-        _ns("ns-k5-lat4", "dyna", "ns-lat4"),
+        _ns("ns-k5-lat8-paper", "dyna", "ns-lat8"),
+        _ns("ns-k5-lat4-paper", "dyna", "ns-lat4"),
         _ns(
-            "ns-k5-projected",
+            "ns-k5-linear-id",
             "dyna",
             "ns-lat8",
             # the Burgers observed presets' PPO updates (reports/paper-experiments.md)
@@ -183,51 +210,51 @@ PRESETS.update(
     for kind, base in (("k5", "observed"), ("baseline", "projected"))
 )
 PRESETS.update(
-    (f"{env}-{nu}k5-conserved", _conserved(PRESETS[f"{env}-{nu}k5-observed"]))
+    (f"{env}-{nu}k5-linear-id", _conserved(PRESETS[f"{env}-{nu}k5-observed"]))
     for env in ("burgers-fo", "burgers-po")
     for nu in ("", "nu001-")
 )
-"""The paper's experiments (DESIGN.md's budget table), the harder nu = 0.01 cases, and the
-``*-k5-predictive`` Burgers presets beyond the paper: the k5 budget with the surrogate
-started from the linear least-squares model of the warm-up data (``init="predictive"``),
-a sparsity weight of 0.01 and no consistency term, with which the fitted model keeps its
-actuators (reports/control-benchmark.md). The ``*-k5-projected`` presets (also at
-nu = 0.01) take as the latent model the linear model that instrumental variables estimate
-from the data (``init="instrumental"``, ``epochs = 0``: no gradient steps, which on noisy
-data pull the conserved mean's coefficient back towards the attenuated least-squares value)
-re-estimated on the whole buffer at every refit (``warm_start = false``), give the policy the
-projection of the observation onto the two persistent directions of the warm-up
-(``[ppo] projection = 2``) and make the surrogate env add the real sensor noise to what the
-policy sees (``[surrogate] observation_noise``); the ``*-baseline-projected`` presets are
-the model-free baseline with the same policy (and a 200-step random warm-up for its
-projection). The ``*-k5-observed`` presets are the projected ones with a Kalman filter
-between the sensors and the policy (``[ppo] observer = true``), at the same 2400 real steps
-split differently: a random warm-up of 1000 steps (the data that identify the filter's
-actuator gain; closed-loop data barely do) and 7 collections of 200, and with PPO updates of
-1024 surrogate samples at a learning rate of 1e-4 (the paper's 256 at 3e-4 leave the policy's
-gains noisy); at nu = 0.01 the filter, the policy's input and the latent state have 4
-dimensions instead of 2. ``ns-k5-projected`` is the Navier--Stokes cavity with the
-projected policy (six persistent directions, and the phase ``t / 199`` passed on beside
-them) and the instrumental linear latent model, no sensor noise to add, and the observed
-presets' PPO updates; ``ns-baseline-projected`` is the model-free NS baseline with the same
-policy (and 1990 random-action steps for its projection). Every Navier--Stokes preset, the
-paper's included, shows its policy and critic the phase of the episode (``[ppo] phase =
-true``: the reward tracks a reference flow that changes with the step, which the paper's
-policy of the field alone could not tell apart); ``[ppo] phase = false`` is the paper's
-observation (``benchmarks/ablations/ns-k5-projected-no-time.toml``).
-The ``*-residual`` presets (Burgers, both nu) are the ``*-k5-observed`` and
-``*-baseline-projected`` ones with the policy's action a residual on the P baseline
-(``[ppo] feedback_gain = 5``): the actuators receive the proportional controller's command
-plus the policy's, so that PPO starts from P and learns a correction of it (residual policy
-learning). The ``*-k5-conserved`` presets (Burgers, both nu) are the ``*-k5-observed`` ones
-with the observations' mean conserved at zero action by the surrogate, the projection and
-the filter (``conserved_mean = true``: the first latent state is the mean and keeps itself,
-only the actuators' effect on it is estimated) and linear autoencoders (``[surrogate]
-activation = "identity"``: the projection exactly, where the sigmoid units of the
-instrumental initialisation bend large coordinates), and with one PPO epoch per update
-instead of the paper's 30 (``[ppo] n_epochs = 1``: the critic explains none of the
-returns on Burgers, and on PO fewer passes over each batch did better at every step from
-30 to 1; reports/paper-experiments.md)."""
+PRESETS.update(
+    (name, _output_error(PRESETS[f"{name}-linear-id"], name))
+    for name in [f"{env}-{nu}k5" for env in ("burgers-fo", "burgers-po") for nu in ("", "nu001-")]
+    + ["ns-k5"]
+)
+"""The training presets, per case (Burgers FO and PO at nu = 1 and nu = 0.01; the cavity).
+
+- ``{case}-k5`` and ``ns-k5``, the recommended Dyna method: autoencoders and SINDy-C
+  learned jointly by output error (:func:`_output_error`), thresholded at every refit.
+- ``{case}-k5-paper``, ``burgers-{fo,po}-k10-paper``, ``ns-k5-lat8-paper`` and
+  ``ns-k5-lat4-paper``, the paper's configurations: nonlinear autoencoders, the gradient fit
+  of its loss, one threshold after the last update.
+- ``{case}-k5-linear-id`` and ``ns-k5-linear-id``, linear identification: a fixed projection
+  as the autoencoder, the linear rows of SINDy-C by instrumental variables, no gradient step.
+- ``{case}-baseline`` and ``ns-baseline``, model-free PPO at the paper's budget.
+
+``{case}`` is ``burgers-fo``, ``burgers-po``, ``burgers-fo-nu001`` or ``burgers-po-nu001``.
+Old names of presets resolve through :data:`RENAMED`.
+
+The other presets are the steps that led to the linear-identification ones, kept for the
+ablations under ``benchmarks/ablations/`` that start from them. The ``*-k5-predictive``
+presets start the paper's surrogate from the linear least-squares model of the warm-up data
+with a sparsity weight of 0.01 and no consistency term. The ``*-k5-projected`` Burgers presets
+take as the latent model the linear model that instrumental variables estimate from the data
+(``init="instrumental"``, ``epochs = 0``) re-estimated on the whole buffer at every refit, give
+the policy the projection of the observation onto the two persistent directions of the
+warm-up (``[ppo] projection = 2``) and make the surrogate env add the real sensor noise to what
+the policy sees; the ``*-baseline-projected`` presets are the model-free baseline with the same
+policy. The ``*-k5-observed`` presets put a Kalman filter between the sensors and the policy
+(``[ppo] observer = true``) at the same 2400 real steps split as a random warm-up of 1000 and 7
+collections of 200, with PPO updates of 1024 surrogate samples at a learning rate of 1e-4; at
+nu = 0.01 the filter, the policy's input and the latent state have 4 dimensions. The
+``*-residual`` presets make the policy's action a residual on the P baseline (``[ppo]
+feedback_gain = 5``). The ``*-k5-linear-id`` presets are the observed ones with the
+observations' mean conserved at zero action (``conserved_mean = true``), linear autoencoders
+and one PPO epoch per update (reports/paper-experiments.md). ``ns-k5-linear-id`` shows its
+policy six persistent directions and ``ns-baseline-projected`` is the model-free NS baseline
+with the same policy. Every Navier--Stokes preset, the paper's included, shows its policy and
+critic the phase ``t / 199`` of the episode (``[ppo] phase = true``: the reward tracks a
+reference flow that changes with the step); ``[ppo] phase = false`` is the paper's
+observation (``benchmarks/ablations/ns-k5-projected-no-time.toml``)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode
@@ -236,12 +263,38 @@ returns on Burgers, and on PO fewer passes over each batch did better at every s
 #: steps counted as real, observations one step late), so these are marks, not targets.
 PAPER_RESULTS: dict[str, tuple[float, float | None, int]] = {
     "burgers-fo-baseline": (-8.52, 3.47, 12000),
-    "burgers-fo-k5": (-17.24, None, 2400),
-    "burgers-fo-k10": (-17.22, None, 1200),
+    "burgers-fo-k5-paper": (-17.24, None, 2400),
+    "burgers-fo-k10-paper": (-17.22, None, 1200),
     "burgers-po-baseline": (-85.42, None, 12000),
-    "burgers-po-k5": (-51.95, None, 2400),
-    "burgers-po-k10": (-82.52, None, 1200),
+    "burgers-po-k5-paper": (-51.95, None, 2400),
+    "burgers-po-k10-paper": (-82.52, None, 1200),
     "ns-baseline": (-24.88, None, 97280),
-    "ns-k5-lat8": (-3.61, None, 19456),
-    "ns-k5-lat4": (-60.09, None, 19456),
+    "ns-k5-lat8-paper": (-3.61, None, 19456),
+    "ns-k5-lat4-paper": (-60.09, None, 19456),
 }
+
+
+#: Names of presets before the learned model had its own (old name: new name). The paper's
+#: ``burgers-fo-k5`` and its kin are now ``...-paper``; the names without the suffix are the
+#: output-error presets, so only the names that were not reused resolve.
+RENAMED: dict[str, str] = {
+    **{
+        f"{env}-{nu}k5-conserved": f"{env}-{nu}k5-linear-id"
+        for env in ("burgers-fo", "burgers-po")
+        for nu in ("", "nu001-")
+    },
+    "ns-k5-projected": "ns-k5-linear-id",
+    "burgers-fo-k10": "burgers-fo-k10-paper",
+    "burgers-po-k10": "burgers-po-k10-paper",
+    "ns-k5-lat8": "ns-k5-lat8-paper",
+    "ns-k5-lat4": "ns-k5-lat4-paper",
+}
+
+
+def resolve_preset(name: str) -> str:
+    """``name``, or the preset it was renamed to (with a one-line notice on stderr)."""
+    if name in RENAMED:
+        new = RENAMED[name]
+        print(f"symctl: preset {name!r} is now called {new!r}", file=sys.stderr)
+        return new
+    return name

@@ -2,11 +2,11 @@
 
 A sweep is a :class:`SweepSpec` (in TOML, :func:`load_spec`); :func:`points` expands it into
 :class:`SweepPoint` s, each an ordinary run directory under the sweep's, named by the values
-it varies (``burgers-fo-k5/k10-t0.01/seed-2``; a dimension of one value is set but not
+it varies (``burgers-fo-k5-paper/k10-t0.01/seed-2``; a dimension of one value is set but not
 named). :func:`run_sweep` runs them; :func:`aggregate` and :func:`write_aggregate` tabulate
 mean ± std over the seeds::
 
-    spec = load_spec("sweep.toml")          # presets = ["burgers-fo-k5"], seeds = [0, 1, 2]
+    spec = load_spec("sweep.toml")          # presets = ["burgers-fo-k5-paper"], seeds = [0, 1, 2]
     result = run_sweep(spec, "runs/sweep")  # every core; skips finished points
     write_aggregate("runs/sweep")           # aggregate.json, aggregate.md, sample-efficiency.png
 
@@ -47,11 +47,11 @@ peak RSS; one thread; measured on a shared 2-core x86-64 machine, torch 2.13 CPU
 sweep records these per point in ``sweep.json``), to size a sweep or a task's ``memory``::
 
     point                              CPU s    peak RSS   wall
-    burgers-fo-k5, train only          72       372 MiB    87 s
-    burgers-fo-k5, whole pipeline      89       553 MiB    93 s
-    burgers-fo-k5 --fast, train only    3.5     342 MiB     2.5 s
-    burgers-fo-k5 --fast, pipeline     15       484 MiB    21 s
-    burgers-po-k5 --fast, train only    3.5     338 MiB     2.4 s
+    burgers-fo-k5-paper, train only          72       372 MiB    87 s
+    burgers-fo-k5-paper, whole pipeline      89       553 MiB    93 s
+    burgers-fo-k5-paper --fast, train only    3.5     342 MiB     2.5 s
+    burgers-fo-k5-paper --fast, pipeline     15       484 MiB    21 s
+    burgers-po-k5-paper --fast, train only    3.5     338 MiB     2.4 s
 
 A spawned worker adds about 2 s of wall time before its point starts, a Ray worker about
 as much, and a local Ray instance about 4 s to start.

@@ -1,7 +1,7 @@
 """Mean ± std over training seeds of a sweep's runs: ``aggregate.json``, ``.md`` and a figure.
 
-Runs are grouped by their directory minus the ``seed-S`` level (``burgers-fo-k5/k10/seed-2``
-joins ``burgers-fo-k5/k10``), so any tree of run directories aggregates, a sweep's or one of
+Runs are grouped by their directory minus the ``seed-S`` level (``burgers-fo-k5-paper/k10/seed-2``
+joins ``burgers-fo-k5-paper/k10``), so any tree of run directories aggregates, a sweep's or one of
 ``symctl train`` runs laid out as ``PRESET/seed-S``. An aggregated window has the schema of
 ``symctl evaluate``'s (:class:`symctl.evaluation.WindowStats`), its spreads over the training
 seeds: ``per_step_mean`` and ``sum_mean`` are means over the runs of theirs, ``per_step_std``

@@ -11,7 +11,7 @@ from itertools import product
 from pathlib import Path
 from typing import Any
 
-from symctl.config import PRESETS, TrainConfig, config_to_dict, load_config
+from symctl.config import TrainConfig, config_to_dict, load_config
 from symctl.errors import UnknownNameError, suggest
 
 __all__ = [
@@ -94,7 +94,7 @@ class SweepSpec:
         Training seeds (>= 0).
     k_dyn : sequence of int, optional
         Sets ``ppo_updates_per_collection = k - 1`` (Dyna presets); the real-step budget
-        stays the preset's (``burgers-fo-k10`` also halves ``n_collections``).
+        stays the preset's (``burgers-fo-k10-paper`` also halves ``n_collections``).
     architecture : sequence of str, optional
         Surrogate architectures (:data:`symctl.surrogate.ARCHITECTURES`: the latent sizes);
         each must fit the preset's env.
@@ -162,7 +162,7 @@ class SweepPoint:
     ----------
     name : str
         The run directory relative to the sweep's, ``PRESET[/GRID-VALUES]/seed-S`` with only
-        the varied grids named (``burgers-fo-k5/k10-t0.01/seed-2``).
+        the varied grids named (``burgers-fo-k5-paper/k10-t0.01/seed-2``).
     config : TrainConfig
         The resolved config (not yet cut by ``fast``: training does that).
     params : dict
@@ -188,11 +188,7 @@ class SweepPoint:
 def _resolve(preset: str | TrainConfig) -> TrainConfig:
     if isinstance(preset, TrainConfig):
         return preset
-    if preset.endswith(".toml") or Path(preset).is_file():
-        return load_config(preset)
-    if preset not in PRESETS:
-        raise UnknownNameError("training preset", preset, PRESETS)
-    return PRESETS[preset]
+    return load_config(preset)  # a TOML file or a preset's name (an old name resolves)
 
 
 def _apply(config: TrainConfig, params: Mapping[str, Any]) -> TrainConfig:
@@ -287,7 +283,7 @@ def load_spec(path: str | Path) -> SweepSpec:
 
     ::
 
-        presets = ["burgers-fo-k5", "configs/slow-lr.toml"]
+        presets = ["burgers-fo-k5-paper", "configs/slow-lr.toml"]
         seeds = [0, 1, 2]
         k_dyn = [5, 10]
         threshold = [0.15, 0.01]

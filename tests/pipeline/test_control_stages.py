@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from symctl.pipeline.control import CONTROLLERS
 from symctl.rl import train
 from symctl.runs import save_run
 
-OUTPUT_ERROR = Path(__file__).parents[2] / "benchmarks/ablations/fo-nu001-k5-output-error.toml"
+OUTPUT_ERROR = "burgers-fo-nu001-k5"  # the recommended preset of the case
 
 
 def test_stages_say_which_command_to_run_first(po_run, po_baseline_run, tmp_path, capsys):

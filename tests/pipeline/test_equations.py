@@ -40,7 +40,7 @@ def test_deployed_model_is_written_with_its_provenance(run_copy):
     assert (p["mode"], p["surrogate"], p["preset"], p["seed"]) == (
         "deployed",
         "surrogate",
-        "burgers-po-k5",
+        "burgers-po-k5-paper",
         0,
     )
     assert p["one_step_error_sparse"] == metrics["one_step_error_after"]

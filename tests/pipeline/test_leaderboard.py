@@ -86,7 +86,7 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
     names = list(case["controllers"])
     baselines = ["lqg", "lqr-privileged", "p-tuned", "p", "zero", "oracle", "dmdc-mpc"]
     assert names[:7] == baselines
-    learned = [f"burgers-po-k5/{c}" for c in ("ppo", "nmpc", "lmpc", "lqr")]
+    learned = [f"burgers-po-k5-paper/{c}" for c in ("ppo", "nmpc", "lmpc", "lqr")]
     assert names[7:] == ["burgers-po-baseline/ppo", *learned]  # presets in name order
     comparisons = 0
     lqg = read_values(board / "values.json")["cases"]["burgers-po"]["lqg"]
@@ -114,7 +114,7 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
                 expected = "beats" if paired["diff"] > 0 else "loses to"
             assert paired["verdict"] == expected
     assert comparisons == data["comparisons"]
-    ppo = case["controllers"]["burgers-po-k5/ppo"]
+    ppo = case["controllers"]["burgers-po-k5-paper/ppo"]
     assert (
         ppo["training_seeds"] == [0]
         and ppo["fast"]
@@ -159,9 +159,9 @@ def test_the_oracle_is_replayed_and_every_controller_gets_its_gap_closed(board):
     assert row[zero_column].endswith("(0)") and row[zero_column + 1].endswith("(1)")  # zero, P
     # the learned controllers against the peer: a second family of comparisons
     assert data["peer_comparisons"] == 2 * 5  # two windows x five learned controllers
-    vs = controllers["burgers-po-k5/nmpc"]["windows"]["train"]["vs_peer"]
+    vs = controllers["burgers-po-k5-paper/nmpc"]["windows"]["train"]["vs_peer"]
     fits = np.mean(values["dmdc-mpc"]["train"], axis=0)  # one training seed, three data seeds
-    again = paired_difference(np.array(values["burgers-po-k5/nmpc"]["train"][0]), fits)
+    again = paired_difference(np.array(values["burgers-po-k5-paper/nmpc"]["train"][0]), fits)
     assert (vs["diff"], vs["ci95"]) == (again.mean, list(again.ci95))
     assert vs["p_holm"] >= again.p_value
 
@@ -185,8 +185,10 @@ def test_the_leaderboard_numbers_are_the_controllers_own_on_the_test_set(board):
     assert values["cases"]["burgers-po"]["p"]["train"] == [p_train.tolist()]
     again = paired_from_values(values, "burgers-po", "train", "p", "lqg")
     assert again == diff
-    ppo = paired_from_values(values, "burgers-po", "extrapolation", "burgers-po-k5/ppo", "lqg")
-    paired = case["burgers-po-k5/ppo"]["windows"]["extrapolation"]["paired_vs"]
+    ppo = paired_from_values(
+        values, "burgers-po", "extrapolation", "burgers-po-k5-paper/ppo", "lqg"
+    )
+    paired = case["burgers-po-k5-paper/ppo"]["windows"]["extrapolation"]["paired_vs"]
     assert (ppo.mean, list(ppo.ci95)) == (paired["diff"], paired["ci95"])
     two = {"cases": {"c": {"a": {"w": [[1.0, 2.0]] * 2}, "b": {"w": [[1.0, 0.0]] * 3}}}}
     with pytest.raises(ValueError, match="2 training seeds and 'b' 3"):
@@ -207,7 +209,7 @@ def test_the_markdown_renders_from_the_json_alone(board, tmp_path, capsys):
     assert "old table" not in text and table in text and text.endswith("the rest\n")
     assert with_headline(text, data) == text  # regenerating changes nothing
     md = leaderboard_markdown(data)
-    assert "## `burgers-po`" in md and "Partial" in md and "`burgers-po-k5/nmpc`" in md
+    assert "## `burgers-po`" in md and "Partial" in md and "`burgers-po-k5-paper/nmpc`" in md
     rows = [line for line in table.splitlines() if line.startswith("| `burgers-po`")]
     assert len(rows) == 2  # one per learned preset (the Dyna run, the model-free run)
     with pytest.raises(ValueError, match="no leaderboard block"):
@@ -237,10 +239,10 @@ def test_bad_leaderboard_arguments_are_refused(board, tmp_path, capsys, po_pipel
 @pytest.mark.parametrize(
     ("preset", "cases"),
     [
-        ("burgers-fo-k5-conserved", ["burgers-fo"]),
-        ("burgers-po-nu001-k5-conserved", ["burgers-po-nu001", "burgers-po-bell"]),
+        ("burgers-fo-k5-linear-id", ["burgers-fo"]),
+        ("burgers-po-nu001-k5-linear-id", ["burgers-po-nu001", "burgers-po-bell"]),
         ("burgers-fo-nu001-k5-residual", ["burgers-fo-nu001", "burgers-fo-bell"]),
-        ("ns-k5-projected", ["ns"]),
+        ("ns-k5-linear-id", ["ns"]),
     ],
 )
 def test_a_run_is_scored_on_its_own_case_and_on_the_bell_at_its_physics(preset, cases):
@@ -251,7 +253,7 @@ def test_a_run_is_scored_on_its_own_case_and_on_the_bell_at_its_physics(preset, 
 def test_a_run_on_an_env_of_no_case_is_refused():
     from dataclasses import replace
 
-    config = replace(PRESETS["burgers-fo-k5"], env_overrides={"nu": 0.1})
+    config = replace(PRESETS["burgers-fo-k5-paper"], env_overrides={"nu": 0.1})
     with pytest.raises(ValueError, match="none of the leaderboard's cases"):
         run_cases(SimpleNamespace(config=config, directory=Path("run")))
 

@@ -147,7 +147,7 @@ def test_bad_settings_and_data_are_refused():
 
 
 def test_configs_refuse_what_the_fit_cannot_do():
-    base = PRESETS["burgers-fo-nu001-k5-conserved"]
+    base = PRESETS["burgers-fo-nu001-k5-linear-id"]
     with pytest.raises(ConfigError, match="refit_epochs"):
         replace(base.surrogate, refit_epochs=3)  # the gradient fit
     oe = replace(base.surrogate, fit="output-error", epochs=10, warm_start=True)
