@@ -75,6 +75,15 @@ class EquilibriumAnalysis:
     spectral_radius : float
     stable : bool
         ``spectral_radius < 1``.
+    conserved_states : tuple of int
+        The coordinates the latent map conserves
+        (:attr:`~symctl.symbolic.latent_model.LatentModel.conserved_states`). Their rows of
+        ``A`` are unit rows, so the eigenvalues are theirs (exactly 1) and those of ``A``
+        without their rows and columns.
+    reduced_spectral_radius : float or None
+        The spectral radius of ``A`` without the conserved coordinates (None when there are
+        none): below 1, states near the point converge to the family of equilibria along
+        the conserved coordinates, which ``stable`` (false at an eigenvalue 1) does not say.
     system : control.StateSpace
         The discrete-time system ``(A, B, C, 0)`` with the given ``dt``.
     ctrb_rank, obsv_rank : int
@@ -108,6 +117,8 @@ class EquilibriumAnalysis:
     eigenvalues: ComplexArray
     spectral_radius: float
     stable: bool
+    conserved_states: tuple[int, ...]
+    reduced_spectral_radius: float | None
     system: Any
     ctrb_rank: int
     obsv_rank: int
@@ -144,6 +155,8 @@ class EquilibriumAnalysis:
             "eigenvalues": _eig_list(self.eigenvalues),
             "spectral_radius": _num(self.spectral_radius),
             "stable": self.stable,
+            "conserved_states": list(self.conserved_states),
+            "reduced_spectral_radius": _num(self.reduced_spectral_radius),
             "ctrb_rank": self.ctrb_rank,
             "obsv_rank": self.obsv_rank,
             "n_state": self.n_state,
@@ -239,6 +252,9 @@ def analyse_equilibrium(
         raise ValueError(f"observation must have {plant.n_state} columns, got shape {c.shape}")
     eig = _eigenvalues(a)
     radius = _radius(eig)
+    held = plant.latent.conserved_states
+    rest = [j for j in range(len(a)) if j not in held]
+    reduced = (_radius(_eigenvalues(a[np.ix_(rest, rest)])) if rest else 0.0) if held else None
     k, lqr_failure = _lqr(a, b, lin.Q, lin.R, rank_rtol)
     cl_eig = cl_radius = p = p_residual = None
     if k is None:
@@ -265,6 +281,8 @@ def analyse_equilibrium(
         eigenvalues=eig,
         spectral_radius=radius,
         stable=radius < 1,
+        conserved_states=held,
+        reduced_spectral_radius=reduced,
         system=control.ss(a, b, c, np.zeros((len(c), plant.n_actions)), dt),
         ctrb_rank=_rank(control.ctrb(a, b), rank_rtol),
         obsv_rank=_rank(control.obsv(a, c), rank_rtol),

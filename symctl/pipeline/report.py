@@ -273,6 +273,15 @@ def _analysis_section(analysis: dict[str, Any], out: Path) -> Section:
             "along it, each with an eigenvalue exactly 1, and the table's point holds it at "
             "the encoded target's value."
         )
+        for e in analysis["equilibria"][:1]:
+            reduced = e.get("reduced_spectral_radius")
+            if reduced is not None:
+                verdict = "converge to" if reduced < 1 else "do not all converge to"
+                blocks.append(
+                    f"Without the conserved coordinates the spectral radius at the point is "
+                    f"{_fmt(reduced)}: nearby states {verdict} the family (the table's "
+                    "\"stable\" asks for every eigenvalue inside the unit circle)."
+                )
     if not analysis["equilibria"]:
         blocks.append(f"No equilibrium: {analysis['fallback']['reason']}.")
         rows.append(_equilibrium_row(analysis["fallback"], "fallback (encoded target)"))

@@ -233,13 +233,19 @@ def test_a_conserved_coordinate_gives_a_family_of_equilibria_with_eigenvalue_one
     (point,) = result.equilibria  # held at the target's z1 = 0.5: z2 = (0.05 - 0.05) / 0.5
     np.testing.assert_allclose(point.z, [0.5, 0.0], atol=1e-12)
     assert 1.0 in point.eigenvalues.real.tolist()  # exactly
-    assert json.loads(json.dumps(result.to_dict()))["conserved_states"] == [0]
+    # not stable (an eigenvalue 1), but the rest of the spectrum is z2's own 0.5
+    assert not point.stable and point.conserved_states == (0,)
+    assert point.reduced_spectral_radius == pytest.approx(0.5, abs=1e-12)
+    data = json.loads(json.dumps(result.to_dict()))
+    assert data["conserved_states"] == [0]
+    assert data["equilibria"][0]["reduced_spectral_radius"] == pytest.approx(0.5, abs=1e-12)
     # at a command whose control term does not vanish z1 drifts: no equilibrium at all
     drifting = analyse(plant, u=[0.5], target=[0.5, 0.0], n_starts=8)
     assert drifting.conserved_states == () and drifting.equilibria == ()
     # a coordinate whose own coefficient is not exactly 1 is not conserved
     leaky = _plant([(Z1, (1 - 1e-12, 0)), (Z2, (0, 0.5)), (U, (0.3, 1))])
     assert leaky.latent.conserved_states == ()
+    assert analyse_equilibrium(leaky, [0.0, 0.0]).reduced_spectral_radius is None
 
 
 def test_region_without_roots_reports_them_outside(cubic):
