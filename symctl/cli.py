@@ -1,4 +1,4 @@
-"""Command line: a thin dispatcher over the library (``symctl --help``)."""
+"""Command line of symctl (``symctl --help``): each command one stage of the library."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from symctl import __version__
 from symctl.artifacts import atomic_write_text
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
@@ -26,6 +27,17 @@ from symctl.evaluation import (
 )
 
 __all__ = ["format_benchmark", "format_table", "main"]
+
+DESCRIPTION = """\
+Interpretable, data-efficient control of PDEs (Burgers 1D, the Navier-Stokes cavity).
+
+symctl trains PPO Dyna-style on a learned sparse latent model of the PDE (autoencoders and
+SINDy-C), prints that model's equations, analyses its equilibria and stability, and races the
+latent NMPC, the linear MPC, LQR, PPO and the classical controllers on the real PDE.
+
+  symctl presets                              the training presets
+  symctl run burgers-fo-nu001-k5 --out DIR    train, equations, analysis, benchmark, report
+  symctl baselines                            the classical controllers on every case"""
 
 CONTROLLERS = ("zero", "p", "constant", "open-loop", "reference-lid")
 FORMATS = ("latex", "text", "markdown", "json")  # symctl.pipeline.equations.FORMATS
@@ -430,10 +442,29 @@ def _cmd_aggregate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from symctl.config import RENAMED, preset_order, preset_summary
+
+    names = preset_order()
+    width = max(map(len, names))
+    for name in names:
+        print(f"{name:<{width}}  {preset_summary(name)}")
+    renamed = ", ".join(f"{old} -> {new}" for old, new in RENAMED.items())
+    print(f"\nold names that still resolve: {renamed}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``symctl``."""
-    parser = argparse.ArgumentParser(prog="symctl", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="symctl",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"symctl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    ps = sub.add_parser("presets", help="list the training presets, one line each")
+    ps.set_defaults(func=_cmd_presets)
 
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument(

@@ -90,6 +90,25 @@ def _dense_mask_at(run: Path, value: float) -> np.ndarray:
 
 
 @pytest.mark.slow
+def test_presets_lists_every_preset_in_one_line_the_recommended_first(capsys):
+    from symctl import __version__
+    from symctl.config import PRESETS, RENAMED
+
+    assert main(["presets"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    listed = [line.split()[0] for line in lines[: len(PRESETS)]]
+    assert sorted(listed) == sorted(PRESETS) and listed[0] == "burgers-fo-k5"
+    assert all("real steps" in line for line in lines[: len(PRESETS)])
+    assert "recommended: autoencoders and SINDy-C fitted jointly by output error" in lines[0]
+    assert all(f"{old} -> {new}" in lines[-1] for old, new in RENAMED.items())
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.strip() == f"symctl {__version__}"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "symctl run burgers-fo-nu001-k5 --out DIR" in capsys.readouterr().out
+
+
 def test_report_regenerates_the_report_from_the_runs_files(po_pipeline, tmp_path, capsys):
     run = copy_run(po_pipeline, tmp_path)
     shutil.rmtree(run / "report")

@@ -20,7 +20,14 @@ reading and writing in ``_files``.
 """
 
 from symctl.config._files import config_from_dict, config_to_dict, load_config
-from symctl.config._presets import PAPER_RESULTS, PRESETS, RENAMED, resolve_preset
+from symctl.config._presets import (
+    PAPER_RESULTS,
+    PRESETS,
+    RENAMED,
+    preset_order,
+    preset_summary,
+    resolve_preset,
+)
 from symctl.config._schema import PPOConfig, SurrogateConfig, TrainConfig
 from symctl.errors import ConfigError
 
@@ -35,5 +42,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "load_config",
+    "preset_order",
+    "preset_summary",
     "resolve_preset",
 ]

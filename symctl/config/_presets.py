@@ -8,7 +8,14 @@ from typing import Any
 
 from symctl.config._schema import BURGERS_LOG_STD, PPOConfig, SurrogateConfig, TrainConfig
 
-__all__ = ["PAPER_RESULTS", "PRESETS", "RENAMED", "resolve_preset"]
+__all__ = [
+    "PAPER_RESULTS",
+    "PRESETS",
+    "RENAMED",
+    "preset_order",
+    "preset_summary",
+    "resolve_preset",
+]
 
 
 def _burgers(name: str, env: str, method: str, k: int | None, **overrides: Any) -> TrainConfig:
@@ -298,3 +305,38 @@ def resolve_preset(name: str) -> str:
         print(f"symctl: preset {name!r} is now called {new!r}", file=sys.stderr)
         return new
     return name
+
+
+#: What each family of presets runs, by the end of its name (the longest match wins).
+_FAMILIES = {
+    "-k5": "recommended: autoencoders and SINDy-C fitted jointly by output error",
+    "-paper": "the paper's configuration (nonlinear autoencoders, gradient fit)",
+    "-linear-id": "linear identification: instrumental variables behind a fixed projection",
+    "-baseline": "model-free PPO",
+    "-predictive": "ablation step: the paper's fit from the least-squares model",
+    "-projected": "ablation step: instrumental variables, the policy on a projection",
+    "-observed": "ablation step: the projected preset behind a Kalman filter",
+    "-residual": "ablation step: the policy a residual on the P controller",
+    "-baseline-projected": "ablation step: model-free PPO, the policy on a projection",
+    "-baseline-residual": "ablation step: model-free PPO, a residual on the P controller",
+}
+
+
+def _family(name: str) -> str | None:
+    return max((s for s in _FAMILIES if name.endswith(s)), key=len, default=None)
+
+
+def preset_summary(name: str) -> str:
+    """One line on what preset ``name`` runs: its family, case and real-step budget."""
+    config = PRESETS[name]
+    family = _family(name)
+    what = _FAMILIES[family] if family else "preset"
+    nu = config.env_overrides.get("nu")
+    case = config.env + ("" if nu is None else f" (nu = {nu:g})")
+    return f"{what}; {case}, {config.real_step_budget:,} real steps"
+
+
+def preset_order() -> list[str]:
+    """The presets' names, the recommended first, then the paper's, linear id, baselines."""
+    order = list(_FAMILIES)
+    return sorted(PRESETS, key=lambda n: (order.index(_family(n) or "-k5"), n))

@@ -280,7 +280,7 @@ def _analysis_section(analysis: dict[str, Any], out: Path) -> Section:
                 blocks.append(
                     f"Without the conserved coordinates the spectral radius at the point is "
                     f"{_fmt(reduced)}: nearby states {verdict} the family (the table's "
-                    "\"stable\" asks for every eigenvalue inside the unit circle)."
+                    '"stable" asks for every eigenvalue inside the unit circle).'
                 )
     if not analysis["equilibria"]:
         blocks.append(f"No equilibrium: {analysis['fallback']['reason']}.")
