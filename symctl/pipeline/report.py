@@ -149,7 +149,7 @@ def write_report(
     buffer = load_buffer(run, verify=False)  # run_plant verified the run
     sections = [
         _run_section(rp, versions),
-        _equations_section(rp.plant.latent),
+        _equations_section(rp.plant.latent, _noise_floor(buffer, _task(rp))),
         _sparsity_section(rp, buffer, out),
         _curve_section(rp, baseline, out),
         _analysis_section(analysis, out),
@@ -180,18 +180,40 @@ def _run_section(rp: Any, versions: dict[str, str]) -> Section:
     return Section(SECTIONS[0], [Table(["item", "value"], rows)])
 
 
-def _equations_section(latent: LatentModel) -> Section:
+def _noise_floor(buffer: Any, task: Any) -> float | None:
+    """The normalised error of a model that predicted the noise-free observations exactly.
+
+    The held-out errors compare predictions with noisy sensor readings: ``n_obs sigma^2``
+    over the readings' spread ``mean |y - mean(y)|^2`` is what the noise alone contributes
+    (None without sensor noise).
+    """
+    sigma = float(getattr(task, "observation_noise_std", 0.0))
+    y = np.asarray(buffer.next_observations, np.float64)
+    spread = float(((y - y.mean(axis=0)) ** 2).sum(axis=1).mean()) if len(y) else 0.0
+    if sigma == 0 or spread == 0:
+        return None
+    return min(1.0, y.shape[1] * sigma**2 / spread)
+
+
+def _equations_section(latent: LatentModel, noise_floor: float | None = None) -> Section:
     p = latent.provenance
     rollouts = (p.get("rollout_error_sparse"), p.get("rollout_error_dense"))
     diverged = " (n/a: the rollout diverged)" if None in rollouts else ""
+    noise = (
+        ""
+        if noise_floor is None
+        else " The targets are noisy sensor readings: their noise alone accounts for "
+        f"{_fmt(noise_floor, 3)}, what a model predicting the noise-free field exactly would "
+        "score."
+    )
     text = (
         f"The {p.get('mode', 'deployed')} sparse model at threshold {p.get('threshold')}: "
         f"{latent.active_terms} active of {latent.coefficients.size} coefficients. "
         f"Held-out one-step error {_fmt(p.get('one_step_error_sparse'), 3)} against the dense "
         f"model's {_fmt(p.get('one_step_error_dense'), 3)}; rollout error "
         f"{_fmt(rollouts[0], 3)} against {_fmt(rollouts[1], 3)}{diverged} (1 is no better "
-        "than predicting the mean). This is the model the surrogate env, the MPC and the "
-        "analysis use."
+        f"than predicting the mean).{noise} This is the model the surrogate env, the MPC and "
+        "the analysis use."
     )
     return Section(SECTIONS[1], [text, Equations(to_markdown(latent), to_mathml(latent))])
 

@@ -197,3 +197,19 @@ def test_the_report_checks_see_a_changed_number(po_pipeline):
         check_benchmark_table(
             md.replace(f"| {row[3]} |", f"| {changed} ± {row[3].split(' ± ')[1]} |", 1), benchmark
         )
+
+
+def test_the_noise_floor_is_what_noise_alone_adds_to_the_held_out_error():
+    from types import SimpleNamespace
+
+    from symctl.data import TransitionBuffer
+    from symctl.pipeline.report import _noise_floor
+
+    rng = np.random.default_rng(0)
+    clean = rng.normal(0.0, 1.0, (4001, 8))  # unit variance per sensor
+    noisy = clean + rng.normal(0.0, 0.5, clean.shape)
+    buffer = TransitionBuffer(n_obs=8, n_actions=1)
+    buffer.add_episode(noisy, np.zeros((4000, 1)), warmup=True)
+    floor = _noise_floor(buffer, SimpleNamespace(observation_noise_std=0.5))
+    assert floor == pytest.approx(0.25 / 1.25, rel=0.03)  # sigma^2 / (signal + noise)
+    assert _noise_floor(buffer, SimpleNamespace(observation_noise_std=0.0)) is None
