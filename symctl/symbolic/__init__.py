@@ -1,6 +1,7 @@
 """The sparse latent model as a symbolic system: data, sympy, LaTeX and CasADi."""
 
 from symctl.symbolic.expressions import (
+    from_sympy,
     symbols,
     terms_table,
     to_latex,
@@ -14,6 +15,7 @@ from symctl.symbolic.latent_model import LatentModel
 
 __all__ = [
     "LatentModel",
+    "from_sympy",
     "symbols",
     "terms_table",
     "to_latex",

@@ -22,6 +22,7 @@ import sympy
 from symctl.symbolic.latent_model import LatentModel
 
 __all__ = [
+    "from_sympy",
     "symbols",
     "term_name",
     "terms_table",
@@ -66,6 +67,82 @@ def to_sympy(model: LatentModel, rational: bool = False) -> sympy.Matrix:
         ]
         rows.append(sympy.Add(*terms))
     return sympy.Matrix(rows)
+
+
+def from_sympy(
+    expressions: Any, like: LatentModel, extend: bool = False, **provenance: Any
+) -> LatentModel:
+    """The latent model of edited right-hand sides, in the symbols of :func:`symbols`.
+
+    The inverse of :func:`to_sympy`: ``from_sympy(to_sympy(m), m)`` has ``m``'s exponent
+    table and coefficients exactly (to_sympy's 17-digit Floats and its rationals both round
+    to the same float64). Each expression must be a polynomial in the latent states and
+    controls with numeric coefficients.
+
+    Parameters
+    ----------
+    expressions : sequence of sympy expressions, or a sympy Matrix
+        One right-hand side per latent state of ``like``.
+    like : LatentModel
+        The model whose sizes, library (exponent table) and provenance the result keeps.
+    extend : bool
+        Append the terms that are not in ``like``'s library to the exponent table, instead
+        of refusing them (a model with a new physics term; a constant term is a row of
+        zeros).
+    **provenance
+        Added to ``like``'s provenance (which gets ``edited = True``).
+
+    Raises
+    ------
+    ValueError
+        If the number of expressions is not ``like.n_state``, an expression is not a
+        polynomial in the latent symbols with numeric coefficients, or a term lies outside
+        the library and ``extend`` is false.
+    """
+    rows = list(expressions)
+    if len(rows) != like.n_state:
+        raise ValueError(f"need {like.n_state} right-hand sides (one per state), got {len(rows)}")
+    state, control = symbols(like)
+    variables = state + control
+    exponents = [tuple(int(e) for e in row) for row in like.exponents]
+    terms: dict[tuple[int, ...], dict[int, float]] = {}
+    for j, expr in enumerate(rows):
+        expr = sympy.sympify(expr)
+        unknown = expr.free_symbols - set(variables)
+        if unknown:
+            names = ", ".join(sorted(map(str, unknown)))
+            raise ValueError(f"right-hand side {j + 1} has symbols outside the model: {names}")
+        try:
+            poly = sympy.Poly(sympy.expand(expr), *variables)
+        except sympy.PolynomialError as err:
+            raise ValueError(f"right-hand side {j + 1} is not a polynomial: {err}") from None
+        for monomial, coefficient in poly.terms():
+            if coefficient == 0:  # the zero polynomial's one term
+                continue
+            if not coefficient.is_number:
+                raise ValueError(
+                    f"right-hand side {j + 1}: coefficient {coefficient} is not a number"
+                )
+            terms.setdefault(tuple(monomial), {})[j] = float(coefficient)
+    outside = [m for m in terms if m not in exponents]
+    if outside and not extend:
+        names = ", ".join(term_name(np.array(m), like.n_state) or "1" for m in outside)
+        raise ValueError(
+            f"terms outside the model's library: {names} (pass extend=True to add them)"
+        )
+    exponents += outside
+    coefficients = np.zeros((len(exponents), like.n_state))
+    index = {m: i for i, m in enumerate(exponents)}
+    for monomial, columns in terms.items():
+        for j, value in columns.items():
+            coefficients[index[monomial], j] = value
+    return LatentModel(
+        exponents=np.array(exponents, dtype=np.int64),
+        coefficients=coefficients,
+        n_state=like.n_state,
+        n_control=like.n_control,
+        provenance={**like.provenance, "edited": True, **provenance},
+    )
 
 
 def term_name(row: np.ndarray, n_state: int, time: str = "", sep: str = " ") -> str:

@@ -9,7 +9,15 @@ import torch
 from helpers import KNOWN_ARCH, known_system_buffer
 
 from symctl.surrogate import AESINDyC, Architecture, Surrogate
-from symctl.symbolic import LatentModel, symbols, to_latex, to_markdown, to_sympy, to_text
+from symctl.symbolic import (
+    LatentModel,
+    from_sympy,
+    symbols,
+    to_latex,
+    to_markdown,
+    to_sympy,
+    to_text,
+)
 from symctl.symbolic.to_casadi import evaluate, latent_jacobians, latent_map, sympy_to_casadi
 
 
@@ -201,3 +209,55 @@ def test_the_threshold_sweep_is_monotone_and_leaves_the_surrogate_alone(tmp_path
         assert (tmp_path / "figure.png").stat().st_size > 5000
     with pytest.raises(ValueError, match="at least one point"):
         plot_threshold_sweep([])
+
+
+def test_sympy_round_trip_is_exact_and_its_casadi_equals_the_exponent_tables(pair):
+    _, latent = pair
+    for rational in (False, True):
+        back = from_sympy(to_sympy(latent, rational=rational), latent)
+        np.testing.assert_array_equal(back.exponents, latent.exponents)
+        np.testing.assert_array_equal(back.coefficients, latent.coefficients)  # bitwise
+        assert back.provenance == {**latent.provenance, "edited": True}
+    import casadi
+
+    z_x, z_u = casadi.SX.sym("z_x", latent.n_state), casadi.SX.sym("z_u", latent.n_control)
+    state, control = symbols(latent)
+    mapping = {**dict(zip(state, casadi.vertsplit(z_x), strict=True))}
+    mapping.update(zip(control, casadi.vertsplit(z_u), strict=True))
+    rhs = [sympy_to_casadi(e, mapping) for e in to_sympy(latent)]
+    by_sympy = casadi.Function("G", [z_x, z_u], [casadi.vertcat(*rhs)])
+    F = latent_map(latent)
+    for x, u in zip(*_points(latent, n=50, seed=3), strict=True):
+        np.testing.assert_allclose(
+            evaluate(by_sympy, x, u)[0], evaluate(F, x, u)[0], rtol=1e-12, atol=1e-12
+        )
+
+
+def test_an_edited_model_keeps_the_change_and_a_new_term_needs_extend():
+    latent = _known()
+    (z1, z2), (u1, u2) = symbols(latent)
+    rhs = to_sympy(latent)
+    edited = [rhs[0] + sympy.Float(0.1) * z2, rhs[1]]  # one coefficient of the library
+    changed = from_sympy(edited, latent)
+    assert changed.coefficients[1, 0] == 0.1 and changed.active_terms == latent.active_terms + 1
+    with pytest.raises(
+        ValueError, match=r"outside the model.s library: z_\{x,2\} z_\{u,1\} \(pass extend"
+    ):
+        from_sympy([rhs[0], rhs[1] + 0.2 * z2 * u1], latent)
+    extended = from_sympy([rhs[0], rhs[1] + 0.2 * z2 * u1 - 0.05], latent, extend=True)
+    assert extended.n_terms == latent.n_terms + 2 and extended.coefficients[-1, 1] == -0.05
+    z_x, z_u = _points(latent, n=5)
+    expected = latent.step(z_x, z_u) + np.stack(
+        [np.zeros(5), 0.2 * z_x[:, 1] * z_u[:, 0] - 0.05], axis=1
+    )
+    np.testing.assert_allclose(extended.step(z_x, z_u), expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        evaluate(latent_map(extended), z_x[0], z_u[0])[0].ravel(), expected[0], atol=1e-12
+    )
+    for bad, match in (
+        ([rhs[0]], "need 2 right-hand sides"),
+        ([rhs[0], sympy.Symbol("k") * z1], "symbols outside the model: k"),
+        ([rhs[0], sympy.sin(z1)], "not a polynomial"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            from_sympy(bad, latent)
