@@ -314,7 +314,7 @@ def _cmd_equations(args: argparse.Namespace) -> int:
     from symctl.pipeline.equations import export_equations
 
     result = export_equations(
-        args.directory, args.threshold, args.display_only, args.precision, args.c_code
+        args.directory, args.threshold, args.display_only, args.precision, args.c_code, args.model
     )
     print(result.render(args.format))
     written = ", ".join(str(f.relative_to(args.directory)) for f in result.files)
@@ -515,6 +515,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     eq.add_argument("--format", choices=FORMATS, default="latex")
     eq.add_argument("--c-code", action="store_true", help="also generate C code in DIR/c/")
+    eq.add_argument(
+        "--model",
+        type=Path,
+        help="deploy this edited latent_model.json on the run's autoencoders instead (then "
+        "`symctl analyze` and `symctl benchmark` use it; run without it to restore the run's)",
+    )
     eq.set_defaults(func=_cmd_equations)
 
     an = sub.add_parser("analyze", help="equilibria, stability and LQR of a run's latent model")

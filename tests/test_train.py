@@ -415,7 +415,7 @@ def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_p
     np.testing.assert_array_equal(plant.latent.coefficients, latent.coefficients)
     # the printed equations are what the NMPC evaluates, term by term: the coefficients of
     # its latent map, recovered by least squares on the library's monomials at random points
-    nmpc = build_controller("nmpc", run_plant(out), 5, None, make_task("burgers-fo")).policy
+    nmpc = build_controller("nmpc", run_plant(out), 5, None, evaluation_task("burgers-fo")).policy
     assert isinstance(nmpc, LatentNMPC)
     points = np.random.default_rng(0).normal(size=(64, latent.n_state + latent.n_control))
     f = nmpc.plant.latent_map()

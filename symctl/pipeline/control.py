@@ -140,7 +140,9 @@ def _run_plant(directory: str | os.PathLike[str], stage: str | None = None) -> R
         surrogate = load_model(info.directory / name)
     except SurrogateFileError as err:
         raise CorruptArtifactError(str(err), info.directory / name) from None
-    if not np.array_equal(LatentModel.from_model(surrogate).coefficients, latent.coefficients):
+    edited = latent.provenance.get("mode") == "edited"  # a user's model on these encoders
+    own = LatentModel.from_model(surrogate)
+    if not edited and not np.array_equal(own.coefficients, latent.coefficients):
         raise RunFileError(
             f"{path} does not match the surrogate it names; rerun `symctl equations "
             f"{info.directory}`"

@@ -10,7 +10,7 @@
     DIR/c/                  with ``c_code``: C source of the latent map, its Jacobians and
                             the encoders/decoder (CasADi code generation)
 
-Three modes, and every output says which one it is:
+Four modes, and every output says which one it is:
 
 - ``deployed`` (no threshold, or the run's own): the sparse model training ended with, the
   model the surrogate env, the MPC and the analysis use;
@@ -19,7 +19,13 @@ Three modes, and every output says which one it is:
   the refit surrogate is written to ``DIR/surrogate-threshold-T/`` and the latent model names
   it, so later stages use the encoders that belong to it;
 - ``display`` (``display_only``): the deployed model, with terms below the threshold hidden
-  from the printout only.
+  from the printout only;
+- ``edited`` (``model_file``): a latent model a user edited (a ``latent_model.json``, read
+  as JSON only: :meth:`~symctl.symbolic.latent_model.LatentModel.from_json`; made, for one,
+  with :func:`~symctl.symbolic.expressions.from_sympy`), on the run's autoencoders. Its sizes
+  must be the surrogate's; its terms may go beyond the library. ``symctl analyze`` and
+  ``symctl benchmark`` then study and race that model; ``symctl equations DIR`` without it
+  restores the deployed one (the run's ``surrogate/`` is never changed).
 
 Every file is written atomically and recorded in the run's ``MANIFEST.json`` as the
 ``equations`` stage's (:func:`symctl.artifacts.recording_stage`): rerunning the stage
@@ -56,7 +62,7 @@ class EquationsResult:
     ----------
     latent : LatentModel
         The model (its ``provenance`` holds the mode, threshold and errors).
-    mode : {"deployed", "refit", "display"}
+    mode : {"deployed", "refit", "display", "edited"}
     threshold : float
         The model's threshold (``deployed``, ``refit``) or the display threshold.
     precision : int
@@ -97,6 +103,11 @@ class EquationsResult:
                 f"deployed model of {p['run']} (threshold {p['threshold']:g}, {active}), "
                 f"terms below {self.threshold:g} hidden in this printout only; the model is "
                 f"unchanged{errors}"
+            )
+        if self.mode == "edited":
+            return (
+                f"edited model ({p.get('edited_from')}) on the autoencoders of {p['run']}, "
+                f"{active}; not fitted to data"
             )
         what = "deployed sparse model" if self.mode == "deployed" else "model refit"
         return f"{what} of {p['run']} at threshold {self.threshold:g}, {active}{errors}"
@@ -145,6 +156,7 @@ def export_equations(
     display_only: bool = False,
     precision: int = 3,
     c_code: bool = False,
+    model_file: str | os.PathLike[str] | None = None,
 ) -> EquationsResult:
     """Write the run's latent model and its equations (see the module docstring).
 
@@ -160,13 +172,17 @@ def export_equations(
         Decimals of the printed coefficients.
     c_code : bool
         Also generate C code of the CasADi functions in ``DIR/c/``.
+    model_file : path, optional
+        An edited latent model to deploy on the run's autoencoders (mode ``edited``).
 
     Raises
     ------
     RunFileError
         If the run is not a Dyna run or lacks a file the mode needs.
     ValueError
-        For a negative threshold or precision, or ``display_only`` without a threshold.
+        For a negative threshold or precision, ``display_only`` without a threshold, a
+        threshold with ``model_file``, or a model file that is not a latent model of the
+        surrogate's sizes.
     """
     if precision < 0:
         raise ValueError(f"precision must be >= 0, got {precision}")
@@ -174,6 +190,8 @@ def export_equations(
         raise ValueError(f"threshold must be >= 0, got {threshold_value}")
     if display_only and threshold_value is None:
         raise ValueError("display_only needs a threshold to hide terms below")
+    if model_file is not None and threshold_value is not None:
+        raise ValueError("an edited model is deployed as it is: it takes no threshold")
     verify_run(directory, skip_stages=("equations",))  # its own outputs are rewritten
     info = read_run(directory, verify=False)
     if info.config.method != "dyna":
@@ -195,7 +213,16 @@ def export_equations(
         "rollout_error_dense": record.get("rollout_error_before"),
     }
     refit_name = None
-    if threshold_value is None or (threshold_value == run_threshold and not display_only):
+    edited = None
+    if model_file is not None:
+        mode, shown = "edited", run_threshold
+        model = load_surrogate(info.directory, verify=False)
+        edited = _edited_model(model_file, model)
+        provenance["edited_from"] = Path(model_file).name
+        for key in list(provenance):  # the run's held-out errors are not this model's
+            if key.endswith(("_error_sparse", "_error_dense")):
+                del provenance[key]
+    elif threshold_value is None or (threshold_value == run_threshold and not display_only):
         mode, shown = "deployed", run_threshold
         model = load_surrogate(info.directory, verify=False)
     elif display_only:
@@ -221,6 +248,14 @@ def export_equations(
         if isinstance(value, float) and not math.isfinite(value):
             provenance[key] = None
     latent = LatentModel.from_model(model, **provenance)
+    if edited is not None:
+        latent = LatentModel(
+            edited.exponents,
+            edited.coefficients,
+            edited.n_state,
+            edited.n_control,
+            {**provenance, "edited": True},
+        )
     out = EquationsResult(latent, mode, shown, precision)
     files = [info.directory / "latent_model.json", info.directory / "equations.tex"]
     files.append(info.directory / "equations.md")
@@ -234,6 +269,21 @@ def export_equations(
         if c_code:
             files.append(_generate_c(model, latent, info.directory / "c"))
     return EquationsResult(latent, mode, shown, precision, files)
+
+
+def _edited_model(path: str | os.PathLike[str], model: AESINDyC) -> LatentModel:
+    """The latent model of ``path``, checked against the sizes of the run's surrogate."""
+    try:
+        latent = LatentModel.from_json(Path(path).read_bytes())
+    except ValueError as err:
+        raise ValueError(f"{path} is not a latent model file: {err}") from None
+    sizes = (model.library.n_state, model.library.n_control)
+    if (latent.n_state, latent.n_control) != sizes:
+        raise ValueError(
+            f"{path} has {latent.n_state} states and {latent.n_control} controls; the run's "
+            f"autoencoders have {sizes[0]} and {sizes[1]}"
+        )
+    return latent
 
 
 def _generate_c(model: AESINDyC, latent: LatentModel, directory: Path) -> Path:

@@ -185,3 +185,61 @@ def test_generated_c_compiles_and_matches(tmp_path):
                 np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-14)
     with pytest.raises(ValueError, match="C identifier"):
         generate_c(functions, tmp_path, "not-an-identifier")
+
+
+def test_an_edited_model_drives_the_analysis_and_the_nmpc(run_copy, tmp_path, capsys):
+    """One coefficient changed and one term added (outside the library) through sympy; the
+    analysis linearises the edited map and the NMPC plans with it; without --model the
+    run's deployed model comes back."""
+    from symctl.control.nmpc import LatentNMPC
+    from symctl.evaluation import evaluation_task
+    from symctl.pipeline.control import build_controller, run_plant
+    from symctl.symbolic import from_sympy, symbols, to_sympy
+
+    assert main(["equations", str(run_copy)]) == 0
+    deployed = LatentModel.from_json((run_copy / "latent_model.json").read_bytes())
+    assert main(["analyze", str(run_copy)]) == 0
+    before = json.loads((run_copy / "analysis.json").read_text())
+    (z1, z2), (u1, _) = symbols(deployed)
+    rhs = to_sympy(deployed)
+    coefficient = rhs[0].coeff(z1) if rhs[0].coeff(z1).is_number else 0
+    rhs[0] = rhs[0] - coefficient * z1 + 0.5 * z1  # one coefficient changed
+    rhs[1] = rhs[1] + 0.25 * z1 * u1  # one term added: a cross term, not in the library
+    with pytest.raises(ValueError, match="outside the model's library"):
+        from_sympy(rhs, deployed)
+    edited = from_sympy(rhs, deployed, extend=True)
+    path = tmp_path / "edited.json"
+    path.write_text(edited.to_json())
+    capsys.readouterr()
+    assert main(["equations", str(run_copy), "--model", str(path), "--format", "text"]) == 0
+    printed = capsys.readouterr().out
+    assert "edited model (edited.json)" in printed and "0.250 z_{x,1}(t)*z_{u,1}(t)" in printed
+    stored = LatentModel.from_json((run_copy / "latent_model.json").read_bytes())
+    np.testing.assert_array_equal(stored.exponents, edited.exponents)
+    np.testing.assert_array_equal(stored.coefficients, edited.coefficients)
+    assert stored.provenance["mode"] == "edited"
+    # the analysis: A's first row is the edited map's, and differs from the deployed one's
+    assert main(["analyze", str(run_copy)]) == 0
+    after = json.loads((run_copy / "analysis.json").read_text())
+    point = after["equilibria"][0] if after["equilibria"] else after["fallback"]
+    a = np.asarray(point["A"])
+    assert a[0, 0] == pytest.approx(0.5, abs=1e-12)
+    old = before["equilibria"][0] if before["equilibria"] else before["fallback"]
+    assert np.asarray(old["A"])[0, 0] != pytest.approx(0.5, abs=1e-6)
+    # the NMPC plans with the edited map, and acts differently from the deployed model's
+    task = evaluation_task("burgers-po")
+    nmpc = build_controller("nmpc", run_plant(run_copy), 5, None, task)
+    assert isinstance(nmpc, LatentNMPC)
+    x, u = np.array([0.3, -0.2]), np.array([0.4, 0.1])
+    np.testing.assert_allclose(
+        nmpc.plant.latent_map()(x, u).full().ravel(), edited.step(x, u), atol=1e-12
+    )
+    obs = np.full((1, task.n_obs), 0.5)
+    acted = nmpc.predict(obs, None, np.ones(1, dtype=bool))[0]
+    assert main(["equations", str(run_copy)]) == 0  # back to the deployed model
+    again = build_controller("nmpc", run_plant(run_copy), 5, None, task)
+    assert not np.allclose(acted, again.predict(obs, None, np.ones(1, dtype=bool))[0])
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"not": "a model"}')
+    assert main(["equations", str(run_copy), "--model", str(bad)]) == 2
+    assert "is not a latent model file" in capsys.readouterr().err
