@@ -309,7 +309,7 @@ def resolve_preset(name: str) -> str:
 
 #: What each family of presets runs, by the end of its name (the longest match wins).
 _FAMILIES = {
-    "-k5": "recommended: autoencoders and SINDy-C fitted jointly by output error",
+    "-k5": "default Dyna method: autoencoders and SINDy-C fitted jointly by output error",
     "-paper": "the paper's configuration (nonlinear autoencoders, gradient fit)",
     "-linear-id": "linear identification: instrumental variables behind a fixed projection",
     "-baseline": "model-free PPO",
