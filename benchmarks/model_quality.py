@@ -11,6 +11,9 @@ and re-render the Markdown from the JSON alone with ``--from results/model-quali
 **Models.** Per run, latent models of the same latent size, fitted to the same data (the
 run's ``buffer.npz``):
 
+- ``recommended``: the deployed sparse model of the recommended preset's run beside it
+  (``runs/leaderboard/<preset without -linear-id>/seed-0``: the output-error fit, the same
+  training seed and so the same warm-up data, then its own policy's data);
 - ``linear-id``: the run's deployed model (``surrogate/``), as loaded: on these presets linear
   system identification (instrumental variables) behind a fixed linear projection;
 - ``paper``: the paper's AE+SINDy-C fit, ``Surrogate(...).fit(buffer)`` with the surrogate
@@ -120,14 +123,28 @@ Array = NDArray[np.float64]
 
 FORMAT = ("symctl-model-quality", 1)
 PRESETS_MEASURED = (
-    "burgers-fo-k5-conserved",
-    "burgers-po-k5-conserved",
-    "burgers-fo-nu001-k5-conserved",
-    "burgers-po-nu001-k5-conserved",
-    "ns-k5-projected",
+    "burgers-fo-k5-linear-id",
+    "burgers-po-k5-linear-id",
+    "burgers-fo-nu001-k5-linear-id",
+    "burgers-po-nu001-k5-linear-id",
+    "ns-k5-linear-id",
 )
 DEFAULT_CASES = {preset: f"runs/leaderboard/{preset}/seed-0" for preset in PRESETS_MEASURED}
-MODELS = ("linear-id", "paper", "paper-dense", "dmdc", "output-error", "output-error-quadratic")
+#: The run of the recommended preset beside each case's (same training seed, so the same
+#: warm-up data; after it each run collects with its own policy).
+DEFAULT_RECOMMENDED = {
+    preset: f"runs/leaderboard/{preset.removesuffix('-linear-id')}/seed-0"
+    for preset in PRESETS_MEASURED
+}
+MODELS = (
+    "recommended",
+    "linear-id",
+    "paper",
+    "paper-dense",
+    "dmdc",
+    "output-error",
+    "output-error-quadratic",
+)
 LINEAR_MODELS = ("linear-id", "dmdc", "output-error")  # linear latent maps by construction
 FAMILIES = ("random", "smooth", "closed-loop")
 HORIZONS = (1, 5, 20)
@@ -144,6 +161,9 @@ PAPER_PRESET = {
     "ns": "ns-k5-lat8-paper",
 }
 DESCRIPTIONS = {
+    "recommended": "the deployed sparse model of the recommended preset's run of the same "
+    "training seed (output error, thresholded at every refit; its own buffer: the same "
+    "warm-up, then its own policy's data)",
     "linear-id": "the run's deployed model as loaded (surrogate/)",
     "paper": "AE+SINDy-C with the paper preset's surrogate settings on the run's architecture, "
     "one fit of the buffer, then thresholded",
@@ -223,6 +243,7 @@ class Case:
     buffer: TransitionBuffer
     deployed: AESINDyC
     observer: LinearObserver | None
+    recommended: tuple[AESINDyC, LinearObserver | None, str] | None = None
 
     @property
     def system(self) -> str:
@@ -235,20 +256,35 @@ class Case:
         return self.deployed.architecture.n_latent_state
 
 
-def load_case(name: str, directory: str | Path) -> Case:
-    """Read what the benchmark needs of a run, verifying those files against its manifest."""
-    path = Path(directory)
+def _read_deployed(path: Path) -> tuple[RunInfo, AESINDyC, LinearObserver | None]:
+    """A Dyna run's config, deployed model and filter, verified against its manifest."""
     manifest = verify_run(path, only=["buffer.npz", "surrogate", "metrics.json"])
     if "observer.npz" in manifest.files:
         verify_run(path, only=["observer.npz"])
     info = read_run(path, verify=False)
     if info.config.method != "dyna":
         raise SystemExit(f"{path} is a model-free run: it has no buffer or latent model")
+    observer = load_observer(path, verify=False) if info.config.ppo.observer else None
+    return info, load_surrogate(path, verify=False), observer
+
+
+def load_case(name: str, directory: str | Path, recommended: str | Path | None = None) -> Case:
+    """Read what the benchmark needs of a run (and of the recommended run beside it)."""
+    path = Path(directory)
+    info, deployed, observer = _read_deployed(path)
     overrides = {k: v for k, v in info.config.env_overrides.items() if k != "episode_steps"}
     task = evaluation_task(info.config.eval_case, **overrides)
-    observer = load_observer(path, verify=False) if info.config.ppo.observer else None
-    deployed = load_surrogate(path, verify=False)
-    return Case(name, info, task, load_buffer(path, verify=False), deployed, observer)
+    beside = None
+    if recommended is not None and Path(recommended).is_dir():
+        other, model, filt = _read_deployed(Path(recommended))
+        if (other.config.eval_case, other.config.env_overrides) != (
+            info.config.eval_case,
+            info.config.env_overrides,
+        ):
+            raise SystemExit(f"{recommended} is a run of another case than {path}")
+        beside = (model, filt, str(recommended))
+    buffer = load_buffer(path, verify=False)
+    return Case(name, info, task, buffer, deployed, observer, beside)
 
 
 def describe(model: AESINDyC) -> dict[str, Any]:
@@ -343,12 +379,15 @@ def build_models(case: Case) -> dict[str, Fitted]:
         "linear-id": (TorchModel(case.deployed), describe(case.deployed), 0.0),
         **fit_paper(case),
     }
+    if case.recommended is not None:
+        model, _, run = case.recommended
+        models["recommended"] = (TorchModel(model), {**describe(model), "run": run}, 0.0)
     tic = time.perf_counter()
     dmdc = DMDc.from_buffer(case.buffer, case.latent_size)
     models["dmdc"] = (dmdc, dmdc.to_dict(), time.perf_counter() - tic)
     models["output-error"] = fit_by_output_error(case, 1)
     models["output-error-quadratic"] = fit_by_output_error(case, 2)
-    return {name: models[name] for name in MODELS}
+    return {name: models[name] for name in MODELS if name in models}
 
 
 # -- held-out trajectories ---------------------------------------------------------------------
@@ -695,17 +734,25 @@ def finite(value: Any) -> Any:
     return value
 
 
-def measure_case(name: str, directory: str | Path, n: int) -> dict[str, Any]:
-    """Every measure of every model on one run."""
+def measure_case(
+    name: str, directory: str | Path, n: int, recommended: str | Path | None = None
+) -> dict[str, Any]:
+    """Every measure of every model on one run (and the recommended run's model beside it)."""
     tic = time.perf_counter()
-    case = load_case(name, directory)
+    case = load_case(name, directory, recommended)
     log(f"{name}: latent size {case.latent_size}, {len(case.buffer)} transitions; fitting")
     models = build_models(case)
     log(f"{name}: paper fit {models['paper'][2]:.1f} s; simulating {n} trajectories per family")
     data = {family: simulate(case, family, n) for family in FAMILIES}
-    kalman = None
-    if case.observer is not None:
-        kalman = {f: kalman_reconstruction(case.observer, d) for f, d in data.items()}
+    filters = {
+        "linear-id": case.observer,
+        "recommended": None if case.recommended is None else case.recommended[1],
+    }
+    kalman = {
+        m: {f: kalman_reconstruction(o, d) for f, d in data.items()}
+        for m, o in filters.items()
+        if o is not None
+    }
     setup = response_setup(case)
     truth = true_response(case, setup)
     results: dict[str, Any] = {}
@@ -715,8 +762,8 @@ def measure_case(name: str, directory: str | Path, n: int) -> dict[str, Any]:
             errors[family] = {
                 "encoded": horizon_errors(model, d.noisy, d),
                 "kalman": None
-                if kalman is None or model_name != "linear-id"
-                else horizon_errors(model, kalman[family], d),
+                if model_name not in kalman
+                else horizon_errors(model, kalman[model_name][family], d),
             }
         results[model_name] = {
             "description": DESCRIPTIONS[model_name],
@@ -855,6 +902,37 @@ def _ratio_table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _target_table(data: dict[str, Any]) -> list[str]:
+    """The recommended run's 20-step error over the best earlier linear model's."""
+    lines = [
+        "| case | start | " + " | ".join(FAMILIES) + " |",
+        "|---|---|" + "---:|" * len(FAMILIES),
+    ]
+    for case, entry in data["cases"].items():
+        models = entry["models"]
+        if "recommended" not in models:
+            continue
+        for start in ("encoded", "kalman"):
+            cells = []
+            for f in FAMILIES:
+                mine = (models["recommended"]["error"][f].get(start) or {}).get("20")
+                others = {
+                    m: (models[m]["error"][f].get(start) or {}).get("20")
+                    for m in ("linear-id", "dmdc")
+                    if m in models
+                }
+                others = {m: e for m, e in others.items() if e is not None}
+                if mine is None or not others:
+                    cells.append("-")
+                    continue
+                best = min(others, key=others.__getitem__)
+                cells.append(
+                    f"{mine:.3g} / {others[best]:.3g} = {mine / others[best]:.2f} ({best})"
+                )
+            lines.append(f"| `{case}` | {start} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _response_table(data: dict[str, Any]) -> list[str]:
     lines = [
         "| case | model | mean | mode / POD 1 | mode / POD 2 | mode / POD 3 |",
@@ -918,6 +996,16 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         *_linear_pde_table(data),
         "",
+        "## The recommended model against the earlier linear ones (20 steps)",
+        "",
+        "The deployed sparse model of the recommended preset's run (`recommended`) over the "
+        "best of `linear-id` and `dmdc` (same latent size; `dmdc` on the linear-id run's "
+        "buffer, the recommended model on its own run's): its 20-step error / theirs = the "
+        "ratio (which model is the best), from one noisy observation (`encoded`) and from "
+        "each run's own Kalman filter (`kalman`; `dmdc` has none).",
+        "",
+        *_target_table(data),
+        "",
         "## Nonlinear against linear (20 steps, from one noisy observation)",
         "",
         "Per family, the 20-step error of the quadratic output-error model over the best of "
@@ -932,10 +1020,10 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "## From the run's Kalman estimate",
         "",
-        "The deployed model of the runs whose policy acts through a filter, started from the "
-        "encoding of the filter's reconstruction (what the run's model-based controllers "
-        "see). The other models have no estimator of their own: they are "
-        "measured from the encoded observation only.",
+        "The deployed models of runs whose policy acts through a filter (`linear-id`, "
+        "`recommended`), started from the encoding of their own filter's reconstruction (what "
+        "the run's model-based controllers see). The other models have no estimator of their "
+        "own: they are measured from the encoded observation only.",
         "",
         *_error_table(data, "kalman"),
         "",
@@ -1011,7 +1099,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     cases = {}
     for name in names:
         log(f"== {name} ({runs[name]})")
-        cases[name] = measure_case(name, runs[name], args.trajectories)
+        beside = DEFAULT_RECOMMENDED.get(name) if runs[name] == DEFAULT_CASES.get(name) else None
+        cases[name] = measure_case(name, runs[name], args.trajectories, beside)
     settings = {
         "trajectories": args.trajectories,
         "horizons": list(HORIZONS),

@@ -1,4 +1,4 @@
-r"""The recommended Dyna presets against the linear-identification ones they start from, on ``dev``.
+r"""The default Dyna presets against the linear-identification ones they start from, on ``dev``.
 
 Compares, per Burgers case (FO and PO at nu = 1 and nu = 0.01), the Dyna runs of the
 output-error preset (``burgers-fo-k5``, ...; the surrogate fitted by

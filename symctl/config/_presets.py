@@ -1,4 +1,4 @@
-"""The training presets: the paper's, the recommended method, linear identification."""
+"""The training presets: the paper's, the default Dyna method, linear identification."""
 
 from __future__ import annotations
 
@@ -89,7 +89,7 @@ def _conserved(config: TrainConfig) -> TrainConfig:
 def _output_error(config: TrainConfig, name: str) -> TrainConfig:
     """``config`` with its surrogate fitted by output error, thresholded at every refit.
 
-    The recommended Dyna presets (see PRESETS): the linear-identification preset's
+    The default Dyna presets (see PRESETS): the linear-identification preset's
     autoencoders (linear) and SINDy-C model learned jointly by
     :func:`~symctl.surrogate.fit_output_error` from its instrumental starting point, the
     library linear (the quadratic one predicts no better on held-out data and its refits
@@ -228,8 +228,9 @@ PRESETS.update(
 )
 """The training presets, per case (Burgers FO and PO at nu = 1 and nu = 0.01; the cavity).
 
-- ``{case}-k5`` and ``ns-k5``, the recommended Dyna method: autoencoders and SINDy-C
-  learned jointly by output error (:func:`_output_error`), thresholded at every refit.
+- ``{case}-k5`` and ``ns-k5``, the default Dyna method: autoencoders and SINDy-C learned
+  jointly by output error (:func:`_output_error`), thresholded at every refit (on ``test``
+  better than linear identification at nu = 0.01 and on the cavity, worse at nu = 1 FO).
 - ``{case}-k5-paper``, ``burgers-{fo,po}-k10-paper``, ``ns-k5-lat8-paper`` and
   ``ns-k5-lat4-paper``, the paper's configurations: nonlinear autoencoders, the gradient fit
   of its loss, one threshold after the last update.
@@ -337,6 +338,6 @@ def preset_summary(name: str) -> str:
 
 
 def preset_order() -> list[str]:
-    """The presets' names, the recommended first, then the paper's, linear id, baselines."""
+    """The presets' names: the default Dyna presets, the paper's, linear id, baselines, the rest."""
     order = list(_FAMILIES)
     return sorted(PRESETS, key=lambda n: (order.index(_family(n) or "-k5"), n))
