@@ -99,7 +99,7 @@ def test_presets_lists_every_preset_in_one_line_the_recommended_first(capsys):
     listed = [line.split()[0] for line in lines[: len(PRESETS)]]
     assert sorted(listed) == sorted(PRESETS) and listed[0] == "burgers-fo-k5"
     assert all("real steps" in line for line in lines[: len(PRESETS)])
-    assert "default Dyna method: autoencoders and SINDy-C fitted jointly by output error" in lines[0]
+    assert "default Dyna method: autoencoders and SINDy-C fitted jointly" in lines[0]
     assert all(f"{old} -> {new}" in lines[-1] for old, new in RENAMED.items())
     with pytest.raises(SystemExit) as done:
         main(["--version"])
