@@ -1,9 +1,12 @@
 """Which of the claims made on the ``dev`` seeds survive on the held-out ``test`` set.
 
-Run (after the leaderboard, whose per-initial-condition values it reads; nothing is
-evaluated again)::
+Run on the leaderboard whose per-initial-condition values it reads (nothing is evaluated
+again). The claims name the controllers of the leaderboard of commit 5ace47a (the
+``*-k5-conserved`` presets and their variants, before the presets were renamed), so its
+values are the input::
 
-    .venv/bin/python benchmarks/claims.py --values results/leaderboard/values.json \
+    git show 5ace47a:results/leaderboard/values.json > old-values.json
+    .venv/bin/python benchmarks/claims.py --values old-values.json \
         --json results/claims.json --markdown reports/claims-on-test.md
 
 Each claim the README and the reports made from the five ``dev`` seeds (and held-out

@@ -275,6 +275,8 @@ def load_case(name: str, directory: str | Path, recommended: str | Path | None =
     overrides = {k: v for k, v in info.config.env_overrides.items() if k != "episode_steps"}
     task = evaluation_task(info.config.eval_case, **overrides)
     beside = None
+    if recommended is not None and not Path(recommended).is_dir():
+        log(f"{name}: no run at {recommended}; the recommended model is not measured")
     if recommended is not None and Path(recommended).is_dir():
         other, model, filt = _read_deployed(Path(recommended))
         if (other.config.eval_case, other.config.env_overrides) != (

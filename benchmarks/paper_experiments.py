@@ -117,7 +117,7 @@ GROUPS = {
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
     **{  # the observed presets without and with the mean conserved
-        f"{env}-conserved": (f"{env}-k5-observed", f"{env}-k5-conserved")
+        f"{env}-conserved": (f"{env}-k5-observed", f"{env}-k5-linear-id")
         for env in ("burgers-fo", "burgers-po", "burgers-fo-nu001", "burgers-po-nu001")
     },
 }

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate the committed reports of the reference runs (reports/<preset>/): the whole
 # pipeline at the full budget, training seed 0, single-threaded as the other reports. About
-# 22 minutes on 2 cores (ns-k5-lat8-paper alone takes about 9, ns-k5-linear-id about 5). The run
+# 25 minutes on 2 cores (ns-k5-lat8-paper alone takes about 9, ns-k5-linear-id about 5). The run
 # directories go to runs/reference/ (kept out of git); the ns-k5-lat8-paper latent model is refit
 # at threshold 0.01, at which it keeps 9 terms (the paper's 0.15 leaves none).
 set -euo pipefail
@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export OMP_NUM_THREADS=1
 mkdir -p runs/reference
-for spec in burgers-fo-k5-paper burgers-po-k5-paper burgers-fo-k5-predictive ns-k5-lat8-paper:0.01 ns-k5-linear-id; do
+for spec in burgers-fo-nu001-k5 burgers-fo-k5-paper burgers-po-k5-paper burgers-fo-k5-predictive ns-k5-lat8-paper:0.01 ns-k5-linear-id; do
     preset=${spec%%:*}
     threshold=${spec#*:}
     run=runs/reference/$preset

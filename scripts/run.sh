@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Set up (scripts/setup.sh), then run the main job: the classical baselines on every
-# evaluation case of both PDEs, then the whole pipeline on burgers-fo-k5-linear-id
-# (Dyna-style PPO at the k5 budget of 2,400 real steps, on the instrumental-variable
-# AE+SINDy-C surrogate that conserves the field's mean, with a Kalman filter fitted to the
-# data between the sensors and the policy):
+# evaluation case of both PDEs, then the whole pipeline on burgers-fo-nu001-k5 (Burgers at
+# nu = 0.01, fully observed; Dyna-style PPO at the k5 budget of 2,400 real steps on the
+# AE+SINDy-C surrogate fitted by output error, which conserves the field's mean, with a
+# Kalman filter fitted to the data between the sensors and the policy):
 # the training, the sparse latent equations, their equilibria and stability, the benchmark
 # of PPO, the latent NMPC, the linear MPC, LQR and the classical controllers on the real PDE,
 # and the report (runs/quickstart/report/report.md and index.html). A few minutes on 2

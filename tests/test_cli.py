@@ -89,8 +89,7 @@ def _dense_mask_at(run: Path, value: float) -> np.ndarray:
 # -- symctl report ---------------------------------------------------------------------------
 
 
-@pytest.mark.slow
-def test_presets_lists_every_preset_in_one_line_the_recommended_first(capsys):
+def test_presets_lists_every_preset_in_one_line_the_default_ones_first(capsys):
     from symctl import __version__
     from symctl.config import PRESETS, RENAMED
 
@@ -109,6 +108,7 @@ def test_presets_lists_every_preset_in_one_line_the_recommended_first(capsys):
     assert "symctl run burgers-fo-nu001-k5 --out DIR" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_report_regenerates_the_report_from_the_runs_files(po_pipeline, tmp_path, capsys):
     run = copy_run(po_pipeline, tmp_path)
     shutil.rmtree(run / "report")

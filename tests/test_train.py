@@ -226,7 +226,7 @@ def test_configs_round_trip_and_reject_unknown_keys(tmp_path):
     path.write_text("n_colections = 3\n")
     with pytest.raises(ValueError, match="did you mean 'n_collections'"):
         load_config(path)
-    with pytest.raises(KeyError, match="did you mean 'burgers-fo-k5-paper'"):
+    with pytest.raises(KeyError, match="did you mean 'burgers-fo-k5'"):
         load_config("burgers-fo-k6")
 
 
@@ -415,7 +415,9 @@ def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_p
     np.testing.assert_array_equal(plant.latent.coefficients, latent.coefficients)
     # the printed equations are what the NMPC evaluates, term by term: the coefficients of
     # its latent map, recovered by least squares on the library's monomials at random points
-    nmpc = build_controller("nmpc", run_plant(out), 5, None, evaluation_task("burgers-fo")).policy
+    nmpc = build_controller(
+        "nmpc", run_plant(out), 5, None, evaluation_task("burgers-fo", nu=0.01)
+    ).policy
     assert isinstance(nmpc, LatentNMPC)
     points = np.random.default_rng(0).normal(size=(64, latent.n_state + latent.n_control))
     f = nmpc.plant.latent_map()

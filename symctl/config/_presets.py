@@ -89,8 +89,8 @@ def _conserved(config: TrainConfig) -> TrainConfig:
 def _output_error(config: TrainConfig, name: str) -> TrainConfig:
     """``config`` with its surrogate fitted by output error, thresholded at every refit.
 
-    The default Dyna presets (see PRESETS): the linear-identification preset's
-    autoencoders (linear) and SINDy-C model learned jointly by
+    The default Dyna presets (see PRESETS): linear autoencoders (the cavity's linear-id
+    preset has sigmoid ones) and the SINDy-C model learned jointly by
     :func:`~symctl.surrogate.fit_output_error` from its instrumental starting point, the
     library linear (the quadratic one predicts no better on held-out data and its refits
     blow up on the policy's data: reports/model-quality.md), thresholded at 0.01 at every
@@ -234,8 +234,9 @@ PRESETS.update(
 - ``{case}-k5-paper``, ``burgers-{fo,po}-k10-paper``, ``ns-k5-lat8-paper`` and
   ``ns-k5-lat4-paper``, the paper's configurations: nonlinear autoencoders, the gradient fit
   of its loss, one threshold after the last update.
-- ``{case}-k5-linear-id`` and ``ns-k5-linear-id``, linear identification: a fixed projection
-  as the autoencoder, the linear rows of SINDy-C by instrumental variables, no gradient step.
+- ``{case}-k5-linear-id`` and ``ns-k5-linear-id``, linear identification: the linear rows of
+  SINDy-C by instrumental variables, no gradient step, behind a fixed projection as the
+  autoencoder (on the cavity behind the instrumental start's sigmoid autoencoder).
 - ``{case}-baseline`` and ``ns-baseline``, model-free PPO at the paper's budget.
 
 ``{case}`` is ``burgers-fo``, ``burgers-po``, ``burgers-fo-nu001`` or ``burgers-po-nu001``.
@@ -312,7 +313,7 @@ def resolve_preset(name: str) -> str:
 _FAMILIES = {
     "-k5": "default Dyna method: autoencoders and SINDy-C fitted jointly by output error",
     "-paper": "the paper's configuration (nonlinear autoencoders, gradient fit)",
-    "-linear-id": "linear identification: instrumental variables behind a fixed projection",
+    "-linear-id": "linear identification: instrumental variables, no gradient step",
     "-baseline": "model-free PPO",
     "-predictive": "ablation step: the paper's fit from the least-squares model",
     "-projected": "ablation step: instrumental variables, the policy on a projection",

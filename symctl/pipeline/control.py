@@ -141,8 +141,8 @@ def _run_plant(directory: str | os.PathLike[str], stage: str | None = None) -> R
     except SurrogateFileError as err:
         raise CorruptArtifactError(str(err), info.directory / name) from None
     edited = latent.provenance.get("mode") == "edited"  # a user's model on these encoders
-    own = LatentModel.from_model(surrogate)
-    if not edited and not np.array_equal(own.coefficients, latent.coefficients):
+    own = None if edited else LatentModel.from_model(surrogate)
+    if own is not None and not np.array_equal(own.coefficients, latent.coefficients):
         raise RunFileError(
             f"{path} does not match the surrogate it names; rerun `symctl equations "
             f"{info.directory}`"

@@ -42,10 +42,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from symctl.artifacts import atomic_write_text, recording_stage
+from symctl.artifacts import atomic_write_text, read_manifest, recording_stage
 from symctl.rl.train import make_surrogate
 from symctl.runs import RunFileError, RunInfo, load_buffer, load_surrogate, read_run, verify_run
-from symctl.surrogate import AESINDyC, ThresholdResult, save_model, threshold
+from symctl.surrogate import AESINDyC, ThresholdResult, load_model, save_model, threshold
 from symctl.symbolic.expressions import terms_table, to_latex, to_markdown, to_text
 from symctl.symbolic.latent_model import LatentModel
 
@@ -216,9 +216,14 @@ def export_equations(
     edited = None
     if model_file is not None:
         mode, shown = "edited", run_threshold
-        model = load_surrogate(info.directory, verify=False)
-        edited = _edited_model(model_file, model)
-        provenance["edited_from"] = Path(model_file).name
+        edited = _read_model_file(model_file)
+        # the autoencoders of the model it was edited from (a refit one's are its own)
+        name = str(edited.provenance.get("surrogate", "surrogate"))
+        if f"{name}/surrogate.json" not in read_manifest(info.directory).files:
+            raise ValueError(f"{model_file} names a surrogate {name!r} the run does not hold")
+        model = load_model(info.directory / name)
+        _check_sizes(model_file, edited, model)
+        provenance.update(edited_from=Path(model_file).name, surrogate=name)
         for key in list(provenance):  # the run's held-out errors are not this model's
             if key.endswith(("_error_sparse", "_error_dense")):
                 del provenance[key]
@@ -271,19 +276,22 @@ def export_equations(
     return EquationsResult(latent, mode, shown, precision, files)
 
 
-def _edited_model(path: str | os.PathLike[str], model: AESINDyC) -> LatentModel:
-    """The latent model of ``path``, checked against the sizes of the run's surrogate."""
+def _read_model_file(path: str | os.PathLike[str]) -> LatentModel:
+    """The latent model of a ``latent_model.json`` (JSON only, never executed)."""
     try:
-        latent = LatentModel.from_json(Path(path).read_bytes())
+        return LatentModel.from_json(Path(path).read_bytes())
     except ValueError as err:
         raise ValueError(f"{path} is not a latent model file: {err}") from None
+
+
+def _check_sizes(path: str | os.PathLike[str], latent: LatentModel, model: AESINDyC) -> None:
+    """Refuse a latent model whose sizes are not those of the autoencoders it will sit on."""
     sizes = (model.library.n_state, model.library.n_control)
     if (latent.n_state, latent.n_control) != sizes:
         raise ValueError(
             f"{path} has {latent.n_state} states and {latent.n_control} controls; the run's "
             f"autoencoders have {sizes[0]} and {sizes[1]}"
         )
-    return latent
 
 
 def _generate_c(model: AESINDyC, latent: LatentModel, directory: Path) -> Path:

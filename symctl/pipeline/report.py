@@ -206,6 +206,14 @@ def _equations_section(latent: LatentModel, noise_floor: float | None = None) ->
         f"{_fmt(noise_floor, 3)}, what a model predicting the noise-free field exactly would "
         "score."
     )
+    if p.get("mode") == "edited":
+        text = (
+            f"An edited model ({p.get('edited_from')}) on the run's autoencoders: "
+            f"{latent.active_terms} active of {latent.coefficients.size} coefficients, not "
+            "fitted to data (no held-out errors). This is the model the MPC and the analysis "
+            "use; the surrogate env PPO trained on used the run's own model."
+        )
+        return Section(SECTIONS[1], [text, Equations(to_markdown(latent), to_mathml(latent))])
     text = (
         f"The {p.get('mode', 'deployed')} sparse model at threshold {p.get('threshold')}: "
         f"{latent.active_terms} active of {latent.coefficients.size} coefficients. "

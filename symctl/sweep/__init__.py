@@ -46,7 +46,7 @@ What one point costs (its worker process: CPU seconds, start-up and imports incl
 peak RSS; one thread; measured on a shared 2-core x86-64 machine, torch 2.13 CPU; each
 sweep records these per point in ``sweep.json``), to size a sweep or a task's ``memory``::
 
-    point                              CPU s    peak RSS   wall
+    point                                    CPU s    peak RSS   wall
     burgers-fo-k5-paper, train only          72       372 MiB    87 s
     burgers-fo-k5-paper, whole pipeline      89       553 MiB    93 s
     burgers-fo-k5-paper --fast, train only    3.5     342 MiB     2.5 s

@@ -14,6 +14,7 @@ the paper's equations, one ``align`` row per latent state:
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -107,7 +108,9 @@ def from_sympy(
     exponents = [tuple(int(e) for e in row) for row in like.exponents]
     terms: dict[tuple[int, ...], dict[int, float]] = {}
     for j, expr in enumerate(rows):
-        expr = sympy.sympify(expr)
+        if isinstance(expr, str):  # sympify would evaluate it as code
+            raise ValueError(f"right-hand side {j + 1} is a string; pass a sympy expression")
+        expr = sympy.sympify(expr, strict=True)
         unknown = expr.free_symbols - set(variables)
         if unknown:
             names = ", ".join(sorted(map(str, unknown)))
@@ -119,11 +122,15 @@ def from_sympy(
         for monomial, coefficient in poly.terms():
             if coefficient == 0:  # the zero polynomial's one term
                 continue
-            if not coefficient.is_number:
+            try:
+                value = float(coefficient)
+            except TypeError:  # complex, or not a number at all
+                value = math.nan
+            if not math.isfinite(value):
                 raise ValueError(
-                    f"right-hand side {j + 1}: coefficient {coefficient} is not a number"
+                    f"right-hand side {j + 1}: coefficient {coefficient} is not a finite real"
                 )
-            terms.setdefault(tuple(monomial), {})[j] = float(coefficient)
+            terms.setdefault(tuple(monomial), {})[j] = value
     outside = [m for m in terms if m not in exponents]
     if outside and not extend:
         names = ", ".join(term_name(np.array(m), like.n_state) or "1" for m in outside)

@@ -194,6 +194,7 @@ def test_an_edited_model_drives_the_analysis_and_the_nmpc(run_copy, tmp_path, ca
     from symctl.control.nmpc import LatentNMPC
     from symctl.evaluation import evaluation_task
     from symctl.pipeline.control import build_controller, run_plant
+    from symctl.pipeline.report import _equations_section
     from symctl.symbolic import from_sympy, symbols, to_sympy
 
     assert main(["equations", str(run_copy)]) == 0
@@ -217,7 +218,11 @@ def test_an_edited_model_drives_the_analysis_and_the_nmpc(run_copy, tmp_path, ca
     stored = LatentModel.from_json((run_copy / "latent_model.json").read_bytes())
     np.testing.assert_array_equal(stored.exponents, edited.exponents)
     np.testing.assert_array_equal(stored.coefficients, edited.coefficients)
-    assert stored.provenance["mode"] == "edited"
+    assert stored.provenance["mode"] == "edited" and stored.provenance["surrogate"] == "surrogate"
+    section = _equations_section(stored)  # the report says what the model is
+    assert (
+        "An edited model (edited.json)" in section.blocks[0] and "not fitted" in section.blocks[0]
+    )
     # the analysis: A's first row is the edited map's, and differs from the deployed one's
     assert main(["analyze", str(run_copy)]) == 0
     after = json.loads((run_copy / "analysis.json").read_text())
@@ -243,3 +248,13 @@ def test_an_edited_model_drives_the_analysis_and_the_nmpc(run_copy, tmp_path, ca
     bad.write_text('{"not": "a model"}')
     assert main(["equations", str(run_copy), "--model", str(bad)]) == 2
     assert "is not a latent model file" in capsys.readouterr().err
+    elsewhere = LatentModel(
+        edited.exponents,
+        edited.coefficients,
+        edited.n_state,
+        edited.n_control,
+        {**edited.provenance, "surrogate": "surrogate-threshold-0.5"},
+    )
+    bad.write_text(elsewhere.to_json())  # edited from a refit the run does not hold
+    assert main(["equations", str(run_copy), "--model", str(bad)]) == 2
+    assert "names a surrogate 'surrogate-threshold-0.5'" in capsys.readouterr().err

@@ -258,6 +258,9 @@ def test_an_edited_model_keeps_the_change_and_a_new_term_needs_extend():
         ([rhs[0]], "need 2 right-hand sides"),
         ([rhs[0], sympy.Symbol("k") * z1], "symbols outside the model: k"),
         ([rhs[0], sympy.sin(z1)], "not a polynomial"),
+        ([rhs[0], sympy.I * z1], "not a finite real"),
+        ([rhs[0], sympy.oo * z1], "not a finite real"),
+        ([rhs[0], "z_{x,1}"], "is a string"),
     ):
         with pytest.raises(ValueError, match=match):
             from_sympy(bad, latent)
