@@ -45,6 +45,9 @@ def test_the_fast_pipeline_writes_every_stage_and_section(po_pipeline):
     data = json.loads((po_pipeline / "benchmark.json").read_text())
     assert {"ppo", "nmpc", "lmpc", "lqr", "zero", "p"} == set(data["controllers"])
     _check_report(po_pipeline)
+    md = (po_pipeline / "report" / "report.md").read_text()
+    floor = re.search(r"their noise alone accounts for ([0-9.]+), what a model", md)
+    assert floor is not None and 0 < float(floor.group(1)) <= 1  # Burgers has sensor noise
 
 
 def test_the_html_report_renders_offline_in_chromium(po_pipeline):
