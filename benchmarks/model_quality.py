@@ -23,7 +23,7 @@ run's ``buffer.npz``):
   paper's sequential thresholding (0.15, at most 3 rounds). One 100-epoch fit on the final
   buffer, where the paper's Dyna loop warm-starts one per collection as the buffer grows;
 - ``paper-dense``: the same fit before thresholding (the paper's thresholding removes every
-  term of its fits on these data: reports/burgers-fo-k5/report.md);
+  term of its fits on these data: reports/burgers-fo-k5-paper/report.md);
 - ``dmdc``: :class:`symctl.surrogate.DMDc` (POD + least squares, with the offset of the
   centred coordinates) of rank the run's latent size.
 
