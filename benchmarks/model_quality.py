@@ -879,6 +879,23 @@ def _linear_pde_table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _twenty(models: dict[str, Any], name: str, family: str, start: str = "encoded") -> Any:
+    """A model's 20-step error on a family from a start (None: diverged or not measured)."""
+    return (models[name]["error"][family].get(start) or {}).get("20")
+
+
+def _best(
+    models: dict[str, Any], names: Sequence[str], family: str, start: str = "encoded"
+) -> tuple[str, float] | None:
+    """The model of ``names`` with the smallest finite 20-step error, and that error."""
+    errors = {m: _twenty(models, m, family, start) for m in names if m in models}
+    finite = {m: e for m, e in errors.items() if e is not None}
+    if not finite:
+        return None
+    best = min(finite, key=finite.__getitem__)
+    return best, finite[best]
+
+
 def _ratio_table(data: dict[str, Any]) -> list[str]:
     lines = [
         "| case | " + " | ".join(FAMILIES) + " |",
@@ -890,16 +907,12 @@ def _ratio_table(data: dict[str, Any]) -> list[str]:
             continue
         cells = []
         for f in FAMILIES:
-            linear = {
-                m: models[m]["error"][f]["encoded"]["20"] for m in LINEAR_MODELS if m in models
-            }
-            finite_linear = {m: e for m, e in linear.items() if e is not None}
-            quadratic = models["output-error-quadratic"]["error"][f]["encoded"]["20"]
-            if not finite_linear or quadratic is None:
+            quadratic = _twenty(models, "output-error-quadratic", f)
+            found = _best(models, LINEAR_MODELS, f)
+            if found is None or quadratic is None:
                 cells.append("∞" if quadratic is None else "-")
                 continue
-            best = min(finite_linear, key=finite_linear.__getitem__)
-            cells.append(f"{quadratic / finite_linear[best]:.2f} (vs {best})")
+            cells.append(f"{quadratic / found[1]:.2f} (vs {found[0]})")
         lines.append(f"| `{case}` | " + " | ".join(cells) + " |")
     return lines
 
@@ -917,20 +930,13 @@ def _target_table(data: dict[str, Any]) -> list[str]:
         for start in ("encoded", "kalman"):
             cells = []
             for f in FAMILIES:
-                mine = (models["recommended"]["error"][f].get(start) or {}).get("20")
-                others = {
-                    m: (models[m]["error"][f].get(start) or {}).get("20")
-                    for m in ("linear-id", "dmdc")
-                    if m in models
-                }
-                others = {m: e for m, e in others.items() if e is not None}
-                if mine is None or not others:
+                mine = _twenty(models, "recommended", f, start)
+                found = _best(models, ("linear-id", "dmdc"), f, start)
+                if mine is None or found is None:
                     cells.append("-")
                     continue
-                best = min(others, key=others.__getitem__)
-                cells.append(
-                    f"{mine:.3g} / {others[best]:.3g} = {mine / others[best]:.2f} ({best})"
-                )
+                best, theirs = found
+                cells.append(f"{mine:.3g} / {theirs:.3g} = {mine / theirs:.2f} ({best})")
             lines.append(f"| `{case}` | {start} | " + " | ".join(cells) + " |")
     return lines
 

@@ -51,7 +51,7 @@ from symctl.errors import (
     ObservationError,
     UnknownNameError,
 )
-from symctl.surrogate.autoencoder import ACTIVATIONS
+from symctl.surrogate.autoencoder import ACTIVATIONS, ZERO_AT_ZERO
 
 # ---- the command line ------------------------------------------------------------------------
 #
@@ -572,7 +572,7 @@ def _valid_config_dict(preset: str | None) -> st.SearchStrategy[dict[str, Any]]:
     base = PRESETS[preset] if preset is not None else TrainConfig()
     activations = set(ACTIVATIONS)
     if base.conserved_mean and base.surrogate.fit == "output-error":
-        activations -= {"sigmoid", "softmax"}  # the zero field stays at zero where act(0) = 0
+        activations &= set(ZERO_AT_ZERO)  # the zero field stays at zero where act(0) = 0
     envs = st.integers(1, 16).flatmap(
         lambda n: st.integers(2, 32).map(lambda k: {"n_envs": n, "n_samples": n * k})
     )

@@ -355,11 +355,13 @@ class TrainConfig:
                 f'it needs [surrogate] init = "instrumental" and epochs = 0 or fit = '
                 f'"output-error" (got {s.init!r}, {s.epochs} and {s.fit!r})'
             )
-        if s.fit == "output-error" and s.activation in ("sigmoid", "softmax"):
+        from symctl.surrogate.autoencoder import ZERO_AT_ZERO
+
+        if s.fit == "output-error" and s.activation not in ZERO_AT_ZERO:
             raise ConfigError(
                 'conserved_mean = true with [surrogate] fit = "output-error" keeps the zero '
-                "field at latent zero through units whose act(0) = 0 (identity, tanh, relu, "
-                f"elu), not {s.activation!r}"
+                f"field at latent zero through units whose act(0) = 0 ({', '.join(ZERO_AT_ZERO)}), "
+                f"not {s.activation!r}"
             )
         if self.method == "model-free" and not self.ppo.projection:
             raise ConfigError(

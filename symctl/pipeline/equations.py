@@ -38,7 +38,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -252,15 +252,10 @@ def export_equations(
     for key, value in provenance.items():  # a diverged rollout has an infinite error
         if isinstance(value, float) and not math.isfinite(value):
             provenance[key] = None
-    latent = LatentModel.from_model(model, **provenance)
-    if edited is not None:
-        latent = LatentModel(
-            edited.exponents,
-            edited.coefficients,
-            edited.n_state,
-            edited.n_control,
-            {**provenance, "edited": True},
-        )
+    if edited is None:
+        latent = LatentModel.from_model(model, **provenance)
+    else:
+        latent = replace(edited, provenance={**provenance, "edited": True})
     out = EquationsResult(latent, mode, shown, precision)
     files = [info.directory / "latent_model.json", info.directory / "equations.tex"]
     files.append(info.directory / "equations.md")

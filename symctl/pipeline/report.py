@@ -197,15 +197,6 @@ def _noise_floor(buffer: Any, task: Any) -> float | None:
 
 def _equations_section(latent: LatentModel, noise_floor: float | None = None) -> Section:
     p = latent.provenance
-    rollouts = (p.get("rollout_error_sparse"), p.get("rollout_error_dense"))
-    diverged = " (n/a: the rollout diverged)" if None in rollouts else ""
-    noise = (
-        ""
-        if noise_floor is None
-        else " The targets are noisy sensor readings: their noise alone accounts for "
-        f"{_fmt(noise_floor, 3)}, what a model predicting the noise-free field exactly would "
-        "score."
-    )
     if p.get("mode") == "edited":
         text = (
             f"An edited model ({p.get('edited_from')}) on the run's autoencoders: "
@@ -213,16 +204,25 @@ def _equations_section(latent: LatentModel, noise_floor: float | None = None) ->
             "fitted to data (no held-out errors). This is the model the MPC and the analysis "
             "use; the surrogate env PPO trained on used the run's own model."
         )
-        return Section(SECTIONS[1], [text, Equations(to_markdown(latent), to_mathml(latent))])
-    text = (
-        f"The {p.get('mode', 'deployed')} sparse model at threshold {p.get('threshold')}: "
-        f"{latent.active_terms} active of {latent.coefficients.size} coefficients. "
-        f"Held-out one-step error {_fmt(p.get('one_step_error_sparse'), 3)} against the dense "
-        f"model's {_fmt(p.get('one_step_error_dense'), 3)}; rollout error "
-        f"{_fmt(rollouts[0], 3)} against {_fmt(rollouts[1], 3)}{diverged} (1 is no better "
-        f"than predicting the mean).{noise} This is the model the surrogate env, the MPC and "
-        "the analysis use."
-    )
+    else:
+        rollouts = (p.get("rollout_error_sparse"), p.get("rollout_error_dense"))
+        diverged = " (n/a: the rollout diverged)" if None in rollouts else ""
+        noise = (
+            ""
+            if noise_floor is None
+            else " The targets are noisy sensor readings: their noise alone accounts for "
+            f"{_fmt(noise_floor, 3)}, what a model predicting the noise-free field exactly "
+            "would score."
+        )
+        text = (
+            f"The {p.get('mode', 'deployed')} sparse model at threshold {p.get('threshold')}: "
+            f"{latent.active_terms} active of {latent.coefficients.size} coefficients. "
+            f"Held-out one-step error {_fmt(p.get('one_step_error_sparse'), 3)} against the "
+            f"dense model's {_fmt(p.get('one_step_error_dense'), 3)}; rollout error "
+            f"{_fmt(rollouts[0], 3)} against {_fmt(rollouts[1], 3)}{diverged} (1 is no better "
+            f"than predicting the mean).{noise} This is the model the surrogate env, the MPC "
+            "and the analysis use."
+        )
     return Section(SECTIONS[1], [text, Equations(to_markdown(latent), to_mathml(latent))])
 
 

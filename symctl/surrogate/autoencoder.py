@@ -14,7 +14,7 @@ from torch import nn
 
 from symctl.errors import UnknownNameError
 
-__all__ = ["ACTIVATIONS", "Autoencoder"]
+__all__ = ["ACTIVATIONS", "ZERO_AT_ZERO", "Autoencoder"]
 
 ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "sigmoid": nn.Sigmoid,
@@ -24,6 +24,8 @@ ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "elu": nn.ELU,
     "identity": nn.Identity,
 }
+#: The activations with act(0) = 0: behind zero biases they keep a zero input at zero.
+ZERO_AT_ZERO = ("identity", "tanh", "relu", "elu")
 
 
 class Autoencoder(nn.Module):

@@ -34,6 +34,7 @@ from symctl.errors import (
     ObservationError,
     UnknownNameError,
 )
+from symctl.surrogate.autoencoder import ZERO_AT_ZERO
 from symctl.surrogate.init import INITIALISATIONS, init_instrumental, init_predictive
 from symctl.surrogate.losses import LossTerms, LossWeights, loss_terms
 from symctl.surrogate.model import ARCHITECTURES, AESINDyC, Architecture
@@ -293,12 +294,12 @@ class Surrogate:
         if (
             architecture.conserved_mean
             and method == "output-error"
-            and architecture.activation in ("sigmoid", "softmax")
+            and architecture.activation not in ZERO_AT_ZERO
         ):
             raise ValueError(
                 "the output-error fit keeps a conserved mean exact by keeping the zero biases "
                 "of the autoencoders, which holds the zero field at latent zero only for units "
-                f"with act(0) = 0 (identity, tanh, relu, elu), not {architecture.activation!r}"
+                f"with act(0) = 0 ({', '.join(ZERO_AT_ZERO)}), not {architecture.activation!r}"
             )
         if architecture.conserved_mean and (
             init != "instrumental" or (epochs and method == "gradient")
