@@ -59,6 +59,7 @@ def test_presets_have_the_paper_budgets():
     for name in ("burgers-fo-k5", "burgers-po-nu001-k5", "ns-k5"):  # the output-error fit
         config, linear = PRESETS[name], PRESETS[f"{name}-linear-id"]
         assert config.surrogate.fit == "output-error" and config.surrogate.threshold_every_refit
+        assert config.surrogate.fresh_last_refit
         assert config.surrogate.state_degree == 1 and config.surrogate.activation == "identity"
         assert config.real_step_budget == linear.real_step_budget
         assert (config.ppo, config.conserved_mean) == (linear.ppo, linear.conserved_mean)
@@ -155,6 +156,7 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
         ({"epochs": 0, "warm_start": True}, "never changes the model"),
         ({"epochs": 0, "init": "random", "warm_start": False}, "data-driven init"),
         ({"threshold_every_refit": True}, "needs warm_start = true"),
+        ({"fresh_last_refit": True}, "needs warm_start = true"),
     ):
         with pytest.raises(ValueError, match=message):
             config_from_dict({"preset": "burgers-fo-k5-projected", "surrogate": surrogate})
@@ -405,7 +407,9 @@ def test_ppo_last_trains_on_the_deployed_sparse_model_which_the_plant_uses(tmp_p
     assert 0 < mask[:, 1:].sum() < mask[:, 1:].size  # thresholding removed terms
     fits = metrics["surrogate_fits"]
     assert len(fits) == 1 + config.fast().n_collections
-    assert [f["epochs"] for f in fits] == [2] + [1] * config.fast().n_collections  # the caps
+    # the caps: warm-started refits in the loop, the last one a fresh fit of the whole buffer
+    n = config.fast().n_collections
+    assert [f["epochs"] for f in fits] == [2] + [1] * (n - 1) + [2]
     out = tmp_path / "run"
     save_run(result, out)
     assert main(["equations", str(out), "--format", "json"]) == 0

@@ -93,8 +93,11 @@ def _output_error(config: TrainConfig, name: str) -> TrainConfig:
     preset has sigmoid ones) and the SINDy-C model learned jointly by
     :func:`~symctl.surrogate.fit_output_error` from its instrumental starting point, the
     library linear (the quadratic one predicts no better on held-out data and its refits
-    blow up on the policy's data: reports/model-quality.md), thresholded at 0.01 at every
-    refit with the mask frozen, and PPO's last updates on that sparse model.
+    blow up on the policy's data: reports/model-quality.md), warm-started refits of 100
+    iterations inside the loop and a fresh fit of the whole buffer after the last collection
+    (a chain of short warm-started refits lets the autoencoders drift: docs/surrogate.md),
+    thresholded at 0.01 at every refit with the mask frozen, and PPO's last updates on that
+    sparse model.
     """
     surrogate = replace(
         config.surrogate,
@@ -104,6 +107,7 @@ def _output_error(config: TrainConfig, name: str) -> TrainConfig:
         epochs=1500,
         refit_epochs=100,
         warm_start=True,
+        fresh_last_refit=True,
         horizon=20,
         sparsity=0.0,
         threshold=0.01,

@@ -132,8 +132,11 @@ class SurrogateConfig:
     full-batch iterations at ``lr`` on windows of ``horizon`` transitions, ``sparsity`` on
     the L1 norm of Xi), where the paper's ``"gradient"`` minimises its loss on noisy
     one-step pairs; ``refit_epochs`` (0: ``epochs``) is the iterations of a warm-started
-    refit. ``state_degree`` (0: the architecture's, 3 for every preset's) is the largest
-    degree of the state terms of the library.
+    refit. ``fresh_last_refit`` makes the Dyna loop's refit after its last collection a
+    fit from the initialisation (``epochs`` iterations) instead of a warm start, so that the
+    deployed model is one fit of the whole buffer, not the end of a chain of short refits
+    (docs/surrogate.md). ``state_degree`` (0: the architecture's, 3 for every preset's) is
+    the largest degree of the state terms of the library.
     """
 
     architecture: str = "burgers-fo"
@@ -157,6 +160,7 @@ class SurrogateConfig:
     episode_steps: int = 0
     fit: str = "gradient"
     refit_epochs: int = 0
+    fresh_last_refit: bool = False
     state_degree: int = 0
 
     def __post_init__(self) -> None:
@@ -203,6 +207,11 @@ class SurrogateConfig:
             raise ConfigError(
                 "[surrogate] threshold_every_refit needs warm_start = true (a refit from the "
                 "initialisation would bring back the terms the threshold removed)"
+            )
+        if self.fresh_last_refit and not self.warm_start:
+            raise ConfigError(
+                "[surrogate] fresh_last_refit = true needs warm_start = true (without warm "
+                "starts every refit is a fresh fit already)"
             )
         _check_range(
             self,

@@ -278,6 +278,7 @@ def train_dyna(
     collector = run.real_env(n)
     start = 0 if saved is None else run.restore(saved, model, collector, rng)
     every_refit = config.surrogate.threshold_every_refit
+    fresh_at = config.n_collections - 1 if config.surrogate.fresh_last_refit else None
 
     def thresholded() -> LastThreshold:
         """The dense model, its fit count and the record of thresholding it (mask frozen)."""
@@ -293,7 +294,7 @@ def train_dyna(
         env.seed(run.next_seed())  # its own stream (PPO's constructor seeded it with `seed`)
         model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
         _collect(collector, steps, _acting(run.controller(model)), buffer, warmup=False)
-        surrogate.fit(buffer)
+        surrogate.fit(buffer, warm=False if collection == fresh_at else None)
         fit_filter()
         fits.append(asdict(surrogate.result_))
         if every_refit:
