@@ -1,13 +1,16 @@
-r"""The latent model as sympy expressions, LaTeX, Markdown and plain text.
+r"""The latent model as sympy expressions, and through sympy's printers LaTeX, MathML and text.
 
-Built from the exponent table and the coefficients of a
-:class:`~symctl.symbolic.latent_model.LatentModel`, never from strings. The LaTeX reads as
-the paper's equations, one ``align`` row per latent state:
+:func:`to_sympy` builds the right-hand sides from the exponent table and the coefficients of
+a :class:`~symctl.symbolic.latent_model.LatentModel`; :func:`from_sympy` takes (edited)
+expressions back. Every printed form comes from those expressions through sympy's printers
+(``sympy.latex``, the presentation-MathML and the string printer), with the project's
+symbol names, the terms in the library's order and coefficients at a fixed number of
+decimals. The LaTeX reads as the paper's equations, one ``align`` row per latent state:
 
 .. code-block:: latex
 
     \begin{align}
-    z_{x,1}(t+1) &= 0.903\, z_{x,1}(t) - 0.121\, z_{x,1}(t) z_{x,2}(t) + 0.5\, z_{u,1}(t) \\
+    z_{x,1}(t+1) &= 0.903\,z_{x,1}(t) - 0.121\,z_{x,1}(t)\,z_{x,2}(t) + 0.500\,z_{u,1}(t) \\
     z_{x,2}(t+1) &= 0
     \end{align}
 """
@@ -15,10 +18,15 @@ the paper's equations, one ``align`` row per latent state:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import sympy
+from sympy.printing.latex import LatexPrinter
+from sympy.printing.mathml import MathMLPresentationPrinter
+from sympy.printing.str import StrPrinter
 
 from symctl.symbolic.latent_model import LatentModel
 
@@ -167,60 +175,176 @@ def term_name(row: np.ndarray, n_state: int, time: str = "", sep: str = " ") -> 
     return sep.join(factors)
 
 
-def _rhs(
-    model: LatentModel,
-    j: int,
-    precision: int,
-    display_threshold: float,
-    time: str,
-    sep: str,
-    times: str,
-) -> str:
-    parts = []
-    for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
-        if c == 0 or abs(c) < display_threshold:
-            continue
-        sign = "-" if c < 0 else "+"
-        value = f"{abs(c):.{precision}f}"
-        name = term_name(row, model.n_state, time, sep)
-        parts.append((sign, f"{value}{times}{name}" if name else value))
-    if not parts:
-        return "0"
-    first_sign, first = parts[0]
-    text = ("-" if first_sign == "-" else "") + first
-    return text + "".join(f" {s} {t}" for s, t in parts[1:])
+def _shown(model: LatentModel, display_threshold: float) -> sympy.Matrix:
+    """The right-hand sides without the terms below ``display_threshold`` (printing only)."""
+    if display_threshold <= 0:
+        return to_sympy(model)
+    kept = np.where(np.abs(model.coefficients) < display_threshold, 0.0, model.coefficients)
+    return to_sympy(replace(model, coefficients=kept))
+
+
+class _ModelPrinting:
+    """What the project's printers share: the library's order, fixed decimals.
+
+    sympy orders the terms of a sum and the factors of a product by its own rules (``z_{u,1}``
+    before ``z_{x,1}``); the equations read better in the order of the library (the exponent
+    table) with the states before the controls, so a term's rank is its row in the table and
+    a factor's its variable's place. Coefficients print with ``precision`` decimals (sympy's
+    printers show every digit of a Float). A subclass says how a minus sign is put in front
+    (``_minus``).
+    """
+
+    _print: Callable[..., Any]  # sympy's Printer, which the printers below also derive from
+
+    def __init__(self, model: LatentModel, precision: int, **settings: Any) -> None:
+        super().__init__(settings)  # type: ignore[call-arg]
+        state, control = symbols(model)
+        self._variables = state + control
+        self._rank = {tuple(int(e) for e in row): i for i, row in enumerate(model.exponents)}
+        self._precision = precision
+
+    def _as_ordered_terms(self, expr: sympy.Expr, order: Any = None) -> list[sympy.Expr]:
+        def rank(term: sympy.Expr) -> int:
+            powers = term.as_coeff_Mul()[1].as_powers_dict()
+            return self._rank.get(tuple(int(powers.get(v, 0)) for v in self._variables), -1)
+
+        return sorted(sympy.Add.make_args(expr), key=rank)
+
+    def _print_Mul(self, expr: sympy.Mul) -> Any:
+        coefficient, rest = expr.as_coeff_Mul()
+        if coefficient.is_negative:  # (-expr is a canonical product again, positive)
+            return self._minus(self._print(-expr))
+
+        def place(factor: sympy.Expr) -> int:
+            base = factor.base if factor.is_Pow else factor
+            return self._variables.index(base) if base in self._variables else -1
+
+        factors = sorted(sympy.Mul.make_args(rest), key=place)
+        args = factors if coefficient == 1 else [coefficient, *factors]
+        if len(args) == 1:
+            return self._print(args[0])
+        return super()._print_Mul(sympy.Mul(*args, evaluate=False))  # type: ignore[misc]
+
+    def _minus(self, printed: Any) -> Any:
+        raise NotImplementedError
+
+    def _decimals(self, value: sympy.Float) -> str:
+        return f"{float(value):.{self._precision}f}"
+
+
+class _LatexPrinter(_ModelPrinting, LatexPrinter):
+    """``sympy.latex`` with the states and controls at ``(t)`` and fixed decimals."""
+
+    def __init__(self, model: LatentModel, precision: int) -> None:
+        state, control = symbols(model)
+        names = {v: f"{v.name}(t)" for v in state + control}
+        super().__init__(model, precision, symbol_names=names, mul_symbol="\\,", order="none")
+
+    def _print_Float(self, expr: sympy.Float) -> str:
+        return self._decimals(expr)
+
+    def _minus(self, printed: str) -> str:
+        return f"- {printed}"
+
+
+class _TextPrinter(_ModelPrinting, StrPrinter):
+    """sympy's plain-text printer with the states and controls at ``(t)``."""
+
+    def __init__(self, model: LatentModel, precision: int) -> None:
+        super().__init__(model, precision, order="none")
+
+    def _minus(self, printed: str) -> str:
+        return f"-{printed}"
+
+    def _print_Symbol(self, expr: sympy.Symbol) -> str:
+        return f"{expr.name}(t)"
+
+    def _print_Float(self, expr: sympy.Float) -> str:
+        return self._decimals(expr)
+
+
+class _MathMLPrinter(_ModelPrinting, MathMLPresentationPrinter):
+    """sympy's presentation-MathML printer with the paper's subscripted names at ``(t)``."""
+
+    def __init__(self, model: LatentModel, precision: int) -> None:
+        # invisible times; "old": sympy's MathML printer keeps the factors as given only then
+        super().__init__(model, precision, mul_symbol="&#x2062;", order="old")
+        state, control = symbols(model)
+        self._names = {v: ("x", i + 1) for i, v in enumerate(state)}
+        self._names.update({v: ("u", j + 1) for j, v in enumerate(control)})
+
+    def _node(self, tag: str, *children: Any, text: str | None = None, **attributes: str) -> Any:
+        node = self.dom.createElement(tag)
+        for key, value in attributes.items():
+            node.setAttribute(key, value)
+        if text is not None:
+            node.appendChild(self.dom.createTextNode(text))
+        for child in children:
+            node.appendChild(child)
+        return node
+
+    def variable(self, kind: str, index: int, time: str = "t") -> Any:
+        """``z_{kind,index}(time)``: the subscript as a row, the parentheses not stretched."""
+        subscript = self._node(
+            "mrow",
+            self._node("mi", text=kind),
+            self._node("mo", text=","),
+            self._node("mn", text=str(index)),
+        )
+        at = [self._node("mi", text="t")]
+        if time == "t+1":
+            at += [self._node("mo", text="+"), self._node("mn", text="1")]
+        return self._node(
+            "mrow",
+            self._node("msub", self._node("mi", text="z"), subscript),
+            self._node("mo", text="(", stretchy="false"),
+            *at,
+            self._node("mo", text=")", stretchy="false"),
+        )
+
+    def _print_Symbol(self, sym: sympy.Symbol, style: str = "plain") -> Any:
+        return self.variable(*self._names[sym])
+
+    def _print_Float(self, expr: sympy.Float) -> Any:
+        return self._node("mn", text=self._decimals(expr))
+
+    def _minus(self, printed: Any) -> Any:
+        return self._node("mrow", self._node("mo", text="-"), printed)
+
+    def equation(self, index: int, rhs: sympy.Expr) -> str:
+        """``<math display="block">`` of ``z_{x,index}(t+1) = rhs``."""
+        row = self._node(
+            "mrow", self.variable("x", index, "t+1"), self._node("mo", text="="), self._print(rhs)
+        )
+        math = self._node("math", row, display="block")
+        return math.toxml().encode("ascii", "xmlcharrefreplace").decode()
+
+
+def _equations(printer: Any, model: LatentModel, display_threshold: float) -> list[str]:
+    """Each right-hand side as ``printer`` prints it."""
+    return [printer.doprint(rhs) for rhs in _shown(model, display_threshold)]
 
 
 def to_latex(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> str:
-    """One ``align`` block, ``z_{x,j}(t+1) &= ...`` per latent state.
+    """One ``align`` block, ``z_{x,j}(t+1) &= ...`` per latent state (``sympy.latex``).
 
     ``display_threshold`` only hides small terms in the printout (the model is unchanged).
     """
-    rows = [
-        f"z_{{x,{j + 1}}}(t+1) &= "
-        + _rhs(model, j, precision, display_threshold, "(t)", " ", "\\, ")
-        for j in range(model.n_state)
-    ]
+    rhs = _equations(_LatexPrinter(model, precision), model, display_threshold)
+    rows = [f"z_{{x,{j + 1}}}(t+1) &= {r}" for j, r in enumerate(rhs)]
     return "\\begin{align}\n" + " \\\\\n".join(rows) + "\n\\end{align}"
 
 
 def to_markdown(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> str:
     """The equations in ``$$`` blocks (GitHub renders them), one per latent state."""
-    blocks = [
-        f"$$\nz_{{x,{j + 1}}}(t+1) = "
-        + _rhs(model, j, precision, display_threshold, "(t)", " ", "\\, ")
-        + "\n$$"
-        for j in range(model.n_state)
-    ]
-    return "\n\n".join(blocks)
+    rhs = _equations(_LatexPrinter(model, precision), model, display_threshold)
+    return "\n\n".join(f"$$\nz_{{x,{j + 1}}}(t+1) = {r}\n$$" for j, r in enumerate(rhs))
 
 
 def to_text(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> str:
-    """Plain text, one equation per line (``z_{x,1}(t+1) = 0.903 z_{x,1}(t) + ...``)."""
-    return "\n".join(
-        f"z_{{x,{j + 1}}}(t+1) = " + _rhs(model, j, precision, display_threshold, "(t)", "*", " ")
-        for j in range(model.n_state)
-    )
+    """Plain text, one equation per line (``z_{x,1}(t+1) = 0.903*z_{x,1}(t) + ...``)."""
+    rhs = _equations(_TextPrinter(model, precision), model, display_threshold)
+    return "\n".join(f"z_{{x,{j + 1}}}(t+1) = {r}" for j, r in enumerate(rhs))
 
 
 def to_latex_document(
@@ -259,39 +383,12 @@ def terms_table(model: LatentModel, display_threshold: float = 0.0) -> list[dict
     return rows
 
 
-def _mathml_variable(kind: str, index: int, time: str) -> str:
-    sub = f"<msub><mi>z</mi><mrow><mi>{kind}</mi><mo>,</mo><mn>{index}</mn></mrow></msub>"
-    left, right = '<mo stretchy="false">(</mo>', '<mo stretchy="false">)</mo>'
-    if time == "t":
-        return f"{sub}{left}<mi>t</mi>{right}"
-    return f"{sub}{left}<mi>t</mi><mo>+</mo><mn>1</mn>{right}"
-
-
 def to_mathml(model: LatentModel, precision: int = 3, display_threshold: float = 0.0) -> list[str]:
     """One presentation-MathML ``<math display="block">`` element per latent equation.
 
-    Browsers render MathML natively, so an HTML report shows the equations without any
-    script or network access.
+    Printed by sympy's MathML printer. Browsers render MathML natively, so an HTML report
+    shows the equations without any script or network access.
     """
-    equations = []
-    for j in range(model.n_state):
-        parts: list[str] = []
-        for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
-            if c == 0 or abs(c) < display_threshold:
-                continue
-            factors = []
-            for k, e in enumerate(row):
-                if e == 0:
-                    continue
-                kind, index = ("x", k + 1) if k < model.n_state else ("u", k - model.n_state + 1)
-                factor = _mathml_variable(kind, index, "t")
-                if e > 1:
-                    factor = f"<msup><mrow>{factor}</mrow><mn>{e}</mn></msup>"
-                factors.append(factor)
-            sign = "<mo>&#x2212;</mo>" if c < 0 else ("<mo>+</mo>" if parts else "")
-            body = "<mo>&#x2062;</mo>".join([f"<mn>{abs(c):.{precision}f}</mn>", *factors])
-            parts.append(sign + body)
-        rhs = "".join(parts) or "<mn>0</mn>"
-        lhs = _mathml_variable("x", j + 1, "t+1")
-        equations.append(f'<math display="block"><mrow>{lhs}<mo>=</mo>{rhs}</mrow></math>')
-    return equations
+    printer = _MathMLPrinter(model, precision)
+    rows = _shown(model, display_threshold)
+    return [printer.equation(j + 1, rhs) for j, rhs in enumerate(rows)]

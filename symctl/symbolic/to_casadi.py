@@ -1,6 +1,9 @@
-"""CasADi functions of the latent model, built from its exponent table (imports casadi lazily).
+"""CasADi functions of the latent model, built from its sympy expressions (imports casadi lazily).
 
-- :func:`latent_map` — ``F(z_x, z_u) -> z_x'``;
+- :func:`latent_map` — ``F(z_x, z_u) -> z_x'``, the right-hand sides of
+  :func:`~symctl.symbolic.expressions.to_sympy` translated by :func:`sympy_to_casadi` (sympy
+  is the one symbolic form: the printed equations, an edited model and the functions the
+  MPCs evaluate all come from it);
 - :func:`latent_jacobians` — ``J(z_x, z_u) -> (A, B)`` with ``A = dF/dz_x``, ``B = dF/dz_u``;
 - :func:`autoencoder_functions` — the trained encoder and decoder MLPs (with their input
   normalisation), so an optimiser can go from an observation to the latent state and back;
@@ -20,6 +23,7 @@ from typing import Any
 import numpy as np
 import sympy
 
+from symctl.symbolic.expressions import symbols, to_sympy
 from symctl.symbolic.latent_model import LatentModel
 
 __all__ = [
@@ -39,22 +43,13 @@ def _symbols(model: LatentModel) -> tuple[Any, Any]:
 
 
 def _map_expression(model: LatentModel, z_x: Any, z_u: Any) -> Any:
+    """The latent map in CasADi: the sympy right-hand sides (:func:`to_sympy`), translated."""
     import casadi
 
-    w = [z_x[i] for i in range(model.n_state)] + [z_u[j] for j in range(model.n_control)]
-    out = []
-    for j in range(model.n_state):
-        total = casadi.SX(0)
-        for c, row in zip(model.coefficients[:, j], model.exponents, strict=True):
-            if c == 0:
-                continue
-            term = casadi.SX(float(c))
-            for wk, e in zip(w, row, strict=True):
-                if e:
-                    term = term * (wk ** int(e) if e > 1 else wk)
-            total = total + term
-        out.append(total)
-    return casadi.vertcat(*out)
+    state, control = symbols(model)
+    mapping = {v: z_x[i] for i, v in enumerate(state)}
+    mapping.update({v: z_u[j] for j, v in enumerate(control)})
+    return casadi.vertcat(*(sympy_to_casadi(rhs, mapping) for rhs in to_sympy(model)))
 
 
 def latent_map(model: LatentModel, name: str = "F") -> Any:

@@ -214,7 +214,7 @@ def test_an_edited_model_drives_the_analysis_and_the_nmpc(run_copy, tmp_path, ca
     capsys.readouterr()
     assert main(["equations", str(run_copy), "--model", str(path), "--format", "text"]) == 0
     printed = capsys.readouterr().out
-    assert "edited model (edited.json)" in printed and "0.250 z_{x,1}(t)*z_{u,1}(t)" in printed
+    assert "edited model (edited.json)" in printed and "0.250*z_{x,1}(t)*z_{u,1}(t)" in printed
     stored = LatentModel.from_json((run_copy / "latent_model.json").read_bytes())
     np.testing.assert_array_equal(stored.exponents, edited.exponents)
     np.testing.assert_array_equal(stored.coefficients, edited.coefficients)

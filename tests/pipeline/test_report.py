@@ -160,12 +160,13 @@ def _check_equations(md: str, latent: LatentModel) -> None:
 
 def _printed_terms(rhs: str) -> dict[str, float]:
     """``{term: coefficient}`` of one printed right-hand side, such as
-    ``-0.240\\, z_{u,1}(t) + 1.000\\, z_{x,1}(t)`` (``0`` has no terms)."""
+    ``- 0.240\\,z_{u,1}(t) + 1.000\\,z_{x,1}(t)\\,z_{x,2}(t)`` (``0`` has no terms)."""
     terms = {}
     for part in [] if rhs == "0" else re.split(r" (?=[+-] )", rhs):
-        match = re.fullmatch(r"([+-] |-)?(\d+\.\d+)\\, (.+)", part)
+        match = re.fullmatch(r"([+-] )?(\d+\.\d+)\\,(.+)", part)
         assert match, part
-        sign, value, name = match.groups()
+        sign, value, factors = match.groups()
+        name = factors.replace("\\,", " ")
         terms[name] = -float(value) if sign and sign.startswith("-") else float(value)
     return terms
 

@@ -15,6 +15,7 @@ from symctl.symbolic import (
     symbols,
     to_latex,
     to_markdown,
+    to_mathml,
     to_sympy,
     to_text,
 )
@@ -110,14 +111,14 @@ def _known():
 def test_latex_of_a_known_model_and_of_a_zero_row():
     expected = (
         "\\begin{align}\n"
-        "z_{x,1}(t+1) &= 0.903\\, z_{x,1}(t) - 0.688\\, z_{x,1}(t) z_{x,2}(t)"
-        " + 0.500\\, z_{u,1}(t) \\\\\n"
+        "z_{x,1}(t+1) &= 0.903\\,z_{x,1}(t) - 0.688\\,z_{x,1}(t)\\,z_{x,2}(t)"
+        " + 0.500\\,z_{u,1}(t) \\\\\n"
         "z_{x,2}(t+1) &= 0\n"
         "\\end{align}"
     )
     assert to_latex(_known()) == expected
     assert to_latex(_known(), precision=1, display_threshold=0.6).splitlines()[1] == (
-        "z_{x,1}(t+1) &= 0.9\\, z_{x,1}(t) - 0.7\\, z_{x,1}(t) z_{x,2}(t) \\\\"
+        "z_{x,1}(t+1) &= 0.9\\,z_{x,1}(t) - 0.7\\,z_{x,1}(t)\\,z_{x,2}(t) \\\\"
     )
     assert to_text(_known()).splitlines()[1] == "z_{x,2}(t+1) = 0"
     assert to_markdown(_known()).count("$$") == 4
@@ -218,19 +219,27 @@ def test_sympy_round_trip_is_exact_and_its_casadi_equals_the_exponent_tables(pai
         np.testing.assert_array_equal(back.exponents, latent.exponents)
         np.testing.assert_array_equal(back.coefficients, latent.coefficients)  # bitwise
         assert back.provenance == {**latent.provenance, "edited": True}
-    import casadi
-
-    z_x, z_u = casadi.SX.sym("z_x", latent.n_state), casadi.SX.sym("z_u", latent.n_control)
-    state, control = symbols(latent)
-    mapping = {**dict(zip(state, casadi.vertsplit(z_x), strict=True))}
-    mapping.update(zip(control, casadi.vertsplit(z_u), strict=True))
-    rhs = [sympy_to_casadi(e, mapping) for e in to_sympy(latent)]
-    by_sympy = casadi.Function("G", [z_x, z_u], [casadi.vertcat(*rhs)])
+    # the CasADi map is built from the sympy expressions; the exponent table's own evaluation
+    # (the library's monomials times the coefficients, in numpy) is the reference
     F = latent_map(latent)
-    for x, u in zip(*_points(latent, n=50, seed=3), strict=True):
-        np.testing.assert_allclose(
-            evaluate(by_sympy, x, u)[0], evaluate(F, x, u)[0], rtol=1e-12, atol=1e-12
-        )
+    z_x, z_u = _points(latent, n=50, seed=3)
+    by_casadi = np.array([evaluate(F, x, u)[0].ravel() for x, u in zip(z_x, z_u, strict=True)])
+    by_table = latent.theta(z_x, z_u) @ latent.coefficients
+    np.testing.assert_allclose(by_casadi, by_table, rtol=1e-12, atol=1e-12)
+
+
+def test_mathml_is_sympys_with_the_terms_in_the_librarys_order():
+    from xml.dom.minidom import parseString
+
+    latent = _known()
+    first, second = to_mathml(latent)
+    numbers = [n.firstChild.data for n in parseString(first).getElementsByTagName("mn")]
+    # z_{x,1}(t+1) = 0.903 z_{x,1}(t) - 0.688 z_{x,1}(t) z_{x,2}(t) + 0.500 z_{u,1}(t)
+    assert numbers == ["1", "1", "0.903", "1", "0.688", "1", "2", "0.500", "1"]
+    operators = [n.firstChild.data for n in parseString(first).getElementsByTagName("mo")]
+    assert [o for o in operators if o in "+-="] == ["+", "=", "-", "+"]  # (t+1) =, -, +
+    assert parseString(second).getElementsByTagName("mn")[-1].firstChild.data == "0"
+    assert to_mathml(latent, precision=1, display_threshold=0.6)[0].count("<mn>0.5</mn>") == 0
 
 
 def test_an_edited_model_keeps_the_change_and_a_new_term_needs_extend():
