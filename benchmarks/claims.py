@@ -12,8 +12,8 @@ values are the input::
 Each claim the README and the reports made from the five ``dev`` seeds (and held-out
 training seeds) is restated as a paired comparison on ``test``: a controller against the one
 the claim names, per initial condition, over the controller's training seeds. The list is
-the published one (README "Status", reports/conserved-control.md,
-reports/warmup-ten-seeds.md), fixed before the test set was evaluated; the verdicts are
+the published one (README "Status", reports/ablations/conserved-control.md,
+reports/ablations/warmup-ten-seeds.md), fixed before the test set was evaluated; the verdicts are
 Holm-corrected over the whole list. A claim that a controller beats another *survives* when
 the verdict is ``beats``; a claim of a tie cannot be confirmed (not separated does not show
 equivalence) and is reported as it comes out.
@@ -63,7 +63,7 @@ def claims() -> list[dict[str, Any]]:
             }
         )
 
-    source = "README status; reports/conserved-control.md"
+    source = "README status; reports/ablations/conserved-control.md"
     for case in ("burgers-fo", "burgers-po", "burgers-po-nu001"):
         preset = _CONSERVED[case]
         for controller in ("ppo", "nmpc", "lqr"):
@@ -83,7 +83,7 @@ def claims() -> list[dict[str, Any]]:
     for controller in ("ppo", "nmpc", "lqr"):
         claim(
             f"{preset} {controller} beats P (k = 5)",
-            "reports/conserved-control.md",
+            "reports/ablations/conserved-control.md",
             "burgers-fo-nu001",
             "extrapolation",
             f"{preset}/{controller}",
@@ -93,7 +93,7 @@ def claims() -> list[dict[str, Any]]:
     for case, variant in _WARMUP.items():
         claim(
             f"a 1400-step warm-up helps: {variant} ppo beats {_CONSERVED[case]} ppo",
-            "README status; reports/warmup-ten-seeds.md",
+            "README status; reports/ablations/warmup-ten-seeds.md",
             case,
             "train",
             f"{variant}/ppo",
@@ -102,7 +102,7 @@ def claims() -> list[dict[str, Any]]:
         )
     claim(
         f"{_RESIDUAL} ppo beats P (k = 5)",
-        "README status; reports/warmup-ten-seeds.md",
+        "README status; reports/ablations/warmup-ten-seeds.md",
         "burgers-fo-nu001",
         "train",
         f"{_RESIDUAL}/ppo",

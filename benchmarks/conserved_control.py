@@ -4,7 +4,7 @@ Run on demand, on the finished runs of ``paper_experiments.py run --out runs/con
 (two runs at a time, one thread each; a few minutes in all)::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/conserved_control.py \\
-        --markdown reports/conserved-control.md
+        --markdown reports/ablations/conserved-control.md
 
 For every run directory matching ``--runs``: the pipeline's equations stage at the run's
 own threshold (0.15), its analysis stage and its benchmark stage with every controller

@@ -917,7 +917,7 @@ def _ratio_table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _target_table(data: dict[str, Any]) -> list[str]:
+def target_table(data: dict[str, Any]) -> list[str]:
     """The recommended run's 20-step error over the best earlier linear model's."""
     lines = [
         "| case | start | " + " | ".join(FAMILIES) + " |",
@@ -1012,7 +1012,7 @@ def markdown(data: dict[str, Any]) -> str:
         "ratio (which model is the best), from one noisy observation (`encoded`) and from "
         "each run's own Kalman filter (`kalman`; `dmdc` has none).",
         "",
-        *_target_table(data),
+        *target_table(data),
         "",
         "## Nonlinear against linear (20 steps, from one noisy observation)",
         "",

@@ -2,7 +2,7 @@ r"""What memory is worth on Burgers: filters with a linear feedback, against the
 
 Run on demand (about a minute)::
 
-    .venv/bin/python benchmarks/observer_lqr.py --markdown reports/observer-lqr.md
+    .venv/bin/python benchmarks/observer_lqr.py --markdown reports/ablations/observer-lqr.md
 
 Two kinds of rows, each on the evaluation protocol (seeds 42, 123, 789, 2024, 5678):
 

@@ -220,19 +220,27 @@ def markdown(data: dict[str, Any]) -> str:
             "seeds x the held-out initial conditions of each leaderboard case (95 % CI; these "
             "comparisons are not among the leaderboard's declared Holm families).",
             "",
-            "| preset | case | window | " + " | ".join(LEARNED) + " |",
-            "|---|---|---|" + "---|" * len(LEARNED),
+            *test_table(test),
+            "",
         ]
-        for preset, cases in test.items():
-            for case, windows in cases.items():
-                for w, per in windows.items():
-                    cells = " | ".join(
-                        f"{per[n]['mean']:+.3g} [{per[n]['low']:+.3g}, {per[n]['high']:+.3g}]"
-                        for n in LEARNED
-                    )
-                    lines.append(f"| `{preset}` | `{case}` | {w} | {cells} |")
-        lines.append("")
     return "\n".join(lines)
+
+
+def test_table(test: dict[str, Any]) -> list[str]:
+    """The ``test`` differences (:func:`on_test`), one row per preset, case and window."""
+    lines = [
+        "| preset | case | window | " + " | ".join(LEARNED) + " |",
+        "|---|---|---|" + "---|" * len(LEARNED),
+    ]
+    for preset, cases in test.items():
+        for case, windows in cases.items():
+            for w, per in windows.items():
+                cells = " | ".join(
+                    f"{per[n]['mean']:+.3g} [{per[n]['low']:+.3g}, {per[n]['high']:+.3g}]"
+                    for n in LEARNED
+                )
+                lines.append(f"| `{preset}` | `{case}` | {w} | {cells} |")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -9,7 +9,7 @@ skipped, so it can be restarted; ``--max-parallel N`` runs N at once, one thread
 and write the report's table and figures from whatever has finished::
 
     .venv/bin/python benchmarks/paper_experiments.py table --out runs/paper \
-        --markdown reports/paper-experiments-table.md
+        --markdown reports/ablations/paper-experiments-table.md
     .venv/bin/python benchmarks/paper_experiments.py figures --out runs/paper \
         --figures reports/figures
 

@@ -4,27 +4,27 @@ Run on demand (three training seeds per variant, two at a time, one thread each;
 runs are skipped, so it can be restarted)::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py \\
-        --out runs/ablation --markdown reports/projection-ablation.md
+        --out runs/ablation --markdown reports/ablations/projection-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants observed \\
-        --out runs/ablation --markdown reports/observer-ablation.md
+        --out runs/ablation --markdown reports/ablations/observer-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants po \\
-        --out runs/ablation --markdown reports/po-observed-ablation.md
+        --out runs/ablation --markdown reports/ablations/po-observed-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants ns \\
-        --out runs/ablation --markdown reports/ns-projected-ablation.md
+        --out runs/ablation --markdown reports/ablations/ns-projected-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants critic \\
-        --out runs/ablation --markdown reports/critic-ablation.md
+        --out runs/ablation --markdown reports/ablations/critic-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants exploration \\
-        --out runs/ablation --markdown reports/exploration-ablation.md
+        --out runs/ablation --markdown reports/ablations/exploration-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants conserved \\
-        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/conserved-ablation.md
+        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/ablations/conserved-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants nu001 \\
-        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/nu001-ablation.md
+        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/ablations/nu001-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants warmup \\
-        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/warmup-ablation.md
+        --out runs/conserved --seeds 0,1,2,3,4 --markdown reports/ablations/warmup-ablation.md
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/projection_ablation.py --variants warmup \\
-        --out runs/heldout --seeds 5,6,7,8,9 --markdown reports/warmup-heldout.md
+        --out runs/heldout --seeds 5,6,7,8,9 --markdown reports/ablations/warmup-heldout.md
     .venv/bin/python benchmarks/projection_ablation.py --variants warmup --table-only \\
-        --out runs/conserved --pool runs/heldout --markdown reports/warmup-ten-seeds.md
+        --out runs/conserved --pool runs/heldout --markdown reports/ablations/warmup-ten-seeds.md
 
 The ``projected`` variants are ``burgers-fo-k5-predictive`` and ``burgers-fo-k5-projected``
 and TOML files in ``benchmarks/ablations/``, each one change away from one of the two

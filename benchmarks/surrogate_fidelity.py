@@ -6,7 +6,7 @@ runs/conserved`` for the surrogate, and every Burgers and NS run there and in
 ``runs/paper-baselines`` for the critic)::
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/surrogate_fidelity.py \\
-        --markdown reports/surrogate-fidelity.md
+        --markdown reports/ablations/surrogate-fidelity.md
 
 Three tables.
 

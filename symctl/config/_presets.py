@@ -153,7 +153,7 @@ PRESETS: dict[str, TrainConfig] = {
             "ns-k5-linear-id",
             "dyna",
             "ns-lat8",
-            # the Burgers observed presets' PPO updates (reports/paper-experiments.md)
+            # the Burgers observed presets' PPO updates (reports/ablations/paper-experiments.md)
             ppo={"projection": 6, "n_samples": 1024, "learning_rate": 1e-4},
             surrogate=replace(_instrumental("ns-lat8"), observation_noise=False),  # no noise
         ),
@@ -190,7 +190,7 @@ PRESETS: dict[str, TrainConfig] = {
                 "dyna",
                 5,
                 # surrogate samples are cheap: four times the paper's batch per PPO update,
-                # at a third of its learning rate (reports/paper-experiments.md)
+                # at a third of its learning rate (reports/ablations/paper-experiments.md)
                 ppo={"projection": k, "observer": True, "n_samples": 1024, "learning_rate": 1e-4},
                 surrogate=_instrumental(env if k == 2 else f"{env}-lat{k}"),
                 warmup_steps=1000,
@@ -262,7 +262,7 @@ nu = 0.01 the filter, the policy's input and the latent state have 4 dimensions.
 ``*-residual`` presets make the policy's action a residual on the P baseline (``[ppo]
 feedback_gain = 5``). The ``*-k5-linear-id`` presets are the observed ones with the
 observations' mean conserved at zero action (``conserved_mean = true``), linear autoencoders
-and one PPO epoch per update (reports/paper-experiments.md). ``ns-k5-linear-id`` shows its
+and one PPO epoch per update (reports/ablations/paper-experiments.md). ``ns-k5-linear-id`` shows its
 policy six persistent directions and ``ns-baseline-projected`` is the model-free NS baseline
 with the same policy. Every Navier--Stokes preset, the paper's included, shows its policy and
 critic the phase ``t / 199`` of the episode (``[ppo] phase = true``: the reward tracks a

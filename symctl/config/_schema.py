@@ -47,7 +47,7 @@ class PPOConfig:
     ``reward_scale`` multiplies the rewards PPO trains on (not those reported); a positive
     scale leaves the optimal policy unchanged. Burgers' per-step costs of tens to hundreds
     make returns of thousands, and 1e-3 brings them to order one (the critic's explained
-    variance stayed at 0 all the same; reports/paper-experiments.md); 1, the paper's
+    variance stayed at 0 all the same; reports/ablations/paper-experiments.md); 1, the paper's
     choice, does not scale.
     ``privileged_critic = true`` (with the observer) lets the critic read, besides the
     filter's estimate, the surrogate env's latent state, which PPO's env knows and the real
@@ -264,7 +264,7 @@ class TrainConfig:
         direction of the policy's projection and the first state of its filter (``[ppo]
         projection``, ``observer``).
         Off, the paper's choice, every direction and coefficient is estimated, and from noisy
-        data the mean's persistence comes out below 1 (reports/surrogate-fidelity.md).
+        data the mean's persistence comes out below 1 (reports/ablations/surrogate-fidelity.md).
     """
 
     name: str = "custom"

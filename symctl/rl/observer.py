@@ -3,7 +3,7 @@ r"""A Kalman filter on the persistent directions: memory for a memoryless policy
 A policy that maps the current noisy observation to an action cannot average the sensor
 noise over time: on Burgers with nu = 1, where the mean mode is seen through sensor noise
 of about its own size every step anew, the memoryless agents stay behind the proportional
-controller (reports/observer-ablation.md). With
+controller (reports/ablations/observer-ablation.md). With
 ``[ppo] observer = true`` the actor and the critic see instead the estimate of a linear
 observer (:class:`LinearObserver`): the state ``y`` is the projection of the standardised
 observation onto the ``k`` persistent directions of the warm-up (as ``[ppo] projection =
@@ -245,8 +245,8 @@ def fit_observer(
     difference of large numbers and misses the model's own error, which is not white, and
     with a ``Q`` near zero the filter's gain decays until it no longer follows a state its
     model drifts from (on Burgers FO the agents' extrapolation-window cost then grows
-    several-fold; reports/paper-experiments.md). With ``conserved_mean`` the first direction
-    is the observations' mean and the model keeps it exactly, ``y_0' = y_0 + b_0 u + c_0``
+    several-fold; reports/ablations/paper-experiments.md). With ``conserved_mean`` the first
+    direction is the observations' mean and the model keeps it exactly, ``y_0' = y_0 + b_0 u + c_0``
     (only ``b_0`` and ``c_0`` estimated, with the same instruments), as
     ``Architecture(conserved_mean=True)`` does in the surrogate.
     """

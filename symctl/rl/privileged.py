@@ -10,7 +10,7 @@ first part and the critic both (an asymmetric actor--critic, Pinto et al. 2017).
 is unchanged: on the real env, where nobody knows :math:`z`, the policy runs on
 :math:`\hat y` and zeros stand in for the state it never reads
 (:class:`~symctl.rl.policy.PolicyController`). Measured on Burgers PO, the explained
-variance stays at 0 with it too (reports/paper-experiments.md, "Beyond the paper: residual
+variance stays at 0 with it too (reports/ablations/paper-experiments.md, "Beyond the paper: residual
 policies, PPO's critic, and what the surrogate gets wrong").
 """
 

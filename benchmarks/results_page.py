@@ -1,0 +1,194 @@
+r"""``reports/RESULTS.md``: what holds today, every number rendered from committed JSON.
+
+Run (nothing is measured; it reads what the other commands wrote)::
+
+    python benchmarks/results_page.py [--markdown reports/RESULTS.md]
+
+Sources, each with the command that writes it (named again on the page, with its commit):
+
+- ``results/leaderboard/leaderboard.json``: ``symctl leaderboard`` on the runs of
+  ``benchmarks/leaderboard/sweep.toml`` (every controller on the ``test`` initial conditions);
+- ``results/output-error-dyna.json``: ``benchmarks/output_error_dyna.py`` (the output-error
+  presets against their linear-identification presets, paired, on ``test``);
+- ``results/model-quality.json``: ``benchmarks/model_quality.py`` (how well each latent model
+  predicts the real PDE).
+
+The sentences are computed from the same JSON as the tables, so the page cannot drift from
+them; ``tests/test_reports.py`` checks that the committed page is what this script renders.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import model_quality
+import output_error_dyna
+
+from symctl.artifacts import atomic_write_text
+from symctl.pipeline.leaderboard import LEADERBOARD_FORMAT, LEARNED, headline_table
+from symctl.results import read_result
+
+ROOT = Path(__file__).resolve().parents[1]
+LEADERBOARD = Path("results/leaderboard/leaderboard.json")
+OUTPUT_ERROR = Path("results/output-error-dyna.json")
+MODEL_QUALITY = Path("results/model-quality.json")
+COMMAND = "python benchmarks/results_page.py"
+
+
+def _read(path: Path, fmt: tuple[str, int]) -> dict[str, Any]:
+    """A committed result, its format and version checked."""
+    return read_result(ROOT / path, fmt)
+
+
+def _origin(path: Path, data: dict[str, Any]) -> str:
+    """``path``, its command and the commit it was written at."""
+    prov = data["provenance"]
+    git = prov.get("git") or {}
+    commit = str(git.get("commit", "unknown"))[:10] + (" (dirty)" if git.get("dirty") else "")
+    return f"`{path}` (`{prov.get('command', '?')}`, commit {commit})"
+
+
+def _diff(entry: dict[str, Any] | None) -> str:
+    """``+d [lo, hi] verdict`` of a paired comparison."""
+    if not entry:
+        return "—"
+    low, high = entry["ci95"]
+    return f"{entry['diff']:+.3g} [{low:+.3g}, {high:+.3g}] ({entry['verdict']})"
+
+
+def _learned(board: dict[str, Any], window: str) -> list[tuple[str, dict[str, Any]]]:
+    """The learned controllers of a case with their stats in ``window``."""
+    return [
+        (name, entry["windows"][window])
+        for name, entry in board["controllers"].items()
+        if entry.get("kind") == "learned" and window in entry.get("windows", {})
+    ]
+
+
+def _best_learned(board: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """The learned controller with the best mean in the case's headline window."""
+    return max(_learned(board, board["window"]), key=lambda pair: pair[1]["mean"])
+
+
+def summary(leaderboard: dict[str, Any]) -> list[str]:
+    """One sentence per case: the best learned controller against the reference and the peer."""
+    lines = []
+    for case, board in leaderboard["cases"].items():
+        name, stats = _best_learned(board)
+        reference = board["reference"]
+        peer = stats.get("vs_peer")
+        peer_text = "" if not peer else f"; difference from DMDc + MPC {_diff(peer)}"
+        gap = stats.get("gap_closed")
+        gap_text = "" if gap is None else f", gap to the oracle closed {gap:.3g}"
+        lines.append(
+            f"- `{case}` ({board['window']} window): the best learned controller is `{name}`, "
+            f"{stats['mean']:.4g} per step{gap_text}; difference from `{reference}` "
+            f"{_diff(stats['paired_vs'])}{peer_text}."
+        )
+    return lines
+
+
+def comparison_table(leaderboard: dict[str, Any]) -> list[str]:
+    """Every learned controller in every window against the reference and the peer."""
+    lines = [
+        "| case | window | controller | mean per step | vs the reference [95 % CI], Holm | "
+        "vs DMDc + MPC [95 % CI], Holm | gap closed |",
+        "|---|---|---|---:|---|---|---:|",
+    ]
+    for case, board in leaderboard["cases"].items():
+        for window in board["windows"]:
+            for name, stats in _learned(board, window):
+                gap = stats.get("gap_closed")
+                lines.append(
+                    f"| `{case}` | {window} | `{name}` | {stats['mean']:.4g} | "
+                    f"`{board['reference']}` {_diff(stats['paired_vs'])} | "
+                    f"{_diff(stats.get('vs_peer'))} | {'—' if gap is None else f'{gap:.3g}'} |"
+                )
+    return lines
+
+
+def render(
+    leaderboard: dict[str, Any], output_error: dict[str, Any], quality: dict[str, Any]
+) -> str:
+    """The page, from the three JSON documents alone."""
+    members = leaderboard.get("members") or {}
+    counts = ", ".join(f"{n} per {system} case" for system, n in members.items()) or "all"
+    lines = [
+        f"<!-- generated by `{COMMAND}` from {LEADERBOARD}, {OUTPUT_ERROR} and {MODEL_QUALITY} -->",
+        "",
+        "# What holds today",
+        "",
+        "Every controller on the held-out `test` initial conditions of the leaderboard "
+        f"({counts}), each learned controller over its three training "
+        "seeds (0-2; paired two-level bootstrap, Holm-corrected within the leaderboard's "
+        "declared families). The reference of each case is its strongest baseline (the "
+        "LQG on the true linearisation for Burgers, the tuned constant lid for the cavity); "
+        "DMDc + MPC is the peer method. Higher is better. Sources:",
+        "",
+        f"- {_origin(LEADERBOARD, leaderboard)}",
+        f"- {_origin(OUTPUT_ERROR, output_error)}",
+        f"- {_origin(MODEL_QUALITY, quality)}",
+        "",
+        "## The best learned controller of each case",
+        "",
+        *summary(leaderboard),
+        "",
+        "## The headline table",
+        "",
+        "Mean reward per step in each case's headline window; ▲ / ○ / ▼: beats, not separated "
+        "from, loses to the reference (Holm); in parentheses the gap closed between zero "
+        "control (0) and the oracle (1); † privileged (the true state or the true PDE).",
+        "",
+        headline_table(leaderboard).rstrip("\n"),
+        "",
+        "## Every learned controller against the reference and the peer",
+        "",
+        *comparison_table(leaderboard),
+        "",
+        "## Output error against linear identification (post hoc)",
+        "",
+        "The default presets fit the latent model by output error; their `-linear-id` presets "
+        "identify it by instrumental variables. Output error minus linear identification per "
+        "step, paired over training seeds x initial conditions (95 % CI; outside the "
+        "leaderboard's declared families, so not Holm-corrected).",
+        "",
+        *output_error_dyna.test_table(output_error["test"]),
+        "",
+        "## How well the deployed latent model predicts",
+        "",
+        "Twenty-step error in observation space against the noise-free field (1: predicting "
+        "the mean), on held-out trajectories of three action families: the default preset's "
+        "deployed model over the best linear model of the same latent size and data "
+        "(linear identification or DMDc), from one noisy observation (`encoded`) and from "
+        "the Kalman filter's estimate the controllers use (`kalman`). The issue's target is "
+        "a ratio of at most 0.75 at nu = 0.01; every deployed model is linear today, so the "
+        "NMPC equals the linear MPC.",
+        "",
+        *model_quality.target_table(quality),
+        "",
+        f"Learned controllers: {', '.join(LEARNED)}. Details: "
+        "[results/leaderboard/leaderboard.md](../results/leaderboard/leaderboard.md), "
+        "[model-quality.md](model-quality.md), [output-error-dyna.md](output-error-dyna.md), "
+        "[oracle.md](oracle.md); superseded measurements: [ablations/](ablations/README.md).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Render the page from the committed JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--markdown", type=Path, default=ROOT / "reports" / "RESULTS.md")
+    args = parser.parse_args(argv)
+    text = render(
+        _read(LEADERBOARD, LEADERBOARD_FORMAT),
+        _read(OUTPUT_ERROR, output_error_dyna.FORMAT),
+        _read(MODEL_QUALITY, model_quality.FORMAT),
+    )
+    atomic_write_text(args.markdown, text)
+
+
+if __name__ == "__main__":
+    main()
