@@ -385,8 +385,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from symctl.artifacts import read_json
     from symctl.config import load_config
+    from symctl.pipeline.control import headline_text
     from symctl.pipeline.run import run_pipeline
+    from symctl.runs import BENCHMARK_FORMAT
 
     config = load_config(args.config)
     budget = (config.fast() if args.fast else config).real_step_budget
@@ -404,6 +407,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = run_pipeline(
         config, args.out, args.seed, args.fast, args.baseline, args.threshold, say, progress
     )
+    benchmark = read_json(Path(args.out) / "benchmark.json", *BENCHMARK_FORMAT)
+    print(headline_text(benchmark), end="")
     print(f"report: {out / 'report.md'} and {out / 'index.html'}")
     return 0
 

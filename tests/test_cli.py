@@ -329,9 +329,18 @@ def test_run_with_a_threshold_and_a_baseline(
         *("--threshold", value, "--baseline", po_baseline_run),
     )
     assert done.code == 0, done.err
-    assert (
-        done.out == f"report: {out / 'report' / 'report.md'} and {out / 'report' / 'index.html'}\n"
-    )
+    # it ends with the run's controllers side by side on the real PDE, then the report
+    benchmark = json.loads((out / "benchmark.json").read_text())
+    table, report = done.out.rsplit("\n", 2)[0], done.out.rsplit("\n", 2)[1]
+    assert report == f"report: {out / 'report' / 'report.md'} and {out / 'report' / 'index.html'}"
+    head, columns, *rows = table.splitlines()
+    assert head.startswith("per-step reward on the real PDE (burgers-po-k5-paper on burgers-po;")
+    assert columns.split()[:3] == ["controller", "nominal", "train"]
+    printed = {row.split()[0]: row.split()[1] for row in rows}
+    for name, entry in benchmark["controllers"].items():
+        if "unavailable" not in entry:
+            mean = entry["cases"]["nominal"]["windows"]["train"]["per_step_mean"]
+            assert printed[name] == f"{mean:.4g}", name
     assert "[5/5] report done" in done.err
 
     # --threshold: the latent model every later stage uses is the refit at that threshold

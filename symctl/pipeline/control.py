@@ -418,6 +418,52 @@ def benchmark_rows(data: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
+def headline_text(data: dict[str, Any]) -> str:
+    """``benchmark.json`` as one plain-text table: a row per controller, a column per window.
+
+    What ``symctl run`` prints at its end: the run's controllers side by side on the real PDE
+    (per-step reward, mean ± std over the evaluation seeds; higher is better).
+    """
+    available = {n: e for n, e in data["controllers"].items() if "unavailable" not in e}
+    columns = list(
+        dict.fromkeys(
+            (case, window)
+            for entry in available.values()
+            for case, result in entry["cases"].items()
+            for window in result["windows"]
+        )
+    )
+    head = ["controller", *(f"{case} {window}" for case, window in columns)]
+    rows = []
+    for name, entry in available.items():
+        cells = [name]
+        for case, window in columns:
+            w = entry["cases"].get(case, {}).get("windows", {}).get(window)
+            cells.append(
+                "—" if w is None else f"{w['per_step_mean']:.4g} ± {w['per_step_std']:.2g}"
+            )
+        rows.append(cells)
+    widths = [max(len(row[i]) for row in [head, *rows]) for i in range(len(head))]
+
+    def line(cells: list[str]) -> str:
+        first = cells[0].ljust(widths[0])
+        return "  ".join([first, *(c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True))])
+
+    seeds = ", ".join(map(str, data["seeds"]))
+    out = [
+        f"per-step reward on the real PDE ({data.get('preset') or 'run'} on {data['env']}; "
+        f"evaluation seeds {seeds}; higher is better):",
+        line(head),
+        *(line(row) for row in rows),
+    ]
+    out += [
+        f"{n}: unavailable ({e['unavailable']})"
+        for n, e in data["controllers"].items()
+        if n not in available
+    ]
+    return "\n".join(out) + "\n"
+
+
 def _csv(data: dict[str, Any]) -> str:
     handle = io.StringIO(newline="")
     writer = csv.writer(handle)
