@@ -380,7 +380,7 @@ class TrainConfig:
 
     @property
     def real_step_budget(self) -> int:
-        """Real env steps used for training (DESIGN.md's table)."""
+        """Real env steps used for training (docs/design.md, "Dyna-style PPO")."""
         if self.method == "model-free":
             warmup = self.warmup_steps if self.ppo.projection else 0  # for the projection
             return warmup + self.baseline_updates * self.ppo.n_samples

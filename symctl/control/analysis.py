@@ -12,7 +12,7 @@ The latent plant on real commands is :math:`z_{k+1} = G(z_k, u_k) = F(z_k, \varp
 - linearises a closed loop with any policy of the observation, e.g. a PPO agent
   (:func:`closed_loop_jacobian`);
 - runs all of it for a run's ``analysis.json`` (:func:`analyse`), linearising at the encoded
-  target when no equilibrium is found (DESIGN.md).
+  target when no equilibrium is found (docs/design.md).
 
 python-control is imported inside the functions (its import costs about a second).
 """
@@ -527,7 +527,7 @@ def analyse(
     Parameters are those of :func:`find_equilibria` and :func:`analyse_equilibrium`;
     ``target`` defaults to the encoded reference ``plant.latent_reference(0)``. When no
     equilibrium is found, the result's ``fallback`` is the analysis at the target and
-    ``fallback_reason`` says why (DESIGN.md: linearise at the encoded target and report the
+    ``fallback_reason`` says why (docs/design.md: linearise at the encoded target and report the
     residual).
     """
     search = _search(plant, u, region, target, n_starts, seed, tol, merge_tol, max_iter)

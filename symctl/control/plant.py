@@ -14,7 +14,7 @@ latent world, all as CasADi functions, and the env's quadratic cost:
 
 :func:`linearise` gives the affine model ``z+ = A z + B u + c`` about a point, with the real
 actuators as inputs (``B`` goes through the control encoder's Jacobian) and the latent state
-weight ``Q_z = q J_psi^T J_psi`` (DESIGN.md), which is what the linear MPC and LQR use.
+weight ``Q_z = q J_psi^T J_psi`` (docs/design.md), which is what the linear MPC and LQR use.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """One-hidden-layer autoencoders with a stored input normalisation.
 
-The paper's widths (DESIGN.md): Burgers FO state 256 -> 22 -> 2, PO 48 -> 10 -> 2, control
+The paper's widths (docs/design.md): Burgers FO state 256 -> 22 -> 2, PO 48 -> 10 -> 2, control
 8 -> 4 -> 2; NS 882 -> 84 -> 6 with control 1 -> 4 -> 2, or 882 -> 52 -> 3 with 1 -> 4 -> 1.
 The paper's text says "Softmax", its code uses a sigmoid; the activation is a parameter.
 """
