@@ -78,3 +78,35 @@ def test_every_relative_link_of_the_docs_and_reports_resolves():
         and not (page.parent / target).exists()
     ]
     assert not broken, broken
+
+
+@pytest.mark.slow
+def test_the_readmes_shell_block_runs_with_fast(tmp_path, capsys):
+    """The README's commands are the two scripts; the main job's symctl commands run here with
+    a cut budget (``--fast``; the set-up and the test suite are what CI itself runs)."""
+    import shlex
+
+    import matplotlib
+
+    from symctl.cli import main
+
+    matplotlib.use("Agg")
+    block = re.search(r"```bash\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert block, "the README has no bash block"
+    scripts = re.findall(r"^bash (scripts/\S+\.sh)", block.group(1), re.M)
+    assert scripts == ["scripts/run.sh", "scripts/test.sh"]
+    assert (ROOT / ".ci" / "run").read_text().count("scripts/test.sh") == 1
+    commands = [
+        shlex.split(line)[1:]
+        for line in (ROOT / "scripts" / "run.sh").read_text().splitlines()
+        if line.startswith(".venv/bin/symctl ")
+    ]
+    assert [c[0] for c in commands] == ["baselines", "run"]
+    out = tmp_path / "quickstart"
+    for argv in commands:
+        argv = [str(out) if a == "$run" else a for a in argv if a != "$@"]
+        argv += ["--seeds", "42"] if argv[0] == "baselines" else ["--fast"]
+        assert main(argv) == 0, argv
+    printed = capsys.readouterr().out
+    assert "per-step reward on the real PDE (burgers-fo-nu001-k5 on burgers-fo;" in printed
+    assert (out / "report" / "report.md").is_file() and (out / "report" / "index.html").is_file()
