@@ -13,8 +13,10 @@ Sources, each with the command that writes it (named again on the page, with its
 - ``results/model-quality.json``: ``benchmarks/model_quality.py`` (how well each latent model
   predicts the real PDE).
 
-The sentences are computed from the same JSON as the tables, so the page cannot drift from
-them; ``tests/test_reports.py`` checks that the committed page is what this script renders.
+The numbers, seeds, families and model kinds in the sentences are read from the same JSON as
+the tables; the method's description (the bootstrap, the Holm families, the target) is
+fixed text. ``tests/test_reports.py`` checks that the committed page is what this script
+renders.
 """
 
 from __future__ import annotations
@@ -67,27 +69,74 @@ def _learned(board: dict[str, Any], window: str) -> list[tuple[str, dict[str, An
     ]
 
 
-def _best_learned(board: dict[str, Any]) -> tuple[str, dict[str, Any]]:
-    """The learned controller with the best mean in the case's headline window."""
-    return max(_learned(board, board["window"]), key=lambda pair: pair[1]["mean"])
+def _best_learned(board: dict[str, Any]) -> tuple[str, dict[str, Any]] | None:
+    """The learned controller with the best mean in the case's headline window, if any."""
+    learned = _learned(board, board["window"])
+    return max(learned, key=lambda pair: pair[1]["mean"]) if learned else None
+
+
+def _best_baseline(board: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """The best controller that is neither learned nor privileged (the peer included)."""
+    fair = {
+        name: entry
+        for name, entry in board["controllers"].items()
+        if entry.get("kind") not in ("learned", "oracle") and not entry.get("privileged")
+    }
+    return max(fair.items(), key=lambda pair: pair[1]["mean"])
 
 
 def summary(leaderboard: dict[str, Any]) -> list[str]:
-    """One sentence per case: the best learned controller against the reference and the peer."""
+    """Per case: the best learned controller against the reference, the peer and the rest."""
     lines = []
     for case, board in leaderboard["cases"].items():
-        name, stats = _best_learned(board)
+        found = _best_learned(board)
+        if found is None:
+            lines.append(f"- `{case}`: no learned controller on this leaderboard.")
+            continue
+        name, stats = found
         reference = board["reference"]
         peer = stats.get("vs_peer")
         peer_text = "" if not peer else f"; difference from DMDc + MPC {_diff(peer)}"
         gap = stats.get("gap_closed")
-        gap_text = "" if gap is None else f", gap to the oracle closed {gap:.3g}"
+        gap_text = "" if gap is None else f", gap to the oracle closed {gap:.4g}"
+        baseline, entry = _best_baseline(board)
         lines.append(
             f"- `{case}` ({board['window']} window): the best learned controller is `{name}`, "
-            f"{stats['mean']:.4g} per step{gap_text}; difference from `{reference}` "
-            f"{_diff(stats['paired_vs'])}{peer_text}."
+            f"{stats['mean']:.4g} per step{gap_text}; difference from the reference "
+            f"`{reference}` {_diff(stats['paired_vs'])}{peer_text}. The best controller "
+            f"without privileged information or learning is `{baseline}` ({entry['mean']:.4g})."
         )
     return lines
+
+
+def _training_seeds(leaderboard: dict[str, Any]) -> str:
+    """The training seeds of the learned controllers, as they are recorded."""
+    seeds = sorted(
+        {
+            seed
+            for board in leaderboard["cases"].values()
+            for entry in board["controllers"].values()
+            for seed in entry.get("training_seeds") or []
+        }
+    )
+    return ", ".join(map(str, seeds)) or "none"
+
+
+def _latent_models(leaderboard: dict[str, Any]) -> str:
+    """What the learned controllers' latent models are, from their records."""
+    kinds = {
+        entry.get("latent_model")
+        for board in leaderboard["cases"].values()
+        for entry in board["controllers"].values()
+        if entry.get("kind") == "learned" and entry.get("latent_model")
+    }
+    if kinds == {"linear"}:
+        return (
+            "Every deployed latent model here is linear (no nonlinear term is active), so the "
+            "NMPC and the linear MPC optimise the same model; where their scores differ, it is "
+            "their solvers and bounds, not the model."
+        )
+    return f"The deployed latent models are: {', '.join(sorted(map(str, kinds)))}."
 
 
 def comparison_table(leaderboard: dict[str, Any]) -> list[str]:
@@ -104,7 +153,7 @@ def comparison_table(leaderboard: dict[str, Any]) -> list[str]:
                 lines.append(
                     f"| `{case}` | {window} | `{name}` | {stats['mean']:.4g} | "
                     f"`{board['reference']}` {_diff(stats['paired_vs'])} | "
-                    f"{_diff(stats.get('vs_peer'))} | {'—' if gap is None else f'{gap:.3g}'} |"
+                    f"{_diff(stats.get('vs_peer'))} | {'—' if gap is None else f'{gap:.4g}'} |"
                 )
     return lines
 
@@ -114,6 +163,9 @@ def render(
 ) -> str:
     """The page, from the three JSON documents alone."""
     members = leaderboard.get("members") or {}
+    references = ", ".join(
+        f"`{r}`" for r in dict.fromkeys(b["reference"] for b in leaderboard["cases"].values())
+    )
     counts = ", ".join(f"{n} per {system} case" for system, n in members.items()) or "all"
     lines = [
         f"<!-- generated by `{COMMAND}` from {LEADERBOARD}, {OUTPUT_ERROR} and {MODEL_QUALITY} -->",
@@ -121,11 +173,12 @@ def render(
         "# What holds today",
         "",
         "Every controller on the held-out `test` initial conditions of the leaderboard "
-        f"({counts}), each learned controller over its three training "
-        "seeds (0-2; paired two-level bootstrap, Holm-corrected within the leaderboard's "
-        "declared families). The reference of each case is its strongest baseline (the "
-        "LQG on the true linearisation for Burgers, the tuned constant lid for the cavity); "
-        "DMDc + MPC is the peer method. Higher is better. Sources:",
+        f"({counts}), each learned controller over its training seeds "
+        f"({_training_seeds(leaderboard)}; paired two-level bootstrap, Holm-corrected within "
+        "the leaderboard's declared families). Each case's reference is fixed in advance "
+        f"({references}): a strong baseline a control engineer would use, not always the "
+        "best one, which each case's line names. DMDc + MPC is the peer method. Higher is "
+        "better. Sources:",
         "",
         f"- {_origin(LEADERBOARD, leaderboard)}",
         f"- {_origin(OUTPUT_ERROR, output_error)}",
@@ -158,13 +211,13 @@ def render(
         "",
         "## How well the deployed latent model predicts",
         "",
-        "Twenty-step error in observation space against the noise-free field (1: predicting "
-        "the mean), on held-out trajectories of three action families: the default preset's "
-        "deployed model over the best linear model of the same latent size and data "
+        f"{max(quality['settings']['horizons'])}-step error in observation space against "
+        "the noise-free field (1: predicting the mean), on held-out trajectories of the "
+        f"action families {', '.join(quality['settings']['families'])}: the default "
+        "preset's deployed model over the best linear model of the same latent size and data "
         "(linear identification or DMDc), from one noisy observation (`encoded`) and from "
-        "the Kalman filter's estimate the controllers use (`kalman`). The issue's target is "
-        "a ratio of at most 0.75 at nu = 0.01; every deployed model is linear today, so the "
-        "NMPC equals the linear MPC.",
+        "the Kalman filter's estimate the controllers use (`kalman`). Issue 21's target is a "
+        "ratio of at most 0.75 at nu = 0.01. " + _latent_models(leaderboard),
         "",
         *model_quality.target_table(quality),
         "",

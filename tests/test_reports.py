@@ -3,6 +3,7 @@ from their committed JSON, and the superseded ones sit under reports/ablations/ 
 
 from __future__ import annotations
 
+import argparse
 import re
 import subprocess
 import sys
@@ -12,12 +13,36 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORTS = ROOT / "reports"
-# a command in backticks: a script of benchmarks/ or scripts/, or a symctl subcommand
-COMMAND = re.compile(r"`[^`\n]*?((?:benchmarks|scripts)/[\w/-]+\.(?:py|sh)|symctl [a-z-]+)[^`\n]*`")
+SCRIPT = re.compile(r"(?:^|[\s(=])((?:\.venv/bin/)?(?:benchmarks|scripts)/[\w/-]+\.(?:py|sh))")
+SUBCOMMAND = re.compile(r"(?:^|[\s/])symctl ([a-z][\w-]*)")
 
 
 def _commands(text: str) -> list[str]:
-    return [m.group(1) for m in COMMAND.finditer(text)]
+    """The scripts and ``symctl`` subcommands named inside the code spans of ``text``."""
+    found = []
+    for span in re.findall(r"`([^`\n]+)`", text):
+        found += [m.group(1).removeprefix(".venv/bin/") for m in SCRIPT.finditer(span)]
+        found += [f"symctl {m.group(1)}" for m in SUBCOMMAND.finditer(span)]
+    return found
+
+
+def _subcommands() -> set[str]:
+    from symctl.cli import build_parser
+
+    parser = build_parser()
+    (sub,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return set(sub.choices)
+
+
+def test_the_command_check_sees_what_it_must():
+    text = "see `foo` then benchmarks/model_quality.py `bar`, `results/benchmarks/x.py`"
+    assert _commands(text) == []  # outside code spans, or not a path of benchmarks/
+    assert _commands("`python benchmarks/oracle.py --report-only`") == ["benchmarks/oracle.py"]
+    assert _commands("`symctl run x`, `.venv/bin/symctl nonsense`") == [
+        "symctl run",
+        "symctl nonsense",
+    ]
+    assert "run" in _subcommands() and "nonsense" not in _subcommands()
 
 
 @pytest.mark.parametrize(
@@ -30,7 +55,9 @@ def test_every_current_report_names_a_command_that_exists(path):
     commands = _commands(head)
     assert commands, f"{path.name}: no regenerating command in its first lines"
     for command in commands:
-        if not command.startswith("symctl "):
+        if command.startswith("symctl "):
+            assert command.split()[1] in _subcommands(), f"{path.name} names {command}"
+        else:
             assert (ROOT / command).is_file(), f"{path.name} names {command}, which is missing"
 
 
