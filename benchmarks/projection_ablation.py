@@ -31,23 +31,23 @@ and TOML files in ``benchmarks/ablations/``, each one change away from one of th
 presets; the ``observed`` variants are ``burgers-fo-k5-observed`` and the TOML files one
 change away from it, and the ``po`` variants are ``burgers-po-k5-observed`` and those one
 change away from it; the ``critic`` variants are what PPO's critic, its exploration and the
-policy's output can be given on top of ``burgers-po-k5-observed`` (reward scaling, the
-privileged critic of :mod:`symctl.rl.privileged`, a smaller exploration noise, the residual
-on P), and the ``exploration`` variants carry the smaller exploration noise (and the best
-combination of the critic ablation) to the other cases; the ``conserved`` variants take the
-observations' mean as conserved (``conserved_mean``), the autoencoder linear and PPO's
-epochs per update fewer, one at a time and together, on ``burgers-po-k5-observed``, on the
-other cases and on the residual presets; the ``nu001`` variants are one change each on
-``burgers-fo-nu001-k5-conserved`` (latent dimensions, samples per update, learning rate,
-exploration noise, the split of the real steps, the residual on P), and the ``warmup``
-variants split the same 2,400 real steps of every conserved preset into a longer random
-warm-up and fewer collections, with the residual on P at FO nu = 0.01 (run again on
-held-out training seeds); the ``ns`` variants are ``ns-k5-projected`` and the TOML files
-one change away from it. Every point is what ``symctl train CONFIG --out OUT/NAME/seed-S
---seed S`` writes; the table gives the final ``train``-window per-step reward, mean ±
-std (ddof 0, as ``symctl aggregate``) over the training seeds, and every seed's value, and
-the same for the ``extrapolation`` window (NS: its one 199-step ``episode`` window), and
-the surrogate episodes that diverged in each run.
+policy's output can be given on top of ``burgers-po-k5-observed`` (a smaller exploration
+noise, the residual on P; the reward scaling and the privileged critic it also measured were
+retired, their configurations with them: reports/ablations/critic-ablation.md), and the
+``exploration`` variants carry the smaller exploration noise to the other cases; the
+``conserved`` variants take the observations' mean as conserved (``conserved_mean``), the
+autoencoder linear and PPO's epochs per update fewer, one at a time and together, on
+``burgers-po-k5-observed``, on the other cases and on the residual presets; the ``nu001``
+variants are one change each on ``burgers-fo-nu001-k5-conserved`` (latent dimensions,
+samples per update, learning rate, exploration noise, the split of the real steps, the
+residual on P), and the ``warmup`` variants split the same 2,400 real steps of every
+conserved preset into a longer random warm-up and fewer collections, with the residual on P
+at FO nu = 0.01 (run again on held-out training seeds); the ``ns`` variants are
+``ns-k5-projected`` and the TOML files one change away from it. Every point is what ``symctl
+train CONFIG --out OUT/NAME/seed-S --seed S`` writes; the table gives the final
+``train``-window per-step reward, mean ± std (ddof 0, as ``symctl aggregate``) over the
+training seeds, and every seed's value, and the same for the ``extrapolation`` window (NS:
+its one 199-step ``episode`` window), and the surrogate episodes that diverged in each run.
 """
 
 from __future__ import annotations
@@ -110,10 +110,6 @@ VARIANTS = {  # (config, what it changes)
             str(HERE / "ablations/fo-k5-observed-floor0001.toml"),
             "the filter's process noise from the residuals alone (floor 1e-3, not 0.03)",
         ),
-        (
-            str(HERE / "ablations/fo-k5-observed-episodes100.toml"),
-            "100-step surrogate episodes (the evaluation's length), not 20",
-        ),
     ],
     "po": [
         (
@@ -132,34 +128,10 @@ VARIANTS = {  # (config, what it changes)
     ],
     "critic": [
         ("burgers-po-k5-observed", "the preset: the critic on the filter's estimate"),
-        (
-            str(HERE / "ablations/po-k5-observed-reward-scale.toml"),
-            "the rewards PPO trains on scaled by 1e-3",
-        ),
-        (
-            str(HERE / "ablations/po-k5-observed-privileged.toml"),
-            "the critic reads the surrogate's latent state too",
-        ),
-        (
-            str(HERE / "ablations/po-k5-observed-privileged-scale.toml"),
-            "both: the privileged critic on rewards scaled by 1e-3",
-        ),
         ("burgers-po-k5-residual", "the policy a residual on P (gain 5)"),
-        (
-            str(HERE / "ablations/po-k5-residual-privileged-scale.toml"),
-            "the residual with the privileged critic on rewards scaled by 1e-3",
-        ),
         (
             str(HERE / "ablations/po-k5-observed-std02.toml"),
             "exploration with std 0.2 in physical units, not 1",
-        ),
-        (
-            str(HERE / "ablations/po-k5-observed-std02-privileged-scale.toml"),
-            "std 0.2 and the privileged critic on rewards scaled by 1e-3",
-        ),
-        (
-            str(HERE / "ablations/po-k5-residual-std02-privileged-scale.toml"),
-            "the residual, std 0.2 and the privileged critic on rewards scaled by 1e-3",
         ),
     ],
     "exploration": [  # the critic ablation's std 0.2 on the other cases (P: see the report)
@@ -168,20 +140,8 @@ VARIANTS = {  # (config, what it changes)
             "PO, 4 filter and latent dimensions, exploration std 0.2",
         ),
         (
-            str(HERE / "ablations/po-k5-residual-lat4-std02-privileged-scale.toml"),
-            "PO, the residual with 4 dimensions, std 0.2, the privileged critic, scaled rewards",
-        ),
-        (
             str(HERE / "ablations/fo-nu001-k5-observed-std02.toml"),
             "FO at nu = 0.01, exploration std 0.2",
-        ),
-        (
-            str(HERE / "ablations/fo-nu001-k5-residual-std02-privileged-scale.toml"),
-            "FO at nu = 0.01, the residual, std 0.2, the privileged critic, scaled rewards",
-        ),
-        (
-            str(HERE / "ablations/po-nu001-k5-residual-std02-privileged-scale.toml"),
-            "PO at nu = 0.01, the residual, std 0.2, the privileged critic, scaled rewards",
         ),
     ],
     "conserved": [  # conserved_mean, the linear autoencoder and PPO's epochs, apart and together

@@ -232,14 +232,7 @@ CRITIC_GROUPS = {  # the paper's and the projected presets' runs, and the critic
     ],
     **{
         f"critic ablation: {variant}": [f"runs/ablation/{variant}/seed-*"]
-        for variant in (
-            "po-k5-observed-reward-scale",
-            "po-k5-observed-privileged",
-            "po-k5-observed-privileged-scale",
-            "po-k5-observed-std02",
-            "po-k5-observed-std02-privileged-scale",
-            "po-k5-residual-std02-privileged-scale",
-        )
+        for variant in ("po-k5-observed-std02",)
     },
     "the conserved presets (runs/conserved)": ["runs/conserved/burgers-*-k5-conserved/seed-*"],
 }

@@ -85,11 +85,9 @@ from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
 from symctl.rl.observer import LinearObserver, ObserverVecEnv, TrainedController, policy_controller
 from symctl.rl.policy import make_ppo
-from symctl.rl.privileged import PrivilegedStateVecEnv
 from symctl.rl.train import TrainResult
 from symctl.rl.wrappers import PhaseVecEnv, RescaleActions, phase_scale
 from symctl.surrogate import (
-    ARCHITECTURES,
     AESINDyC,
     SurrogateFileError,
     load_model,
@@ -548,10 +546,6 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
     env: VecEnv = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
     if config.ppo.phase:
         env = PhaseVecEnv(env, phase_scale(task))
-    if config.ppo.privileged_critic:  # its spaces only: the surrogate's state follows
-        env = PrivilegedStateVecEnv(
-            env, ARCHITECTURES[config.surrogate.architecture].n_latent_state
-        )
     shapes = [list(env.observation_space.shape or ()), list(env.action_space.shape or ())]
     if [description.get("observation_shape"), description.get("action_shape")] != shapes:
         raise CorruptArtifactError(

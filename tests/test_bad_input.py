@@ -399,7 +399,8 @@ def test_the_valid_config_file_loads(places):
         ({"surrogate": {"epochs": 2.5}}, ConfigError, r"\[surrogate\] epochs must be an integer"),
         ({"surrogate": {"epochs": 3.0}}, ConfigError, "epochs must be an integer, got 3.0"),
         ({"n_collections": True}, ConfigError, "n_collections must be an integer, got True"),
-        ({"surrogate": {"renormalise": 1}}, ConfigError, "renormalise must be true or false"),
+        ({"surrogate": {"warm_start": 1}}, ConfigError, "warm_start must be true or false"),
+        ({"ppo": {"reward_scale": 1e-3}}, ConfigError, r"\[ppo\] reward_scale was retired"),
         ({"name": 3}, ConfigError, "name must be a string"),
         ({"ppo": {"learning_rate": -1e-3}}, ConfigError, r"\[ppo\] learning_rate must be > 0"),
         ({"ppo": {"learning_rate": math.nan}}, ConfigError, "learning_rate must be a finite"),
@@ -588,7 +589,6 @@ def _valid_config_dict(preset: str | None) -> st.SearchStrategy[dict[str, Any]]:
             "batch_size": st.integers(2, 512),
             "hidden": st.integers(1, 256),
             "log_std_init": st.floats(-3.0, 1.0),
-            "reward_scale": st.floats(1e-4, 10.0),
         },
     )
     weights = ("reconstruction", "sparsity", "consistency", "multistep")
@@ -603,8 +603,6 @@ def _valid_config_dict(preset: str | None) -> st.SearchStrategy[dict[str, Any]]:
             "horizon": st.integers(1, 20),
             "threshold_rounds": st.integers(1, 5),
             "buffer_capacity": st.integers(0, 10_000),
-            "renormalise": st.booleans(),
-            "episode_steps": st.integers(0, 200),
             **({"epochs": st.integers(1, 200)} if base.surrogate.epochs else {}),
         },
     )

@@ -18,7 +18,7 @@ from symctl.config import PRESETS, ConfigError, config_from_dict
 from symctl.controllers import ProportionalController, ZeroController
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.evaluation import evaluate, evaluation_task
 from symctl.pipeline.control import analyze_run, run_plant
 from symctl.pipeline.equations import export_equations
 from symctl.rl import RescaleActions, train
@@ -176,26 +176,18 @@ def test_feedback_gain_is_refused_where_there_is_no_p_controller():
     assert PRESETS["burgers-po-nu001-k5-residual"].ppo.observer  # the observed preset's
 
 
-def test_ppo_trains_on_scaled_rewards_and_the_reported_ones_are_not():
-    from symctl.rl.train import _policy_env
+def test_retired_switches_load_at_their_off_value_and_are_refused_otherwise():
+    """Runs saved before the retirement record every key: at its off value a retired key
+    loads as before; any other value is refused, since symctl no longer runs it."""
+    from symctl.config import RETIRED, config_to_dict
 
-    task = make_task("burgers-fo", episode_steps=3)[0]
-    config = config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"reward_scale": 1e-3}})
-    scaled, plain = _policy_env(PDEVecEnv(task, 2), task, config.ppo), PDEVecEnv(task, 2)
-    scaled.seed(4)
-    plain.seed(4)
-    scaled.reset()
-    plain.reset()
-    actions = np.full((2, task.n_actions), 0.3)
-    for _ in range(4):
-        rewards = scaled.step(actions)[1]
-        expected = plain.step(actions * 10)[1]
-        np.testing.assert_allclose(rewards, 1e-3 * expected, rtol=1e-12)
-    result = train(config, seed=0, fast=True)
-    unscaled = train(PRESETS["burgers-fo-k5-paper"], seed=0, fast=True)
-    final = result.metrics()["final"]["windows"]["train"]["per_step_mean"]
-    again = evaluate(result.controller, "burgers-fo", seeds=SEEDS[:1])  # the task's rewards
-    assert final == again.windows["train"].per_step_mean
-    assert final != unscaled.metrics()["final"]["windows"]["train"]["per_step_mean"]
-    with pytest.raises(ConfigError, match="reward_scale must be > 0"):
-        config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"reward_scale": 0.0}})
+    config = PRESETS["burgers-fo-k5-paper"]
+    saved = config_to_dict(config)
+    for (section, key), (off, _) in RETIRED.items():
+        saved[section][key] = off
+    assert config_from_dict(saved) == config
+    for (section, key), (off, _) in RETIRED.items():
+        other = not off if isinstance(off, bool) else off + 1
+        data = {"preset": "burgers-fo-k5-paper", section: {key: other}}
+        with pytest.raises(ConfigError, match=rf"\[{section}\] {key} was retired .* remove"):
+            config_from_dict(data)

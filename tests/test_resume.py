@@ -109,7 +109,8 @@ def test_resume_refuses_another_run_and_a_directory_without_checkpoints(tmp_path
     # a checkpoint written before a config key existed resumes (the key takes its default) ...
     state_file = tmp_path / "checkpoint-00002" / "state.json"
     state = json.loads(state_file.read_text())
-    del state["config"]["ppo"]["observer_floor"], state["config"]["surrogate"]["episode_steps"]
+    del state["config"]["ppo"]["observer_floor"], state["config"]["surrogate"]["fresh_last_refit"]
+    state["config"]["ppo"]["reward_scale"] = 1.0  # ... and one a key since retired, left off
     state_file.write_text(json.dumps(state))
     assert latest_checkpoint(Path(tmp_path), config.fast(), 1, True).state["done"] == 2
     # ... and a changed value is named

@@ -19,7 +19,7 @@ The config classes and their checks are in ``_schema``, the presets in ``_preset
 reading and writing in ``_files``.
 """
 
-from symctl.config._files import config_from_dict, config_to_dict, load_config
+from symctl.config._files import RETIRED, config_from_dict, config_to_dict, load_config
 from symctl.config._presets import (
     PAPER_RESULTS,
     PRESETS,
@@ -35,6 +35,7 @@ __all__ = [
     "PAPER_RESULTS",
     "PRESETS",
     "RENAMED",
+    "RETIRED",
     "ConfigError",
     "PPOConfig",
     "SurrogateConfig",

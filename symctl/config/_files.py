@@ -12,7 +12,24 @@ from symctl.config._presets import PRESETS, resolve_preset
 from symctl.config._schema import PPOConfig, SurrogateConfig, TrainConfig
 from symctl.errors import ConfigError, UnknownNameError, suggest
 
-__all__ = ["config_from_dict", "config_to_dict", "load_config"]
+__all__ = ["RETIRED", "config_from_dict", "config_to_dict", "load_config"]
+
+#: Switches that were measured as not helping or that no preset used, each with the value
+#: that meant "off" and where the measurement is. A saved run or TOML file that holds one at
+#: that value loads as before (runs saved before the retirement record every key); any
+#: other value is refused, since symctl no longer runs it.
+RETIRED: dict[tuple[str, str], tuple[Any, str]] = {
+    ("ppo", "reward_scale"): (
+        1.0,
+        "no gain on three dev seeds: reports/ablations/critic-ablation.md",
+    ),
+    ("ppo", "privileged_critic"): (
+        False,
+        "no gain on three dev seeds: reports/ablations/critic-ablation.md",
+    ),
+    ("surrogate", "renormalise"): (False, "no preset used it"),
+    ("surrogate", "episode_steps"): (0, "no preset used it"),
+}
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:
@@ -31,6 +48,14 @@ def _build(cls: type, data: dict[str, Any], where: str, base: Any = None) -> Any
     names = {f.name: f for f in fields(cls)}
     kwargs: dict[str, Any] = {}
     for key, value in _table(data, f"[{where}]").items():
+        if (where, key) in RETIRED:
+            off, why = RETIRED[where, key]
+            if value == off and type(value) is type(off):
+                continue
+            raise ConfigError(
+                f"[{where}] {key} was retired ({why}); this config sets it to {value!r}, which "
+                f"symctl no longer runs: remove the key (the runs use {off!r})"
+            )
         if key not in names:
             raise ConfigError(f"unknown key {key!r} in [{where}]{suggest(str(key), names)}")
         kwargs[key] = value

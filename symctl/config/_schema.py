@@ -44,18 +44,9 @@ class PPOConfig:
     gain ``k``: the actuators receive ``clip(-k mean(sensors) + r)`` for the policy's ``r``
     (:class:`~symctl.rl.wrappers.Residual`), in the surrogate env, the real collections and
     the evaluation alike; 0, the paper's choice, is the policy's action itself.
-    ``reward_scale`` multiplies the rewards PPO trains on (not those reported); a positive
-    scale leaves the optimal policy unchanged. Burgers' per-step costs of tens to hundreds
-    make returns of thousands, and 1e-3 brings them to order one (the critic's explained
-    variance stayed at 0 all the same; reports/ablations/paper-experiments.md); 1, the paper's
-    choice, does not scale.
-    ``privileged_critic = true`` (with the observer) lets the critic read, besides the
-    filter's estimate, the surrogate env's latent state, which PPO's env knows and the real
-    one does not; the actor still reads the estimate only (:mod:`symctl.rl.privileged`;
-    off, the paper's choice).
     ``phase = true`` (Navier--Stokes) appends the phase ``t / T`` of the episode to what
     actor and critic see (the raw observation, the projection's ``k`` features or the
-    observer's estimate, before a privileged critic's state): ``t`` the step index and ``T``
+    observer's estimate): ``t`` the step index and ``T``
     the task's :attr:`~symctl.envs.PDETask.phase_steps` (199 on the cavity, whose reward
     tracks the reference flow of step ``t``, which the field itself does not show). PPO's
     env reads ``t`` from the env (the surrogate env counts its own steps), the controller
@@ -81,15 +72,11 @@ class PPOConfig:
     observer: bool = False
     observer_floor: float = 0.03
     feedback_gain: float = 0.0
-    reward_scale: float = 1.0
-    privileged_critic: bool = False
     phase: bool = False
 
     def __post_init__(self) -> None:
         _check_types(self, "ppo")
-        _check_range(
-            self, "ppo", "learning_rate", "max_grad_norm", "clip_range", "reward_scale", above=0.0
-        )
+        _check_range(self, "ppo", "learning_rate", "max_grad_norm", "clip_range", above=0.0)
         _check_range(self, "ppo", "gamma", above=0.0, most=1.0)
         _check_range(self, "ppo", "gae_lambda", least=0.0, most=1.0)
         _check_range(self, "ppo", "n_epochs", "n_envs", "hidden", least=1)
@@ -104,11 +91,6 @@ class PPOConfig:
         if self.observer and not self.projection:
             raise ConfigError(
                 "[ppo] observer = true filters the projection: it needs projection = k >= 1"
-            )
-        if self.privileged_critic and not self.observer:
-            raise ConfigError(
-                "[ppo] privileged_critic = true gives the critic the surrogate's state beside "
-                "the observer's estimate: it needs observer = true"
             )
 
     @property
@@ -126,8 +108,7 @@ class SurrogateConfig:
     trained on the noise-free decoded prediction (off, the default). ``warm_start = false``
     starts every refit from the initialisation on the whole buffer instead of from the last
     model, and ``epochs = 0`` (with a data-driven ``init``) keeps the initialisation itself
-    as the model, without gradient steps. ``episode_steps`` is the length of the surrogate
-    env's episodes PPO trains on (0: the real task's, the paper's choice). ``fit =
+    as the model, without gradient steps. ``fit =
     "output-error"`` fits by output error (:mod:`symctl.surrogate.output_error`: ``epochs``
     full-batch iterations at ``lr`` on windows of ``horizon`` transitions, ``sparsity`` on
     the L1 norm of Xi), where the paper's ``"gradient"`` minimises its loss on noisy
@@ -153,11 +134,9 @@ class SurrogateConfig:
     threshold_rounds: int = 3
     threshold_every_refit: bool = False
     buffer_capacity: int = 2400
-    renormalise: bool = False
     init: str = "random"
     observation_noise: bool = False
     warm_start: bool = True
-    episode_steps: int = 0
     fit: str = "gradient"
     refit_epochs: int = 0
     fresh_last_refit: bool = False
@@ -217,7 +196,6 @@ class SurrogateConfig:
             self,
             "surrogate",
             "buffer_capacity",
-            "episode_steps",
             "refit_epochs",
             "state_degree",
             least=0,

@@ -22,7 +22,6 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnv
 
 from symctl.config import PPOConfig
-from symctl.rl.privileged import PrivilegedCriticPolicy
 from symctl.rl.wrappers import to_physical
 from symctl.surrogate.init import mean_direction, persistent_directions
 
@@ -122,11 +121,9 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
     ``config.projection = k`` actor and critic share a :class:`PersistentProjection` of ``k``
     features, to be filled with :func:`set_projection` before training (with
     ``config.observer`` the env's observations are already the ``k`` filtered estimates:
-    :class:`~symctl.rl.observer.ObserverVecEnv`). With ``config.privileged_critic`` they are
-    followed by the surrogate's state, which only the critic reads
-    (:mod:`symctl.rl.privileged`). With ``config.phase`` the env's observations end with
-    the phase (:class:`~symctl.rl.wrappers.PhaseVecEnv`; before the surrogate's state),
-    which the projection passes on unprojected and the actor reads.
+    :class:`~symctl.rl.observer.ObserverVecEnv`). With ``config.phase`` the env's
+    observations end with the phase (:class:`~symctl.rl.wrappers.PhaseVecEnv`), which the
+    projection passes on unprojected.
     """
     if env.num_envs != config.n_envs:
         raise ValueError(f"PPO is configured for {config.n_envs} envs, the env has {env.num_envs}")
@@ -135,18 +132,13 @@ def make_ppo(config: PPOConfig, env: VecEnv, seed: int | None, verbose: int = 0)
         "activation_fn": torch.nn.Tanh,
         "log_std_init": config.log_std_init,
     }
-    policy: str | type = "MlpPolicy"
+    policy = "MlpPolicy"
     if config.projection and not config.observer:
         policy_kwargs["features_extractor_class"] = PersistentProjection
         policy_kwargs["features_extractor_kwargs"] = {
             "n_directions": config.projection,
             "n_passed": int(config.phase),
         }
-    if config.privileged_critic:  # the actor on the k estimates (and phase), the critic on z too
-        policy = PrivilegedCriticPolicy
-        del policy_kwargs["net_arch"]
-        n_actor = config.projection + int(config.phase)
-        policy_kwargs |= {"n_actor": n_actor, "hidden": config.hidden}
     return PPO(
         policy,
         env,
@@ -195,14 +187,7 @@ class PolicyController:
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float64], Any]:
-        """The policy's actions (its mean when ``deterministic``), in physical units.
-
-        A privileged critic's state part of the observation, which the actor does not read,
-        is given as zeros.
-        """
+        """The policy's actions (its mean when ``deterministic``), in physical units."""
         obs = np.asarray(observation, dtype=np.float32)
-        hidden = getattr(self.model.policy, "n_privileged", 0)
-        if hidden:
-            obs = np.concatenate([obs, np.zeros((*obs.shape[:-1], hidden), np.float32)], -1)
         action, state = self.model.predict(obs, state, episode_start, deterministic)
         return to_physical(np.asarray(action, dtype=np.float64), self.low, self.high), state

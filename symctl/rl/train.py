@@ -17,8 +17,7 @@ observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate; wi
 (:mod:`symctl.rl.wrappers`), with ``[ppo] phase`` (Navier--Stokes) actor and critic also
 read the phase ``t / T`` of the episode (:class:`~symctl.rl.wrappers.PhaseVecEnv` on PPO's
 env, :class:`~symctl.rl.wrappers.PhaseController` on the real one; the buffer and the
-surrogate never see it), and with ``[ppo] privileged_critic`` the critic also reads the
-surrogate's latent state (:mod:`symctl.rl.privileged`). What both loops share (seeds,
+surrogate never see it). What both loops share (seeds,
 counted envs, evaluation curve, checkpoints) is ``_Run``, in ``_run``.
 """
 
@@ -42,13 +41,11 @@ from symctl.rl._run import Progress, TrainResult, _diverged, _Run
 from symctl.rl.checkpoint import Checkpoint
 from symctl.rl.observer import ObserverVecEnv, TrainedController, fit_observer
 from symctl.rl.policy import make_ppo, persistent_projection, set_projection
-from symctl.rl.privileged import PrivilegedStateVecEnv
 from symctl.rl.wrappers import (
     FeedbackVecEnv,
     InteractionCounter,
     PhaseVecEnv,
     RescaleActions,
-    ScaleRewards,
     phase_scale,
     residual_for,
 )
@@ -138,10 +135,8 @@ def _policy_env(env: Any, task: PDETask, ppo: PPOConfig) -> RescaleActions:
     """``env`` as PPO acts on it.
 
     Actions in ``[-1, 1]``; residuals on the fixed feedback where the policy is residual
-    (``[ppo] feedback_gain``); rewards scaled by ``[ppo] reward_scale``.
+    (``[ppo] feedback_gain``).
     """
-    if ppo.reward_scale != 1.0:
-        env = ScaleRewards(env, ppo.reward_scale)
     residual = residual_for(task, ppo.feedback_gain)
     return RescaleActions(env if residual is None else FeedbackVecEnv(env, residual))
 
@@ -197,7 +192,6 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
         batch_size=s.batch_size,
         epochs=s.epochs,
         seed=seed,
-        renormalise=s.renormalise,
         init=s.init,
         warm_start_refits=s.warm_start,
         method=s.fit,
@@ -238,16 +232,12 @@ def train_dyna(
                 pool,
                 ppo.n_envs,
                 observation_noise_std=noise,
-                episode_steps=config.surrogate.episode_steps or None,
             ),
             task,
             ppo,
         )
         shown: VecEnv = env if run.observer is None else ObserverVecEnv(env, run.observer)
-        shown = _with_phase(shown, task, ppo)
-        if not ppo.privileged_critic:
-            return shown
-        return PrivilegedStateVecEnv(shown, surrogate.model_.architecture.n_latent_state)
+        return _with_phase(shown, task, ppo)
 
     def fit_filter() -> None:
         """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""

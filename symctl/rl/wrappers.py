@@ -37,7 +37,6 @@ __all__ = [
     "RescaleActions",
     "Residual",
     "ResidualController",
-    "ScaleRewards",
     "phase_scale",
     "residual_for",
     "to_physical",
@@ -72,29 +71,6 @@ class RescaleActions(VecEnvWrapper):
     def reset(self) -> VecEnvObs:
         """The wrapped env's reset."""
         return self.venv.reset()
-
-
-class ScaleRewards(VecEnvWrapper):
-    """Multiply a ``VecEnv``'s rewards by a positive constant (``[ppo] reward_scale``).
-
-    What PPO trains on; a positive scale leaves the optimal policy as it is and brings the
-    critic's targets to another scale (Burgers: from thousands to order one).
-    """
-
-    def __init__(self, venv: VecEnv, scale: float) -> None:
-        if not scale > 0:
-            raise ValueError(f"the reward scale must be positive, got {scale!r}")
-        super().__init__(venv)
-        self.scale = float(scale)
-
-    def reset(self) -> VecEnvObs:
-        """The wrapped env's reset."""
-        return self.venv.reset()
-
-    def step_wait(self) -> VecEnvStepReturn:
-        """The wrapped env's step, its rewards scaled."""
-        obs, rewards, dones, infos = self.venv.step_wait()
-        return obs, rewards * self.scale, dones, infos
 
 
 class InteractionCounter(VecEnvWrapper):

@@ -90,30 +90,6 @@ class Autoencoder(nn.Module):
         self.mean.copy_(mean)
         self.scale.copy_(std.clamp_min(floor))
 
-    @torch.no_grad()
-    def renormalise(
-        self, data: torch.Tensor, relative_floor: float = 1e-3, centred: bool = True
-    ) -> None:
-        r"""Move the normalisation to the statistics of ``data`` without changing the function.
-
-        With the old :math:`(\mu, \sigma)` and the new :math:`(\mu', \sigma')`, the first
-        encoder layer takes :math:`W' = W \operatorname{diag}(\sigma'/\sigma)`,
-        :math:`b' = b + W (\mu' - \mu)/\sigma` and the last decoder layer
-        :math:`V' = \operatorname{diag}(\sigma/\sigma') V`,
-        :math:`c' = (\mu + \sigma c - \mu')/\sigma'`, so ``encode`` and ``decode`` are the
-        same maps, while a refit now sees data that left the first fit's range in units of
-        its own spread (the decoder's output layer can reach it).
-        """
-        old_mean, old_scale = self.mean.clone(), self.scale.clone()
-        self.set_normalisation(data, relative_floor, centred)
-        first, last = self.encoder[0], self.decoder[-1]
-        assert isinstance(first, nn.Linear) and isinstance(last, nn.Linear)  # for the type checker
-        ratio = self.scale / old_scale
-        first.bias.add_(first.weight @ ((self.mean - old_mean) / old_scale))
-        first.weight.mul_(ratio[None, :])
-        last.weight.div_(ratio[:, None])
-        last.bias.copy_((old_mean + old_scale * last.bias - self.mean) / self.scale)
-
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Latent codes ``(..., n_latent)`` of inputs ``(..., n_in)``."""
         return self.encoder((x - self.mean) / self.scale)

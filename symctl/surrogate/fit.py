@@ -199,12 +199,6 @@ class Surrogate:
         process holds a core (two threads beside a busy process were many times slower).
         ``None`` leaves PyTorch's setting alone.
 
-    renormalise : bool
-        Whether a refit first moves the input normalisation to the statistics of its data,
-        preserving the fitted function (:meth:`Autoencoder.renormalise`). Without it the
-        normalisation of the first fit is kept, and data that leave its range (a policy
-        that drives the state far from the warm-up data) arrive in units the networks
-        cannot reach.
     init : {"random", "predictive", "instrumental"}
         How the first ``fit`` initialises the model: PyTorch's random weights (with the
         identity on the linear state terms of Xi), or the linear model of the training data
@@ -260,7 +254,6 @@ class Surrogate:
         rollout_horizon: int = 20,
         seed: int = 0,
         num_threads: int | None = 1,
-        renormalise: bool = False,
         init: str = "random",
         warm_start_refits: bool = True,
         method: str = "gradient",
@@ -314,7 +307,6 @@ class Surrogate:
         self.lr, self.batch_size, self.epochs, self.grad_clip = lr, batch_size, epochs, grad_clip
         self.val_fraction, self.rollout_horizon, self.seed = val_fraction, rollout_horizon, seed
         self.num_threads = num_threads
-        self.renormalise = renormalise
         if init not in INITIALISATIONS:
             raise UnknownNameError("surrogate initialisation", init, INITIALISATIONS)
         self.init = init
@@ -417,9 +409,6 @@ class Surrogate:
             elif self.init == "instrumental":
                 init_instrumental(model, buffer, data.train.numpy())
             self.model_, self.history_ = model, []
-        elif self.renormalise:
-            model.state_ae.renormalise(data.obs[data.train], centred=model.centred)
-            model.control_ae.renormalise(data.actions[data.train], centred=model.centred)
         if self.method == "output-error":
             return self._fit_output_error(data, buffer, fresh, tic)
         streams = np.random.SeedSequence([self.seed, self._n_fits])  # one per seed and refit

@@ -119,18 +119,3 @@ def test_bad_loss_weights_are_rejected():
         LossWeights(sparsity=-1.0)
     with pytest.raises(ValueError, match="horizon"):
         LossWeights(horizon=0)
-
-
-def test_renormalisation_preserves_the_autoencoder_function():
-    torch.manual_seed(0)
-    model = AESINDyC("burgers-po")
-    model.state_ae.set_normalisation(torch.randn(100, 48))
-    shifted = 5 * torch.randn(50, 48) + 3  # data far outside the first normalisation
-    z = torch.randn(7, 2)
-    with torch.no_grad():
-        codes, decoded = model.state_ae.encode(shifted), model.state_ae.decode(z)
-    model.state_ae.renormalise(shifted)
-    with torch.no_grad():
-        torch.testing.assert_close(model.state_ae.encode(shifted), codes, rtol=1e-5, atol=1e-5)
-        torch.testing.assert_close(model.state_ae.decode(z), decoded, rtol=1e-5, atol=1e-5)
-    assert model.state_ae.mean.mean() == pytest.approx(float(shifted.mean()), rel=1e-5)
