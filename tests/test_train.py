@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -465,3 +466,12 @@ def test_a_run_resumed_from_its_last_checkpoint_ends_as_the_uninterrupted_one(tm
     ):
         for key, value in a.state_dict().items():
             assert torch.equal(value, b.state_dict()[key]), key
+
+
+def test_every_ablation_configuration_loads():
+    """The configurations under benchmarks/ablations/ stay runnable as the presets change."""
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "ablations"
+    paths = sorted(root.glob("*.toml"))
+    assert len(paths) >= 50
+    for path in paths:
+        assert load_config(path).name, path.name
