@@ -186,8 +186,12 @@ def test_retired_switches_load_at_their_off_value_and_are_refused_otherwise():
     for (section, key), (off, _) in RETIRED.items():
         saved[section][key] = off
     assert config_from_dict(saved) == config
+    toml = {"preset": "burgers-fo-k5-paper", "ppo": {"reward_scale": 1}}  # a TOML integer
+    assert config_from_dict(toml) == config_from_dict({"preset": "burgers-fo-k5-paper"})
+    with pytest.raises(ConfigError, match="episode_steps was retired"):
+        config_from_dict({"preset": "burgers-fo-k5-paper", "surrogate": {"episode_steps": False}})
     for (section, key), (off, _) in RETIRED.items():
         other = not off if isinstance(off, bool) else off + 1
         data = {"preset": "burgers-fo-k5-paper", section: {key: other}}
-        with pytest.raises(ConfigError, match=rf"\[{section}\] {key} was retired .* remove"):
+        with pytest.raises(ConfigError, match=rf"\[{section}\] {key} was retired .* drop"):
             config_from_dict(data)

@@ -61,7 +61,7 @@ def _finished(process: subprocess.Popen, log: Path) -> None:
     [
         "burgers-po-k5-paper",
         "burgers-po-baseline",
-        "burgers-po-k5-projected",
+        "burgers-po-k5",  # killed before its last refit, the fit of the whole buffer
         "burgers-po-baseline-projected",
         "burgers-po-k5-observed",
     ],

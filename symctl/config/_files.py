@@ -43,6 +43,13 @@ def _table(data: Any, where: str) -> dict[str, Any]:
     return data
 
 
+def _is_off(value: Any, off: Any) -> bool:
+    """Whether a retired key's ``value`` is its off value (an integer for a float's is)."""
+    if isinstance(off, bool) or isinstance(value, bool):
+        return value is off
+    return isinstance(value, int | float) and value == off
+
+
 def _build(cls: type, data: dict[str, Any], where: str, base: Any = None) -> Any:
     """Instantiate dataclass ``cls`` from ``data`` (over ``base``), rejecting unknown keys."""
     names = {f.name: f for f in fields(cls)}
@@ -50,11 +57,12 @@ def _build(cls: type, data: dict[str, Any], where: str, base: Any = None) -> Any
     for key, value in _table(data, f"[{where}]").items():
         if (where, key) in RETIRED:
             off, why = RETIRED[where, key]
-            if value == off and type(value) is type(off):
+            if _is_off(value, off):
                 continue
             raise ConfigError(
                 f"[{where}] {key} was retired ({why}); this config sets it to {value!r}, which "
-                f"symctl no longer runs: remove the key (the runs use {off!r})"
+                f"this version of symctl does not run (it runs {off!r}): a run saved with it "
+                "needs the version that trained it, a config file can drop the key"
             )
         if key not in names:
             raise ConfigError(f"unknown key {key!r} in [{where}]{suggest(str(key), names)}")
