@@ -118,8 +118,9 @@ def test_sqpmethod_first_move_agrees_with_ipopt(plant):
         assert a.success and b.success, (a.status, b.status)
         np.testing.assert_allclose(a.u, b.u, atol=1e-5)
         np.testing.assert_allclose(a.cost, b.cost, rtol=1e-7)
-        saturated |= bool(np.any(np.abs(a.u) == 1.0))
-    assert saturated and abs(a.u[0]) < 1.0  # one bound active, one interior first move
+        # an active bound holds to the last bit or so (the QP's arithmetic: -1 + 2.2e-16)
+        saturated |= bool(np.any(np.abs(a.u) >= 1.0 - 1e-12))
+    assert saturated and abs(a.u[0]) < 1.0 - 1e-6  # one bound active, one interior first move
 
 
 def test_exact_cost_equals_latent_cost_for_identity_maps(plant):
