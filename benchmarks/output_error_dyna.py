@@ -60,7 +60,8 @@ DIFFERENCES = (
     "variables behind a fixed projection",
     "the library: linear (state_degree = 1) against cubic with every nonlinear row zero",
     "thresholding: at 0.01 at every refit, the mask frozen, against 0.15 once at the end",
-    "refits: warm-started (100 iterations) against re-estimated from the whole buffer",
+    "refits: warm-started (100 iterations), the last one a fit of the whole buffer (1,500), "
+    "against re-estimated from the whole buffer",
     "PPO: one more round of updates, on the final sparse model, with no more real steps",
 )
 
