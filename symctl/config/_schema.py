@@ -23,38 +23,50 @@ BURGERS_LOG_STD = math.log(0.1)  # std 1 of the physical actions in [-10, 10]
 class PPOConfig:
     """Stable-baselines3 PPO settings (the paper's by default).
 
-    ``n_samples`` is the number of transitions per update (RLlib's train batch: 256 for
-    Burgers, 128 for NS); it is split over ``n_envs`` parallel envs. One hidden layer of
-    ``hidden`` tanh units for the actor and one for the critic matches the paper's parameter
-    counts exactly. ``log_std_init`` is the initial log standard deviation of the Gaussian
-    policy on the rescaled actions ``[-1, 1]``; the Burgers presets take ``log(0.1)``, so the
-    first policy explores with a standard deviation of 1 in physical units, as the paper's
-    (its actions were unbounded, unit-variance), instead of 10 (the ±10 bound).
-    ``projection = k > 0`` makes actor and critic see the projection of the observation onto
-    ``k`` persistent directions of the first real data (the warm-up; a model-free run
-    collects ``warmup_steps`` random-action steps for it, counted as training steps) instead
-    of the raw observation (:class:`~symctl.rl.policy.PersistentProjection`); 0, the paper's
-    choice, is the raw observation. ``observer = true`` (Dyna runs, with ``projection = k``)
-    gives them instead the Kalman-filter estimate of the projection under a linear model
-    fitted to the buffer (:mod:`symctl.rl.observer`): memory of the past observations and
-    actions; ``observer_floor`` is the least process noise of its model, as a fraction of
-    the measurement noise variance (at least 1e-3). The observer needs ``[surrogate]
-    observation_noise``: its measurement noise is the real sensors'. ``feedback_gain = k >
-    0`` (Burgers) makes the policy's action a residual on the proportional controller of
-    gain ``k``: the actuators receive ``clip(-k mean(sensors) + r)`` for the policy's ``r``
-    (:class:`~symctl.rl.wrappers.Residual`), in the surrogate env, the real collections and
-    the evaluation alike; 0, the paper's choice, is the policy's action itself.
-    ``phase = true`` (Navier--Stokes) appends the phase ``t / T`` of the episode to what
-    actor and critic see (the raw observation, the projection's ``k`` features or the
-    observer's estimate): ``t`` the step index and ``T``
-    the task's :attr:`~symctl.envs.PDETask.phase_steps` (199 on the cavity, whose reward
-    tracks the reference flow of step ``t``, which the field itself does not show). PPO's
-    env reads ``t`` from the env (the surrogate env counts its own steps), the controller
-    of the real collections, the evaluation and a saved run counts its steps from
-    ``episode_start`` (:class:`~symctl.rl.wrappers.PhaseController`); the buffer and the
-    surrogate keep the observation alone. Every Navier--Stokes preset turns it on; off,
-    the default, is the paper's observation (and what a saved config without the key
-    reads as). Burgers is time-invariant: ``phase = true`` there is an error.
+    Attributes
+    ----------
+    learning_rate, gamma, gae_lambda, max_grad_norm, clip_range, n_epochs, batch_size
+        SB3's PPO arguments of the same names.
+    n_samples : int
+        Transitions per update (RLlib's train batch: 256 for Burgers, 128 for NS), split
+        over ``n_envs`` parallel envs.
+    n_envs : int
+        Parallel envs of an update.
+    hidden : int
+        One hidden layer of ``hidden`` tanh units for the actor and one for the critic (the
+        paper's parameter counts exactly).
+    log_std_init : float
+        Initial log standard deviation of the Gaussian policy on the rescaled actions
+        ``[-1, 1]``; the Burgers presets take ``log(0.1)``, a standard deviation of 1 in
+        physical units as in the paper, not 10 (the ±10 bound).
+    projection : int
+        ``k > 0``: actor and critic see the projection of the observation onto ``k``
+        persistent directions of the warm-up data
+        (:class:`~symctl.rl.policy.PersistentProjection`; a model-free run collects
+        ``warmup_steps`` random-action steps for it, counted); 0, the paper's choice, the
+        raw observation.
+    observer : bool
+        Dyna runs with ``projection = k``: actor and critic see the Kalman-filter estimate
+        of the projection under a linear model fitted to the buffer
+        (:mod:`symctl.rl.observer`). Needs ``[surrogate] observation_noise`` (its
+        measurement noise is the real sensors').
+    observer_floor : float
+        The least process noise of the filter's model, as a fraction of the measurement
+        noise variance (at least 1e-3).
+    feedback_gain : float
+        ``k > 0`` (Burgers): the policy's action is a residual on the proportional
+        controller of gain ``k``, the actuators receive ``clip(-k mean(sensors) + r)``
+        (:class:`~symctl.rl.wrappers.Residual`) in the surrogate env, the real collections
+        and the evaluation alike; 0, the paper's choice, the policy's action itself.
+    phase : bool
+        Navier--Stokes: the phase ``t / T`` of the episode is appended to what actor and
+        critic see (``T`` the task's :attr:`~symctl.envs.PDETask.phase_steps`, 199 on the
+        cavity, whose reward tracks the reference flow of step ``t``). PPO's env reads
+        ``t`` from the env, the real collections, the evaluation and a saved run count it
+        from ``episode_start`` (:class:`~symctl.rl.wrappers.PhaseController`); the buffer
+        and the surrogate keep the observation alone. On in every Navier--Stokes preset;
+        off is the paper's observation (and what a saved config without the key reads
+        as); an error on Burgers, which is time-invariant.
     """
 
     learning_rate: float = 3e-4
@@ -103,21 +115,54 @@ class PPOConfig:
 class SurrogateConfig:
     """AE+SINDy-C settings: architecture preset, loss weights, fit and thresholding.
 
-    ``observation_noise`` makes the surrogate env add the real task's sensor noise to the
-    observations PPO sees (:class:`~symctl.surrogate.env.SurrogateTask`); the paper's runs
-    trained on the noise-free decoded prediction (off, the default). ``warm_start = false``
-    starts every refit from the initialisation on the whole buffer instead of from the last
-    model, and ``epochs = 0`` (with a data-driven ``init``) keeps the initialisation itself
-    as the model, without gradient steps. ``fit =
-    "output-error"`` fits by output error (:mod:`symctl.surrogate.output_error`: ``epochs``
-    full-batch iterations at ``lr`` on windows of ``horizon`` transitions, ``sparsity`` on
-    the L1 norm of Xi), where the paper's ``"gradient"`` minimises its loss on noisy
-    one-step pairs; ``refit_epochs`` (0: ``epochs``) is the iterations of a warm-started
-    refit. ``fresh_last_refit`` makes the Dyna loop's refit after its last collection a
-    fit from the initialisation (``epochs`` iterations) instead of a warm start, so that the
-    deployed model is one fit of the whole buffer, not the end of a chain of short refits
-    (docs/surrogate.md). ``state_degree`` (0: the architecture's, 3 for every preset's) is
-    the largest degree of the state terms of the library.
+    Attributes
+    ----------
+    architecture : str
+        A key of :data:`~symctl.surrogate.model.ARCHITECTURES` (latent sizes, widths).
+    activation : str
+        The autoencoders' hidden units (the paper's code: sigmoid).
+    reconstruction, sparsity, consistency, multistep : float
+        The loss weights (:class:`~symctl.surrogate.losses.LossWeights`); ``sparsity`` is
+        also the output-error fit's L1 weight on Ξ.
+    horizon : int
+        Steps of the multi-step term, and the output-error fit's window length.
+    lr, batch_size : float, int
+        Adam's learning rate; the gradient fit's minibatch.
+    epochs : int
+        Epochs of the gradient fit, or full-batch iterations of the output-error fit, per
+        fit; 0 (with a data-driven ``init``) keeps the initialisation as the model.
+    threshold, threshold_rounds : float, int
+        Sequential thresholding of ``|Ξ|`` (:mod:`symctl.surrogate.threshold`).
+    threshold_every_refit : bool
+        Threshold at every refit of the Dyna loop (mask frozen) and run PPO's last
+        updates on the last sparse model; off, the paper's order: once after the last
+        update.
+    buffer_capacity : int
+        Most on-policy transitions the buffer keeps (first in, first out; the warm-up is
+        never dropped).
+    init : str
+        ``"random"``, ``"predictive"`` or ``"instrumental"``
+        (:mod:`symctl.surrogate.init`).
+    observation_noise : bool
+        The surrogate env adds the real task's sensor noise to what PPO sees
+        (:class:`~symctl.surrogate.env.SurrogateTask`); off, the paper's noise-free decoded
+        prediction.
+    warm_start : bool
+        Refits start from the last model; off, from the initialisation on the whole
+        buffer.
+    fit : str
+        ``"gradient"``, the paper's loss on noisy one-step pairs, or ``"output-error"``
+        (:mod:`symctl.surrogate.output_error`: windows of ``horizon`` transitions, every
+        window's initial latent state fitted with the model).
+    refit_epochs : int
+        Iterations of a warm-started output-error refit (0: ``epochs``).
+    fresh_last_refit : bool
+        The Dyna loop's refit after its last collection starts from the initialisation
+        (``epochs`` iterations), so that the deployed model is one fit of the whole buffer,
+        not the end of a chain of short refits (docs/surrogate.md).
+    state_degree : int
+        The largest degree of the library's state terms (0: the architecture's, 3 for
+        every preset's).
     """
 
     architecture: str = "burgers-fo"
