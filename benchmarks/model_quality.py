@@ -345,12 +345,11 @@ def fit_paper(case: Case) -> dict[str, Fitted]:
     }
 
 
-def fit_by_output_error(case: Case, degree: int) -> Fitted:
-    """The output-error fit of the buffer, from the instrumental initialisation.
+def instrumental_start(case: Case, degree: int) -> AESINDyC:
+    """The instrumental initialisation of the run's buffer that the output-error fits start from.
 
     Linear autoencoders of the run's latent sizes, a library of the given state degree.
     """
-    tic = time.perf_counter()
     arch = dataclasses.replace(
         case.deployed.architecture,
         activation="identity",
@@ -361,7 +360,13 @@ def fit_by_output_error(case: Case, degree: int) -> Fitted:
         cross_terms=False,
     )
     surrogate = Surrogate(arch, init="instrumental", epochs=0, warm_start_refits=False)
-    model = surrogate.fit(case.buffer).model_
+    return surrogate.fit(case.buffer).model_
+
+
+def fit_by_output_error(case: Case, degree: int) -> Fitted:
+    """The output-error fit of the buffer from :func:`instrumental_start`."""
+    tic = time.perf_counter()
+    model = instrumental_start(case, degree)
     settings = OutputErrorFit()
     result = fit_output_error(model, case.buffer, settings=settings)
     details = {

@@ -18,33 +18,14 @@ from __future__ import annotations
 
 import argparse
 import copy
-import dataclasses
 import sys
 
 import model_quality as mq
 import numpy as np
 
-from symctl.surrogate import AESINDyC, OutputErrorFit, Surrogate, fit_output_error
+from symctl.surrogate import AESINDyC, OutputErrorFit, fit_output_error
 
 REFITS, REFIT_ITERATIONS = 10, 100
-
-
-def start(case: mq.Case) -> AESINDyC:
-    """The instrumental initialisation of the run's buffer, linear autoencoders and map."""
-    arch = dataclasses.replace(
-        case.deployed.architecture,
-        activation="identity",
-        hidden_state=case.deployed.architecture.n_latent_state,
-        hidden_control=case.deployed.architecture.n_latent_control,
-        state_degree=1,
-        control_degree=1,
-        cross_terms=False,
-    )
-    return (
-        Surrogate(arch, init="instrumental", epochs=0, warm_start_refits=False)
-        .fit(case.buffer)
-        .model_
-    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -63,7 +44,7 @@ def main(argv: list[str] | None = None) -> None:
         return float(error), float(floor)
 
     rows = [("the run's deployed model", *score(case.deployed))]
-    initial = start(case)
+    initial = mq.instrumental_start(case, degree=1)
     fitted = copy.deepcopy(initial)
     fit_output_error(fitted, case.buffer, settings=OutputErrorFit(iterations=1500))
     rows.append(("one fit, 1,500 iterations", *score(fitted)))

@@ -3,22 +3,23 @@
 :func:`train_dyna` reads as the paper's algorithm: random-action real steps warm up the
 buffer and the surrogate is fitted; then, per collection, PPO updates ``k_dyn - 1`` times on
 the batched surrogate env, the current deterministic policy collects real data, and the
-surrogate is refit (by default from the last model, a warm start). PPO only ever trains on
-the surrogate ``VecEnv``; real data comes through ``policy.predict``. The surrogate is
-thresholded once after the last PPO update (the paper's order), or, with ``[surrogate]
-threshold_every_refit``, at every refit, and then PPO's last updates run on the last refit's
-sparse model, so that the model PPO trained on last is the one that is deployed.
-:func:`train_model_free` trains the same PPO on the real env alone. Every real env-step
-taken for training is counted (a batched step of B members counts B) and is the x-axis of
-the learning curve; evaluation runs on separate envs. With ``[ppo] observer`` the policy
-acts, in the surrogate env and on the real one, through a Kalman filter of the
-observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate; with
-``[ppo] feedback_gain`` the policy's actions are residuals on the P controller
+surrogate is refit (by default from the last model, a warm start; with ``[surrogate]
+fresh_last_refit`` the refit after the last collection is a fit of the whole buffer from the
+initialisation). PPO only ever trains on the surrogate ``VecEnv``; real data comes through
+``policy.predict``. The surrogate is thresholded once after the last PPO update (the paper's
+order), or, with ``[surrogate] threshold_every_refit``, at every refit, and then PPO's last
+updates run on the last refit's sparse model, so that the model PPO trained on last is the
+one that is deployed. :func:`train_model_free` trains the same PPO on the real env alone.
+Every real env-step taken for training is counted (a batched step of B members counts B) and
+is the x-axis of the learning curve; evaluation runs on separate envs. With ``[ppo]
+observer`` the policy acts, in the surrogate env and on the real one, through a Kalman
+filter of the observations (:mod:`symctl.rl.observer`) that is refitted with the surrogate;
+with ``[ppo] feedback_gain`` the policy's actions are residuals on the P controller
 (:mod:`symctl.rl.wrappers`), with ``[ppo] phase`` (Navier--Stokes) actor and critic also
 read the phase ``t / T`` of the episode (:class:`~symctl.rl.wrappers.PhaseVecEnv` on PPO's
 env, :class:`~symctl.rl.wrappers.PhaseController` on the real one; the buffer and the
-surrogate never see it). What both loops share (seeds,
-counted envs, evaluation curve, checkpoints) is ``_Run``, in ``_run``.
+surrogate never see it). What both loops share (seeds, counted envs, evaluation curve,
+checkpoints) is ``_Run``, in ``_run``.
 """
 
 from __future__ import annotations
