@@ -10,10 +10,11 @@ whose inputs are the real actuators and whose residual ``c`` is zero at an equil
 
 - :class:`LQRController`: :math:`u = u_{eq} - K\,\delta z` with the gain of
   ``control.dlqr(A, B, Q_z, R)``, clipped to the actuator bounds.
-- :class:`LinearMPC`: a condensed QP over :math:`\delta u_0, \dots, \delta u_{N-1}` solved by
-  OSQP, with the Riccati solution as terminal weight (so for small states its first move is
-  the LQR move), box bounds on the real actuators and optional soft bounds on the latent
-  state. The QP matrices are built once; every step updates only ``q`` and the bounds.
+- :class:`LinearMPC`: a sparse QP over the predicted states and the moves, solved by OSQP,
+  with the Riccati solution as terminal weight (so for small states its first move is the
+  LQR move), box bounds on the real actuators and optional soft bounds on the latent state.
+  The QP matrices are built once; every step updates only the dynamics' right-hand side
+  (and ``q`` where there is a reference).
 
 Both observe through the plant's state encoder and answer the ``predict`` protocol of
 :mod:`symctl.controllers.base`.
@@ -181,22 +182,30 @@ class LinearMPCState:
 
 
 class LinearMPC:
-    r"""Linear MPC on a linearised latent plant: a condensed QP solved by OSQP.
+    r"""Linear MPC on a linearised latent plant: a sparse QP solved by OSQP.
 
-    With :math:`\delta u = (\delta u_0, \dots, \delta u_{N-1})`, the predictions
-    :math:`\delta z_k = A^k \delta z_0 + \sum_{j<k} A^{k-1-j} (B \delta u_j + c)` and the
-    reference deviations :math:`r_k = z_{ref}(t + k) - z_{eq}`, the controller solves
+    With the reference deviations :math:`r_k = z_{ref}(t + k) - z_{eq}`, the controller solves
 
-    .. math:: \min_{\delta u,\, s \ge 0}\ \sum_{k=0}^{N-1} \delta u_k^T R\, \delta u_k
+    .. math:: \min_{\delta z,\, \delta u,\, s \ge 0}\ \sum_{k=0}^{N-1} \delta u_k^T R\, \delta u_k
               + \sum_{k=1}^{N-1} (\delta z_k - r_k)^T Q (\delta z_k - r_k)
               + (\delta z_N - r_N)^T P (\delta z_N - r_N)
               + \rho_1 \mathbf{1}^T s + \rho_2 |s|^2
 
+    over the predicted states :math:`\delta z_1, \dots, \delta z_N` and the moves
+    :math:`\delta u_0, \dots, \delta u_{N-1}`, with the dynamics
+    :math:`\delta z_{k+1} = A\,\delta z_k + B\,\delta u_k + c` as equality constraints
+    from the current :math:`\delta z_0`,
     subject to :math:`u_{low} - u_{eq} \le \delta u_k \le u_{high} - u_{eq}` and, with a
     soft state bound ``b``, :math:`|\delta z_k| \le b + s_k` for ``k = 1..N``. ``P`` solves
     the discrete Riccati equation, so while no bound is active the first move is the LQR
     move. ``z_ref(t)`` is the plant's encoded reference of the observation reached at step
     ``t`` (constant at ``z_eq``: no tracking term). The first move of the plan is applied.
+
+    The states stay variables (the sparse form) rather than being eliminated (the condensed
+    form): OSQP factorises the KKT matrix once, and the condensed Hessian over ``N`` moves of
+    many actuators is dense (160 x 160 with 8 actuators and N = 20) where the sparse KKT
+    matrix is banded; on the Burgers 2-state model the sparse form solves about six times
+    faster to the same solution (``benchmarks/mpc_latency.py``).
 
     Parameters
     ----------
@@ -264,10 +273,13 @@ class LinearMPC:
         self.n_obs = plant.n_obs
         _, self.riccati, _ = _riccati(linearisation)
         self._bound = self._soft_bound(soft_state_bound)
-        self._build_prediction()
         self._build_qp(slack_l1, slack_quadratic)
         refs = plant.latent_references() - linearisation.z_eq
-        self._references = refs if np.any(refs != 0) else None
+        self._tracking = (  # -2 Q r and -2 P r of every reference row
+            (-2.0 * refs @ linearisation.Q.T, -2.0 * refs @ self.riccati.T)
+            if np.any(refs != 0)
+            else None
+        )
         self._setup_solver(eps_abs, eps_rel, max_iter, polishing, dict(solver_options or {}))
         self.n_solves, self.n_failures = 0, 0
         self.solve_times_s: list[float] = []
@@ -288,61 +300,53 @@ class LinearMPC:
             raise MPCConfigError(f"soft_state_bound must be positive (inf: no bound), got {b}")
         return b if np.any(np.isfinite(b)) else None
 
-    def _build_prediction(self) -> None:
-        """Stacked predictions ``dz_{1..N} = Sx dz_0 + Su du + Sc``."""
-        lin, n_steps = self.linearisation, self.horizon
-        n, m = lin.B.shape
-        powers = [np.eye(n)]
-        for _ in range(n_steps):
-            powers.append(lin.A @ powers[-1])
-        self._Sx = np.vstack(powers[1:])
-        self._Su = np.zeros((n_steps * n, n_steps * m))
-        for k in range(1, n_steps + 1):
-            for j in range(k):
-                self._Su[(k - 1) * n : k * n, j * m : (j + 1) * m] = powers[k - 1 - j] @ lin.B
-        self._Sc = np.concatenate(
-            [np.sum(powers[:k], axis=0) @ lin.c for k in range(1, n_steps + 1)]
-        )
-
     def _build_qp(self, slack_l1: float, slack_quadratic: float) -> None:
-        """Hessian, linear-term maps and constraint matrix (built once)."""
+        """Hessian, constraint matrix and the bounds that do not change (built once).
+
+        Variables ``x = (dz_1 .. dz_N, du_0 .. du_{N-1}, s)``; constraint rows: the
+        dynamics (``l = u``, the only rows whose bounds change with ``dz_0``), the actuator
+        box, and with a soft state bound ``dz - s <= b``, ``dz + s >= -b`` and ``s >= 0``.
+        """
         lin, n_steps = self.linearisation, self.horizon
         n, m = lin.B.shape
-        q_bar = sp.block_diag([lin.Q] * (n_steps - 1) + [self.riccati]).toarray()
-        weighted = 2.0 * self._Su.T @ q_bar
-        hessian = weighted @ self._Su + 2.0 * np.kron(np.eye(n_steps), lin.R)
-        self._F, self._G = weighted @ self._Sx, weighted  # q_u = F dz0 + G (Sc - r)
-        n_u = n_steps * m
+        n_z, n_u = n_steps * n, n_steps * m
+        bounded = np.arange(0) if self._bound is None else np.flatnonzero(np.isfinite(self._bound))
+        n_s = n_steps * len(bounded)
+        weights = [lin.Q] * (n_steps - 1) + [self.riccati] + [lin.R] * n_steps
+        self._P = sp.block_diag([*weights, slack_quadratic * sp.identity(n_s)], format="csc") * 2.0
+        self._P = sp.triu(self._P, format="csc")
+        dynamics = sp.hstack(
+            [
+                sp.identity(n_z) - sp.kron(sp.eye(n_steps, k=-1), lin.A),
+                -sp.kron(sp.identity(n_steps), lin.B),
+                sp.csc_matrix((n_z, n_s)),
+            ]
+        )
+        box = sp.hstack([sp.csc_matrix((n_u, n_z)), sp.identity(n_u), sp.csc_matrix((n_u, n_s))])
+        rows = [dynamics, box]
         u_low = np.tile(self.plant.action_low - lin.u_eq, n_steps)
         u_high = np.tile(self.plant.action_high - lin.u_eq, n_steps)
-        if self._bound is None:
-            self._P = sp.csc_matrix(np.triu(hessian))
-            self._A = sp.identity(n_u, format="csc")
-            self._rows = np.arange(0)
-            self._q_slack = np.zeros(0)
-            self._l, self._u = u_low, u_high
-            return
-        bounded = np.flatnonzero(np.isfinite(self._bound))
-        self._rows = (np.arange(n_steps)[:, None] * n + bounded).ravel()  # rows of dz_{1..N}
-        n_s = len(self._rows)
-        su, eye = self._Su[self._rows], sp.identity(n_s)
-        self._P = sp.block_diag(
-            [sp.csc_matrix(np.triu(hessian)), 2.0 * slack_quadratic * eye], format="csc"
+        lower, upper = [np.zeros(n_z), u_low], [np.zeros(n_z), u_high]
+        if n_s:
+            select = sp.kron(sp.identity(n_steps), sp.identity(n, format="csr")[bounded])
+            no_u, eye = sp.csc_matrix((n_s, n_u)), sp.identity(n_s)
+            rows += [
+                sp.hstack([select, no_u, -eye]),  # dz - s <= b
+                sp.hstack([select, no_u, eye]),  # dz + s >= -b
+                sp.hstack([sp.csc_matrix((n_s, n_z + n_u)), eye]),  # s >= 0
+            ]
+            b, inf = np.tile(np.asarray(self._bound)[bounded], n_steps), np.full(n_s, np.inf)
+            lower += [-inf, -b, np.zeros(n_s)]
+            upper += [b, inf, inf]
+        self._A = sp.vstack(rows, format="csc")
+        self._l, self._u = np.concatenate(lower), np.concatenate(upper)
+        self._q_fixed = np.concatenate([np.zeros(n_z + n_u), np.full(n_s, float(slack_l1))])
+        self._offset = np.tile(lin.c, n_steps)  # the dynamics' right-hand side less A dz_0
+        # the indices that move every block of x and of y one stage on (the warm start)
+        self._x_shift = _stage_shift([(n_z, n), (n_u, m), (n_s, len(bounded))])
+        self._y_shift = _stage_shift(
+            [(n_z, n), (n_u, m)] + [(n_s, len(bounded))] * (3 if n_s else 0)
         )
-        self._A = sp.bmat(
-            [
-                [sp.identity(n_u), None],
-                [su, -eye],  # dz - s <= b
-                [su, eye],  # dz + s >= -b
-                [None, eye],  # s >= 0
-            ],
-            format="csc",
-        )
-        self._q_slack = np.full(n_s, float(slack_l1))
-        self._b_rows = np.tile(self._bound[bounded], n_steps)
-        inf = np.full(n_s, np.inf)
-        self._l = np.concatenate([u_low, -inf, -self._b_rows, np.zeros(n_s)])
-        self._u = np.concatenate([u_high, self._b_rows, inf, inf])
 
     def _setup_solver(
         self, eps_abs: float, eps_rel: float, max_iter: int, polishing: bool, options: dict
@@ -359,33 +363,29 @@ class LinearMPC:
         }
         settings.update(options)
         self._solver = osqp.OSQP()
-        q = self._linear_term(np.zeros(self.plant.n_state), 0)
-        self._solver.setup(self._P, q, self._A, self._l, self._u, **settings)
+        self._solver.setup(self._P, self._linear_term(0), self._A, self._l, self._u, **settings)
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self.n_variables, self.n_constraints = self._A.shape[1], self._A.shape[0]
 
     # -- one solve -------------------------------------------------------------------------
 
-    def _linear_term(self, dz0: Array, t: int) -> Array:
-        offset = self._Sc
-        if self._references is not None:
-            last = len(self._references) - 1
-            idx = np.clip(t + np.arange(1, self.horizon + 1), 0, last)
-            offset = offset - self._references[idx].ravel()
-        return np.concatenate([self._F @ dz0 + self._G @ offset, self._q_slack])
+    def _linear_term(self, t: int) -> Array:
+        """``q``: the slack penalty, and the tracking terms ``-2 Q r_k`` of the reference."""
+        if self._tracking is None:
+            return self._q_fixed
+        q_stage, q_terminal = self._tracking
+        idx = np.clip(t + np.arange(1, self.horizon + 1), 0, len(q_stage) - 1)
+        tracking = q_stage[idx]
+        tracking[-1] = q_terminal[idx[-1]]
+        q = self._q_fixed.copy()
+        q[: tracking.size] = tracking.ravel()
+        return q
 
     def _shifted(self, previous: LinearMPCStep | None) -> tuple[Array, Array]:
         """The previous solution one stage on (last stage repeated); zeros without one."""
         if previous is None:
             return np.zeros(self.n_variables), np.zeros(self.n_constraints)
-        m, n_s = self.plant.n_actions, len(self._rows)
-        per_stage = n_s // self.horizon
-        x, y = previous.qp_x, previous.qp_y
-        n_u = self.horizon * m
-        parts_x = [_shift(x[:n_u], m), _shift(x[n_u:], per_stage)]
-        parts_y = [_shift(y[:n_u], m)]
-        parts_y += [_shift(y[n_u + i * n_s : n_u + (i + 1) * n_s], per_stage) for i in range(3)]
-        return np.concatenate(parts_x), np.concatenate(parts_y)
+        return previous.qp_x[self._x_shift], previous.qp_y[self._y_shift]
 
     def solve(
         self, z: ArrayLike, t: int = 0, previous: LinearMPCStep | None = None
@@ -415,22 +415,22 @@ class LinearMPC:
         z = np.asarray(z, np.float64)
         if z.shape != lin.z_eq.shape or not np.all(np.isfinite(z)):
             raise ValueError(f"z must be a finite latent state of shape {lin.z_eq.shape}, got {z}")
-        dz0 = z - lin.z_eq
         x0, y0 = self._shifted(previous)
-        if self._bound is None:
-            self._solver.update(q=self._linear_term(dz0, t))
+        rhs = self._offset.copy()
+        rhs[: len(z)] += lin.A @ (z - lin.z_eq)
+        n_z = len(rhs)
+        self._l[:n_z], self._u[:n_z] = rhs, rhs
+        if self._tracking is None:
+            self._solver.update(l=self._l, u=self._u)
         else:
-            free = (self._Sx @ dz0 + self._Sc)[self._rows]
-            n_u, n_s = self.horizon * m, len(self._rows)
-            self._u[n_u : n_u + n_s] = self._b_rows - free
-            self._l[n_u + n_s : n_u + 2 * n_s] = -self._b_rows - free
-            self._solver.update(q=self._linear_term(dz0, t), l=self._l, u=self._u)
+            self._solver.update(q=self._linear_term(t), l=self._l, u=self._u)
         self._solver.warm_start(x=x0, y=y0)
         result = self._solver.solve(raise_error=False)
         success = result.info.status_val == self._solved and bool(np.all(np.isfinite(result.x)))
         x, y = (result.x.copy(), result.y.copy()) if success else (x0, y0)
+        n_z = self.horizon * len(z)
         plan = np.clip(
-            lin.u_eq + x[: self.horizon * m].reshape(self.horizon, m),
+            lin.u_eq + x[n_z : n_z + self.horizon * m].reshape(self.horizon, m),
             self.plant.action_low,
             self.plant.action_high,
         )
@@ -492,8 +492,16 @@ class LinearMPC:
         self.solve_times_s = []
 
 
-def _shift(values: Array, width: int) -> Array:
-    """Drop the first stage of ``width`` entries and repeat the last one."""
-    if width == 0 or len(values) == 0:
-        return values.copy()
-    return np.concatenate([values[width:], values[-width:]])
+def _stage_shift(blocks: list[tuple[int, int]]) -> NDArray[np.intp]:
+    """Indices that drop the first stage of each block and repeat its last.
+
+    ``blocks`` lists ``(size, width per stage)`` of consecutive blocks of a vector.
+    """
+    parts, offset = [], 0
+    for size, width in blocks:
+        idx = np.arange(size)
+        if width and size:
+            idx = np.concatenate([idx[width:], idx[-width:]])
+        parts.append(offset + idx)
+        offset += size
+    return np.concatenate(parts).astype(np.intp)

@@ -181,7 +181,8 @@ def test_soft_state_bounds_keep_the_qp_feasible_outside_the_box(plant, lin):
     assert np.all(np.isfinite(step.u)) and np.abs(step.u).max() <= 1.0
     assert np.abs(step.plan - free.solve(z0).plan).max() > 1e-3  # the soft bound matters
     np.testing.assert_allclose(loose.solve(z0).u, free.solve(z0).u, atol=1e-6)  # inactive
-    assert soft.n_variables == 20 + 40 and loose.n_variables == 20 + 20
+    # variables: 20 states of 2, 20 moves of 1, and a slack per bounded state and stage
+    assert soft.n_variables == 40 + 20 + 40 and loose.n_variables == 40 + 20 + 20
 
 
 def test_a_failed_solve_falls_back_to_the_shifted_plan(plant, lin):
