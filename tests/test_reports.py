@@ -78,9 +78,13 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
             ["benchmarks/output_error_dyna.py", "--from", "results/output-error-dyna.json"],
             "output-error-dyna",
         ),
+        (
+            ["benchmarks/quadratic_capacity.py", "--from", "results/quadratic-capacity.json"],
+            "quadratic-capacity",
+        ),
         (["benchmarks/results_page.py"], "RESULTS"),
     ],
-    ids=["model-quality", "output-error-dyna", "RESULTS"],
+    ids=["model-quality", "output-error-dyna", "quadratic-capacity", "RESULTS"],
 )
 def test_generated_reports_regenerate_from_their_committed_json(argv, committed, tmp_path):
     out = tmp_path / f"{committed}.md"
