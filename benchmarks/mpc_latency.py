@@ -11,13 +11,15 @@ order, each controller carrying its warm start through an episode as in the benc
 - ``lmpc``: :class:`symctl.control.LinearMPC`'s ``predict`` (encoding, QP update, OSQP,
   warm start), one observation per call, N = 20;
 - ``lmpc solve``: its :meth:`~symctl.control.LinearMPC.solve` from the encoded state;
-- ``condensed``: the same QP in the condensed form (the states eliminated, a dense
-  Hessian over the moves; what ``LinearMPC`` solved before it kept the states as
-  variables), OSQP with the same settings: the anchor of the ratio;
+- ``condensed``: the anchor, the QP as ``LinearMPC`` built it before it had two forms
+  (always condensed: the states eliminated, a dense Hessian over the moves), OSQP with
+  the same settings, timed over its update and solve alone (none of ``LinearMPC``'s
+  bookkeeping, which flatters it);
 - ``nmpc``: :class:`symctl.control.LatentNMPC`'s ``predict``, N = 20.
 
-Prints medians (and 95th percentiles) in milliseconds, measured in one run, and the largest
-difference between the first moves of the sparse and the condensed QP. The controllers in
+Prints medians (and 95th percentiles) in milliseconds, measured in one run, the ratio of
+the anchor's median to ``lmpc solve``'s, and the largest difference between their first
+moves. The controllers in
 a run's benchmark act behind its Kalman filter where the run has one; the filter's step is
 not timed here.
 """

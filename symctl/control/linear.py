@@ -182,7 +182,7 @@ class LinearMPCState:
 
 
 class LinearMPC:
-    r"""Linear MPC on a linearised latent plant: a sparse QP solved by OSQP.
+    r"""Linear MPC on a linearised latent plant: a QP solved by OSQP.
 
     With the reference deviations :math:`r_k = z_{ref}(t + k) - z_{eq}`, the controller solves
 
@@ -201,11 +201,14 @@ class LinearMPC:
     move. ``z_ref(t)`` is the plant's encoded reference of the observation reached at step
     ``t`` (constant at ``z_eq``: no tracking term). The first move of the plan is applied.
 
-    The states stay variables (the sparse form) rather than being eliminated (the condensed
-    form): OSQP factorises the KKT matrix once, and the condensed Hessian over ``N`` moves of
-    many actuators is dense (160 x 160 with 8 actuators and N = 20) where the sparse KKT
-    matrix is banded; on the Burgers 2-state model the sparse form solves about six times
-    faster to the same solution (``benchmarks/mpc_latency.py``).
+    The QP has two forms with the same solution. *Sparse*: the states stay variables and the
+    dynamics are equality constraints (a banded KKT matrix). *Condensed*: the states are
+    eliminated, :math:`\delta z = M \delta u + Z_x \delta z_0 + z_c`, leaving the ``N m``
+    moves with a dense Hessian. OSQP factorises the KKT matrix once, so the smaller one
+    wins: with 8 actuators and 2 latent states (Burgers) the sparse form solves about four
+    times faster, with 1 actuator and 6 states (the cavity) the condensed form does
+    (``benchmarks/mpc_latency.py``). ``form="auto"`` takes the condensed form when there
+    are at most as many actuators as latent states.
 
     Parameters
     ----------
@@ -230,11 +233,15 @@ class LinearMPC:
         says (osqp/osqp#785).
     solver_options : dict, optional
         Further OSQP 1.x settings (unknown names are errors).
+    form : {"auto", "sparse", "condensed"}, default "auto"
+        The QP's form (above).
 
     Attributes
     ----------
     riccati : ndarray, shape (n_state, n_state)
         The terminal weight ``P``.
+    form : str
+        The form in use, ``"sparse"`` or ``"condensed"``.
     n_solves, n_failures : int
         Solves so far and how many of them OSQP did not solve.
     solve_times_s : list of float
@@ -260,7 +267,10 @@ class LinearMPC:
         max_iter: int = 4000,
         polishing: bool = False,
         solver_options: dict[str, Any] | None = None,
+        form: str = "auto",
     ) -> None:
+        if form not in ("auto", "sparse", "condensed"):
+            raise MPCConfigError(f"form must be 'auto', 'sparse' or 'condensed', got {form!r}")
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
             raise MPCConfigError(f"horizon must be an integer >= 1, got {horizon!r}")
         if not (slack_l1 >= 0 and slack_quadratic >= 0 and slack_l1 + slack_quadratic > 0):
@@ -273,13 +283,18 @@ class LinearMPC:
         self.n_obs = plant.n_obs
         _, self.riccati, _ = _riccati(linearisation)
         self._bound = self._soft_bound(soft_state_bound)
-        self._build_qp(slack_l1, slack_quadratic)
         refs = plant.latent_references() - linearisation.z_eq
         self._tracking = (  # -2 Q r and -2 P r of every reference row
             (-2.0 * refs @ linearisation.Q.T, -2.0 * refs @ self.riccati.T)
             if np.any(refs != 0)
             else None
         )
+        if form == "auto":
+            form = "condensed" if plant.n_actions <= plant.n_state else "sparse"
+        self.form = form
+        self._build_qp(slack_l1, slack_quadratic)
+        if form == "condensed":
+            self._condense()
         self._setup_solver(eps_abs, eps_rel, max_iter, polishing, dict(solver_options or {}))
         self.n_solves, self.n_failures = 0, 0
         self.solve_times_s: list[float] = []
@@ -301,7 +316,7 @@ class LinearMPC:
         return b if np.any(np.isfinite(b)) else None
 
     def _build_qp(self, slack_l1: float, slack_quadratic: float) -> None:
-        """Hessian, constraint matrix and the bounds that do not change (built once).
+        """The sparse QP: Hessian, constraint matrix and the bounds (built once).
 
         Variables ``x = (dz_1 .. dz_N, du_0 .. du_{N-1}, s)``; constraint rows: the
         dynamics (``l = u``, the only rows whose bounds change with ``dz_0``), the actuator
@@ -342,11 +357,51 @@ class LinearMPC:
         self._l, self._u = np.concatenate(lower), np.concatenate(upper)
         self._q_fixed = np.concatenate([np.zeros(n_z + n_u), np.full(n_s, float(slack_l1))])
         self._offset = np.tile(lin.c, n_steps)  # the dynamics' right-hand side less A dz_0
+        self._moves_at = n_z  # where du_0 starts in x
         # the indices that move every block of x and of y one stage on (the warm start)
         self._x_shift = _stage_shift([(n_z, n), (n_u, m), (n_s, len(bounded))])
         self._y_shift = _stage_shift(
             [(n_z, n), (n_u, m)] + [(n_s, len(bounded))] * (3 if n_s else 0)
         )
+
+    def _condense(self) -> None:
+        """Eliminate the states from the sparse QP: ``dz = M du + Z_x dz_0 + z_c``.
+
+        Every constraint row ``a_z dz + a_u du + a_s s`` becomes ``(a_z M + a_u) du + a_s s``
+        with its bounds shifted by ``-a_z (Z_x dz_0 + z_c)``; the cost becomes
+        ``du^T (M^T W M + R) du + du^T M^T (W z_free + q_z)`` up to a constant.
+        """
+        lin, n_steps = self.linearisation, self.horizon
+        n, m = lin.B.shape
+        n_z, n_u = n_steps * n, n_steps * m
+        n_s = len(self._q_fixed) - n_z - n_u
+        propagate = np.linalg.inv(np.eye(n_z) - np.kron(np.eye(n_steps, k=-1), lin.A))
+        moves = propagate @ np.kron(np.eye(n_steps), lin.B)  # M: (n_z, n_u)
+        self._z_x, self._z_c = propagate[:, :n] @ lin.A, propagate @ self._offset
+        full = (self._P + sp.triu(self._P, k=1).T).toarray()  # the symmetric Hessian
+        w, r = full[:n_z, :n_z], full[n_z : n_z + n_u, n_z : n_z + n_u]
+        hessian = moves.T @ w @ moves + r
+        self._P = sp.block_diag(
+            [sp.csc_matrix(np.triu(hessian)), sp.csc_matrix(full[n_z + n_u :, n_z + n_u :])],
+            format="csc",
+        )
+        self._moves_t, self._w_free = moves.T, moves.T @ w  # q_u = M^T (W z_free + q_z)
+        rows = self._A[n_z:]
+        self._state_part = rows[:, :n_z].tocsr()
+        self._A = sp.hstack(
+            [
+                sp.csc_matrix(self._state_part @ moves) + rows[:, n_z : n_z + n_u],
+                rows[:, n_z + n_u :],
+            ],
+            format="csc",
+        )
+        self._l_base, self._u_base = self._l[n_z:].copy(), self._u[n_z:].copy()
+        self._l, self._u = self._l_base.copy(), self._u_base.copy()
+        self._q_fixed = self._q_fixed[n_z:]
+        self._moves_at = 0
+        per_stage = n_s // n_steps
+        self._x_shift = _stage_shift([(n_u, m), (n_s, per_stage)])
+        self._y_shift = _stage_shift([(n_u, m)] + [(n_s, per_stage)] * (3 if n_s else 0))
 
     def _setup_solver(
         self, eps_abs: float, eps_rel: float, max_iter: int, polishing: bool, options: dict
@@ -363,23 +418,56 @@ class LinearMPC:
         }
         settings.update(options)
         self._solver = osqp.OSQP()
-        self._solver.setup(self._P, self._linear_term(0), self._A, self._l, self._u, **settings)
+        self._solver.setup(self._P, self._q_fixed, self._A, self._l, self._u, **settings)
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self.n_variables, self.n_constraints = self._A.shape[1], self._A.shape[0]
 
     # -- one solve -------------------------------------------------------------------------
 
-    def _linear_term(self, t: int) -> Array:
-        """``q``: the slack penalty, and the tracking terms ``-2 Q r_k`` of the reference."""
+    def _state_tracking(self, t: int) -> Array | None:
+        """The tracking terms ``-2 Q r_k``, ``-2 P r_N`` on the states (None: no reference)."""
         if self._tracking is None:
-            return self._q_fixed
+            return None
         q_stage, q_terminal = self._tracking
         idx = np.clip(t + np.arange(1, self.horizon + 1), 0, len(q_stage) - 1)
         tracking = q_stage[idx]
         tracking[-1] = q_terminal[idx[-1]]
+        return tracking.ravel()
+
+    def _linear_term(self, t: int) -> Array:
+        """``q`` of the sparse QP: the slack penalty and the tracking terms."""
+        tracking = self._state_tracking(t)
+        if tracking is None:
+            return self._q_fixed
         q = self._q_fixed.copy()
-        q[: tracking.size] = tracking.ravel()
+        q[: tracking.size] = tracking
         return q
+
+    def _update(self, dz0: Array, t: int) -> None:
+        """Set the QP's vectors for the state ``dz0`` at step ``t``."""
+        if self.form == "sparse":
+            n_z = self._moves_at
+            self._l[:n_z] = self._u[:n_z] = self._offset
+            self._l[: len(dz0)] += self.linearisation.A @ dz0
+            self._u[: len(dz0)] = self._l[: len(dz0)]
+            if self._tracking is None:
+                self._solver.update(l=self._l, u=self._u)
+            else:
+                self._solver.update(q=self._linear_term(t), l=self._l, u=self._u)
+            return
+        free = self._z_x @ dz0 + self._z_c
+        q = self._q_fixed.copy()
+        q[: self._w_free.shape[0]] = self._w_free @ free
+        tracking = self._state_tracking(t)
+        if tracking is not None:
+            q[: self._w_free.shape[0]] += self._moves_t @ tracking
+        if self._state_part.nnz:
+            shift = self._state_part @ free
+            np.subtract(self._l_base, shift, out=self._l)
+            np.subtract(self._u_base, shift, out=self._u)
+            self._solver.update(q=q, l=self._l, u=self._u)
+        else:
+            self._solver.update(q=q)
 
     def _shifted(self, previous: LinearMPCStep | None) -> tuple[Array, Array]:
         """The previous solution one stage on (last stage repeated); zeros without one."""
@@ -416,21 +504,14 @@ class LinearMPC:
         if z.shape != lin.z_eq.shape or not np.all(np.isfinite(z)):
             raise ValueError(f"z must be a finite latent state of shape {lin.z_eq.shape}, got {z}")
         x0, y0 = self._shifted(previous)
-        rhs = self._offset.copy()
-        rhs[: len(z)] += lin.A @ (z - lin.z_eq)
-        n_z = len(rhs)
-        self._l[:n_z], self._u[:n_z] = rhs, rhs
-        if self._tracking is None:
-            self._solver.update(l=self._l, u=self._u)
-        else:
-            self._solver.update(q=self._linear_term(t), l=self._l, u=self._u)
+        self._update(z - lin.z_eq, t)
         self._solver.warm_start(x=x0, y=y0)
         result = self._solver.solve(raise_error=False)
         success = result.info.status_val == self._solved and bool(np.all(np.isfinite(result.x)))
         x, y = (result.x.copy(), result.y.copy()) if success else (x0, y0)
-        n_z = self.horizon * len(z)
+        at = self._moves_at
         plan = np.clip(
-            lin.u_eq + x[n_z : n_z + self.horizon * m].reshape(self.horizon, m),
+            lin.u_eq + x[at : at + self.horizon * m].reshape(self.horizon, m),
             self.plant.action_low,
             self.plant.action_high,
         )

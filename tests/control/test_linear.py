@@ -8,6 +8,7 @@ from scipy.optimize import minimize
 
 from symctl.control.linear import LinearMPC, LinearMPCState, LQRController
 from symctl.control.plant import LatentPlant, linearise
+from symctl.errors import MPCConfigError
 from symctl.symbolic.latent_model import LatentModel
 
 # z1+ = 0.9 z1 + 0.2 z2 - 0.1 z1^3 + 0.5 u,  z2+ = -0.3 z1 + 1.05 z2 + 0.2 u
@@ -104,13 +105,15 @@ def brute_force_plan(lin, bounds, z0, refs, horizon, riccati):
     return lin.u_eq + best.x.reshape(horizon, m)
 
 
-def test_linear_mpc_minimises_its_cost_with_residual_reference_and_bounds():
+@pytest.mark.parametrize("form", ["sparse", "condensed"])
+def test_linear_mpc_minimises_its_cost_with_residual_reference_and_bounds(form):
     # Linearised away from the equilibrium (c != 0), tracking a varying reference, saturating.
     obs_ref = np.column_stack([np.linspace(0.0, 0.4, 12), np.linspace(0.1, -0.3, 12)])
     plant = toy_plant(bound=0.4, obs_ref=obs_ref)
     lin = linearise(plant, [0.3, -0.1])
     assert lin.residual > 1e-3
-    mpc = LinearMPC(plant, lin, horizon=6, **TIGHT)
+    mpc = LinearMPC(plant, lin, horizon=6, form=form, **TIGHT)
+    assert mpc.form == form
     z0, t = np.array([0.9, -0.7]), 3
     refs = np.stack([plant.reference(t + k) for k in range(1, 7)]) - lin.z_eq
     expected = brute_force_plan(
@@ -181,8 +184,50 @@ def test_soft_state_bounds_keep_the_qp_feasible_outside_the_box(plant, lin):
     assert np.all(np.isfinite(step.u)) and np.abs(step.u).max() <= 1.0
     assert np.abs(step.plan - free.solve(z0).plan).max() > 1e-3  # the soft bound matters
     np.testing.assert_allclose(loose.solve(z0).u, free.solve(z0).u, atol=1e-6)  # inactive
-    # variables: 20 states of 2, 20 moves of 1, and a slack per bounded state and stage
-    assert soft.n_variables == 40 + 20 + 40 and loose.n_variables == 40 + 20 + 20
+    # one actuator, two states: the condensed form, 20 moves and a slack per bounded
+    # state and stage (the sparse form adds the 40 predicted states)
+    assert soft.form == "condensed" and soft.n_variables == 20 + 40
+    assert loose.n_variables == 20 + 20
+    assert LinearMPC(plant, lin, soft_state_bound=0.05, form="sparse").n_variables == 100
+
+
+def test_the_two_forms_plan_alike_with_references_soft_bounds_and_warm_starts():
+    # The sparse and the condensed QP are one problem: along a closed loop with a moving
+    # reference, an active soft state bound and shifted warm starts, the plans agree.
+    obs_ref = np.column_stack([np.linspace(0.0, 0.4, 30), np.linspace(0.1, -0.3, 30)])
+    plant = toy_plant(bound=0.5, obs_ref=obs_ref)
+    lin = linearise(plant, [0.3, -0.1])
+    forms = {
+        f: LinearMPC(plant, lin, horizon=8, soft_state_bound=[0.05, np.inf], form=f, **TIGHT)
+        for f in ("sparse", "condensed")
+    }
+    assert forms["sparse"].n_variables == 8 * 2 + 8 + 8 and forms["condensed"].n_variables == 16
+    z, previous = np.array([0.9, -0.7]), {f: None for f in forms}
+    for t in range(25):
+        steps = {f: mpc.solve(z, t, previous[f]) for f, mpc in forms.items()}
+        assert all(step.success for step in steps.values())
+        np.testing.assert_allclose(steps["sparse"].plan, steps["condensed"].plan, atol=1e-6)
+        if t == 0:  # the soft bound binds: both pay slack, the same
+            slacks = [step.qp_x[-8:] for step in steps.values()]
+            assert slacks[0].max() > 1e-2
+            np.testing.assert_allclose(slacks[0], slacks[1], atol=1e-6)
+        previous = steps
+        z = plant.latent.step(z, steps["sparse"].u)
+
+
+def test_the_form_follows_the_shape_and_a_bad_form_is_refused(plant, lin):
+    assert LinearMPC(plant, lin).form == "condensed"  # 1 actuator, 2 states
+    # three actuators on two states: the sparse form
+    wide = LatentModel(
+        np.eye(5, dtype=int),
+        np.array([[0.9, 0.0], [0.1, 0.8], [0.5, 0.0], [0.0, 0.5], [0.2, 0.2]]),
+        n_state=2,
+        n_control=3,
+    )
+    wide_plant = LatentPlant.identity(wide, [-1.0] * 3, [1.0] * 3)
+    assert LinearMPC(wide_plant, linearise(wide_plant, [0.0, 0.0])).form == "sparse"
+    with pytest.raises(MPCConfigError, match="form must be"):
+        LinearMPC(plant, lin, form="dense")
 
 
 def test_a_failed_solve_falls_back_to_the_shifted_plan(plant, lin):
