@@ -11,7 +11,7 @@ order, each controller carrying its warm start through an episode as in the benc
 - ``lmpc``: :class:`symctl.control.LinearMPC`'s ``predict`` (encoding, QP update, OSQP,
   warm start), one observation per call, N = 20;
 - ``lmpc solve``: its :meth:`~symctl.control.LinearMPC.solve` from the encoded state;
-- ``condensed``: the anchor, the QP as ``LinearMPC`` built it before it had two forms
+- ``anchor``: the QP as ``LinearMPC`` built it before it had two forms
   (always condensed: the states eliminated, a dense Hessian over the moves), OSQP with
   the same settings, timed over its update and solve alone (none of ``LinearMPC``'s
   bookkeeping, which flatters it);
@@ -108,7 +108,7 @@ def measure(directory: str, n_episodes: int) -> dict[str, str]:
     nmpc = LatentNMPC(rp.plant, horizon=HORIZON)
     dense, f_map, w_map, s_c = condensed_qp(lmpc)
     refs = rp.plant.latent_references() - lin.z_eq
-    times: dict[str, list[float]] = {"lmpc": [], "lmpc solve": [], "condensed": [], "nmpc": []}
+    times: dict[str, list[float]] = {"lmpc": [], "lmpc solve": [], "anchor": [], "nmpc": []}
     difference = 0.0
     for obs in episodes(directory)[:n_episodes]:
         states: dict[str, object] = {"lmpc": None, "nmpc": None}
@@ -129,14 +129,15 @@ def measure(directory: str, n_episodes: int) -> dict[str, str]:
             first = np.clip(
                 lin.u_eq + out.x[: lin.B.shape[1]], rp.plant.action_low, rp.plant.action_high
             )
-            times["condensed"].append(time.perf_counter() - tic)
+            times["anchor"].append(time.perf_counter() - tic)
             difference = max(difference, float(np.abs(first - previous.u).max()))
     model = f"{rp.plant.n_state} + {rp.plant.latent.n_control}, {rp.plant.n_actions} actuators"
     row = {"run": directory, "model": model, **{k: _ms(v) for k, v in times.items()}}
-    ratio = np.median(times["condensed"]) / np.median(times["lmpc solve"])
+    ratio = np.median(times["anchor"]) / np.median(times["lmpc solve"])
     return {
         **row,
-        "condensed / sparse": f"{ratio:.1f}",
+        "form": lmpc.form,
+        "anchor / solve": f"{ratio:.1f}",
         "first-move difference": f"{difference:.1e}",
     }
 
