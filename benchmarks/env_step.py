@@ -4,8 +4,16 @@ Run: ``.venv/bin/python benchmarks/env_step.py`` (add ``--repeats N``, ``--markd
 
 For every env and batch size B it times ``VectorPDEEnv.step`` (solver, sensors, noise and
 reward) on B systems and reports the median over repeats of (time of one batched step) / B.
-All figures of one run come from the same process, so their ratios are meaningful even on a
-shared machine; absolute numbers move with the load.
+The torch backend is timed with one and with two threads (torch's default here): its FFTs
+are small, and a second thread pays only when the second core is idle. All figures of one
+run come from the same process, so their ratios are meaningful even on a shared machine;
+absolute numbers move with the load.
+
+The anchor, ControlGym 1.0.0's ``BurgersEnv.step`` (one system, the same grid, time steps
+and actuators, nu = 0.01), is timed in the same run where ControlGym is importable. It pins
+``numpy<2`` and ``gymnasium==0.29.1``, which this project's environment does not have, but
+its Burgers env runs with them: install it beside symctl with
+``.venv/bin/pip install --no-deps controlgym==1.0.0``.
 """
 
 from __future__ import annotations
@@ -17,22 +25,56 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from symctl.envs import make_vec_env
 
 CASES = [
-    # (label, preset, overrides, batch sizes)
-    ("Burgers (auto backend)", "burgers-fo", {}, (1, 16, 64, 256)),
-    ("Burgers (numpy FFT)", "burgers-fo", {"backend": "numpy"}, (1, 16, 64, 256)),
-    ("Burgers (torch FFT)", "burgers-fo", {"backend": "torch"}, (1, 16, 64, 256)),
-    ("Navier-Stokes (direct pressure)", "ns", {}, (1, 16, 64, 256)),
-    ("Navier-Stokes (2000 Jacobi sweeps)", "ns", {"pressure": "jacobi"}, (1,)),
+    # (label, preset, overrides, torch threads, batch sizes)
+    ("Burgers (auto backend)", "burgers-fo", {}, 2, (1, 16, 64, 256)),
+    ("Burgers (numpy FFT)", "burgers-fo", {"backend": "numpy"}, 2, (1, 16, 64, 256)),
+    ("Burgers (torch FFT, 2 threads)", "burgers-fo", {"backend": "torch"}, 2, (1, 16, 64, 256)),
+    ("Burgers (torch FFT, 1 thread)", "burgers-fo", {"backend": "torch"}, 1, (1, 16, 64, 256)),
+    ("Navier-Stokes (direct pressure)", "ns", {}, 2, (1, 16, 64, 256)),
+    ("Navier-Stokes (2000 Jacobi sweeps)", "ns", {"pressure": "jacobi"}, 2, (1,)),
 ]
+ANCHOR_BATCH = 64  # the batch the anchor's ratio is taken at
+
+
+def time_controlgym(repeats: int) -> float | None:
+    """Median seconds of ControlGym's ``BurgersEnv.step`` (None where it is not installed)."""
+    try:
+        from controlgym.envs import BurgersEnv
+    except ImportError:
+        return None
+    env = BurgersEnv(
+        n_steps=10_000,
+        integration_time=0.001,
+        sample_time=0.05,
+        n_state=256,
+        n_observation=256,
+        n_action=8,
+        diffusivity_constant=0.01,
+        control_sup_width=0.125,
+        Q_weight=100.0,
+        R_weight=0.01,
+        seed=0,
+    )
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    times = []
+    for _ in range(repeats + 1):
+        action = rng.uniform(-0.2, 0.2, 8)
+        tic = time.perf_counter()
+        env.step(action)
+        times.append(time.perf_counter() - tic)
+    return statistics.median(times[1:])
 
 
 def time_per_env_step(preset: str, overrides: dict, batch: int, repeats: int) -> float:
     """Median seconds per env-step of ``batch`` systems over ``repeats`` timed steps."""
     steps = {"episode_steps": 10_000} if preset.startswith("burgers") else {}  # NS: 199 at most
+    overrides = {"nu": 0.01, **overrides} if preset.startswith("burgers") else overrides
     venv = make_vec_env(preset, batch, **steps, **overrides)
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -59,15 +101,29 @@ def main() -> None:
         f"Per env-step wall time, median of {args.repeats} steps "
         f"({platform.processor() or platform.machine()}, numpy {np.__version__}).",
         "",
-        "| env | B = 1 | B = 16 | B = 64 | B = 256 |",
-        "|---|---|---|---|---|",
+        "Burgers at nu = 0.01 (the FO preset's grid, 50 ETDRK4 substeps per control step).",
+        "",
+        "| env | B = 1 | B = 16 | B = 64 | B = 256 | ControlGym / symctl at B = 64 |",
+        "|---|---|---|---|---|---|",
     ]
-    for label, preset, overrides, batches in CASES:
+    anchor = time_controlgym(args.repeats)
+    for label, preset, overrides, threads, batches in CASES:
         repeats = args.repeats if "jacobi" not in str(overrides) else 3
+        torch.set_num_threads(threads)
         cells = {b: time_per_env_step(preset, overrides, b, repeats) for b in batches}
         row = [f"{cells[b] * 1e3:.3f} ms" if b in cells else "—" for b in (1, 16, 64, 256)]
+        if preset.startswith("burgers") and anchor is not None:
+            row.append(f"{anchor / cells[ANCHOR_BATCH]:.0f}x")
         lines.append(f"| {label} | " + " | ".join(row) + " |")
         print(lines[-1], flush=True)
+    torch.set_num_threads(2)
+    if anchor is None:
+        lines.append("\nControlGym is not installed: no anchor in this run.")
+    else:
+        lines.append(
+            f"\nControlGym 1.0.0 `BurgersEnv.step` (one system, nu = 0.01): {anchor * 1e3:.2f} ms; "
+            f"the last column is its time over symctl's per env-step time at B = {ANCHOR_BATCH}."
+        )
     if args.markdown:
         args.markdown.write_text("\n".join(lines) + "\n")
 

@@ -181,24 +181,31 @@ class BurgersSolver:
         """``n_substeps`` ETDRK4 steps of the spectrum ``v`` (B, n_modes) under ``forcing``.
 
         The one stage loop of the solver, written in operations that numpy and torch share
-        (no in-place updates, so torch's autograd runs through it).
+        (no in-place updates, so torch's autograd runs through it). With the nonlinear term
+        ``N(w) = a S(w) + F`` (``S`` the spectrum of the square on the 3/2 grid, ``a`` the
+        advection factor, ``F`` the forcing, constant over the control step), the
+        coefficients are multiplied into ``a`` and ``F`` once per control step, so a stage
+        costs its FFT pair and two or three array operations.
         """
         e, e2, q, f1, f2, f3, advection = constants
         n_fine, n_modes = self._n_fine, self._n_modes
+        qa, f1a, f2a, f3a = q * advection, f1 * advection, 2 * f2 * advection, f3 * advection
+        qf, gf = q * forcing, (f1 + 4 * f2 + f3) * forcing
 
-        def nonlinear(modes: Any) -> Any:  # -(x^2/2)_xi + forcing; the square on the 3/2 grid
+        def square(modes: Any) -> Any:  # S: the spectrum of x^2, computed on the 3/2 grid
             fine = fft.irfft(modes, n=n_fine)
-            return advection * fft.rfft(fine * fine)[:, :n_modes] + forcing
+            return fft.rfft(fine * fine)[:, :n_modes]
 
         for _ in range(self.n_substeps):
-            nv = nonlinear(v)
-            a = e2 * v + q * nv
-            na = nonlinear(a)
-            b = e2 * v + q * na
-            nb = nonlinear(b)
-            c = e2 * a + q * (2 * nb - nv)
-            nc = nonlinear(c)
-            v = e * v + f1 * nv + 2 * f2 * (na + nb) + f3 * nc
+            ev = e2 * v
+            sv = square(v)
+            a = ev + qa * sv + qf
+            sa = square(a)
+            b = ev + qa * sa + qf
+            sb = square(b)
+            c = e2 * a + qa * (2 * sb - sv) + qf
+            sc = square(c)
+            v = e * v + f1a * sv + f2a * (sa + sb) + f3a * sc + gf
         return v
 
     def step(self, state: Array, action: Array) -> Array:
