@@ -414,7 +414,8 @@ class Surrogate:
         streams = np.random.SeedSequence([self.seed, self._n_fits])  # one per seed and refit
         generator = torch.Generator().manual_seed(int(streams.generate_state(1)[0]))
         runs_rng = np.random.default_rng(streams)
-        optimiser = torch.optim.Adam(model.parameters(), lr=self.lr)
+        params = list(model.parameters())  # (listed once: the traversal costs per step)
+        optimiser = torch.optim.Adam(params, lr=self.lr, fused=True)  # one kernel per step
         # the weights the fit starts from are the fallback if no epoch ends finite
         best: tuple[float, int, dict[str, Any], dict[str, float], dict[str, float]] = (
             np.inf,
@@ -437,7 +438,7 @@ class Surrogate:
                     break
                 optimiser.zero_grad(set_to_none=True)
                 terms.total.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)
+                torch.nn.utils.clip_grad_norm_(params, self.grad_clip)
                 optimiser.step()
                 for key, value in terms.item().items():
                     sums[key] = sums.get(key, 0.0) + value * len(rows) / len(order)

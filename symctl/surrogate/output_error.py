@@ -202,7 +202,7 @@ def fit_output_error(
     params = [*fitted, zeta]
     free = 1.0 - model.fixed_entries  # a conserved coordinate keeps its coefficient 1
     hook = model.xi.register_hook(lambda grad: grad * free)
-    optimiser = torch.optim.Adam(params, lr=s.lr)
+    optimiser = torch.optim.Adam(params, lr=s.lr, fused=True)  # one kernel per step
     n_obs = target.shape[-1]
     history: list[float] = []
 
