@@ -250,8 +250,8 @@ class LinearMPC:
     Raises
     ------
     ValueError
-        If the horizon is not a positive integer, the bounds or weights are invalid, or the
-        linearisation does not fit the plant.
+        If the horizon is not a positive integer, the bounds or weights are invalid, the form
+        is unknown, or the linearisation does not fit the plant.
     """
 
     def __init__(
@@ -445,11 +445,10 @@ class LinearMPC:
 
     def _update(self, dz0: Array, t: int) -> None:
         """Set the QP's vectors for the state ``dz0`` at step ``t``."""
-        if self.form == "sparse":
-            n_z = self._moves_at
-            self._l[:n_z] = self._u[:n_z] = self._offset
-            self._l[: len(dz0)] += self.linearisation.A @ dz0
-            self._u[: len(dz0)] = self._l[: len(dz0)]
+        if self.form == "sparse":  # the dynamics' rows: dz_1 - B du_0 = A dz_0 + c, ...
+            rhs = self._offset.copy()
+            rhs[: len(dz0)] += self.linearisation.A @ dz0
+            self._l[: len(rhs)] = self._u[: len(rhs)] = rhs
             if self._tracking is None:
                 self._solver.update(l=self._l, u=self._u)
             else:
