@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from symctl.config import PAPER_RESULTS, PRESETS
+from symctl.config import PAPER_RESULTS, PRESETS, TrainConfig, load_config
 from symctl.sweep import RESULT_COLUMNS, PointResult, SweepSpec, aggregate, result_cells, run_sweep
 
 PAPER = {  # the paper's reported per-step rewards and real interactions (its protocol)
@@ -36,8 +36,23 @@ PAPER = {  # the paper's reported per-step rewards and real interactions (its pr
 }
 
 
+#: The ablation steps that led to the linear-identification presets: TOML files, not presets.
+STEPS = Path(__file__).resolve().parent / "ablations" / "steps"
+
+
+def entry(name: str) -> str:
+    """A preset's name as the sweep takes it: the name, or an ablation step's TOML file."""
+    return name if name in PRESETS else str(STEPS / f"{name}.toml")
+
+
+def config_of(name: str) -> TrainConfig:
+    """The config of a preset or of an ablation step."""
+    return load_config(entry(name))
+
+
 def run(out: Path, presets: list[str], seeds: list[int], max_parallel: int = 1) -> None:
-    spec = SweepSpec(presets=presets, seeds=seeds, pipeline=False)  # out/PRESET/seed-S
+    # out/NAME/seed-S (a step's runs are named after its file, which is its old name)
+    spec = SweepSpec(presets=[entry(p) for p in presets], seeds=seeds, pipeline=False)
 
     def show(result: PointResult, done: int, total: int) -> None:
         cost = f" ({result.cpu_s:.0f} CPU s)" if result.cpu_s else ""
@@ -54,7 +69,8 @@ def table(out: Path) -> list[str]:
         "| preset | " + " | ".join(RESULT_COLUMNS) + " | paper (its protocol) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for preset in PRESETS:
+    steps = sorted(p.stem for p in STEPS.glob("*.toml"))
+    for preset in [*PRESETS, *steps]:
         if preset not in groups:
             continue
         paper, paper_steps = PAPER.get(preset, ("—", None))
@@ -172,7 +188,7 @@ def figures(out: Path, directory: Path) -> list[Path]:
                 marker=".",
                 label=f"{preset} (median of {len(runs)})",
             )
-        config = PRESETS[presets[0]]
+        config = config_of(presets[0])
         overrides = {k: v for k, v in config.env_overrides.items() if k != "episode_steps"}
         task = evaluation_task(config.eval_case, **overrides)
         for style, name in zip(

@@ -65,14 +65,17 @@ HERE = Path(__file__).parent
 VARIANTS = {  # (config, what it changes)
     "projected": [
         (
-            "burgers-fo-k5-predictive",
+            str(HERE / "ablations/steps/burgers-fo-k5-predictive.toml"),
             "the surrogate from least squares, gradient fit, raw observation",
         ),
         (
             str(HERE / "ablations/fo-k5-predictive-noise.toml"),
             "… plus the sensor noise in the surrogate",
         ),
-        ("burgers-fo-k5-projected", "the preset: instrumental model, projection, sensor noise"),
+        (
+            str(HERE / "ablations/steps/burgers-fo-k5-projected.toml"),
+            "the preset: instrumental model, projection, sensor noise",
+        ),
         (
             str(HERE / "ablations/fo-k5-projected-no-noise.toml"),
             "the preset without the sensor noise",
@@ -88,7 +91,7 @@ VARIANTS = {  # (config, what it changes)
     ],
     "observed": [
         (
-            "burgers-fo-k5-observed",
+            str(HERE / "ablations/steps/burgers-fo-k5-observed.toml"),
             "the preset: Kalman filter, 1000 warm-up steps, PPO on 1024 samples at 1e-4",
         ),
         (
@@ -113,7 +116,7 @@ VARIANTS = {  # (config, what it changes)
     ],
     "po": [
         (
-            "burgers-po-k5-observed",
+            str(HERE / "ablations/steps/burgers-po-k5-observed.toml"),
             "the preset: Kalman filter on 2 directions, 1000 warm-up steps, 1024 samples at 1e-4",
         ),
         (str(HERE / "ablations/po-k5-observed-s4096.toml"), "4096 samples at 1e-4"),
@@ -127,8 +130,14 @@ VARIANTS = {  # (config, what it changes)
         ),
     ],
     "critic": [
-        ("burgers-po-k5-observed", "the preset: the critic on the filter's estimate"),
-        ("burgers-po-k5-residual", "the policy a residual on P (gain 5)"),
+        (
+            str(HERE / "ablations/steps/burgers-po-k5-observed.toml"),
+            "the preset: the critic on the filter's estimate",
+        ),
+        (
+            str(HERE / "ablations/steps/burgers-po-k5-residual.toml"),
+            "the policy a residual on P (gain 5)",
+        ),
         (
             str(HERE / "ablations/po-k5-observed-std02.toml"),
             "exploration with std 0.2 in physical units, not 1",
@@ -145,7 +154,10 @@ VARIANTS = {  # (config, what it changes)
         ),
     ],
     "conserved": [  # conserved_mean, the linear autoencoder and PPO's epochs, apart and together
-        ("burgers-po-k5-observed", "PO: the observed preset (30 PPO epochs per update)"),
+        (
+            str(HERE / "ablations/steps/burgers-po-k5-observed.toml"),
+            "PO: the observed preset (30 PPO epochs per update)",
+        ),
         (str(HERE / "ablations/po-k5-observed-identity.toml"), "PO: a linear autoencoder"),
         (
             str(HERE / "ablations/po-k5-observed-conserved.toml"),

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from symctl.config import TrainConfig, load_config
 from symctl.data import TransitionBuffer
 from symctl.data.synthetic import known_system_buffer
 from symctl.envs import PDETask
@@ -42,6 +43,14 @@ __all__ = [
     "settled_covariance",
     "timeless",
 ]
+
+#: The ablation steps that led to the linear-identification presets (TOML files, not presets).
+ABLATION_STEPS = Path(__file__).resolve().parents[1] / "benchmarks" / "ablations" / "steps"
+
+
+def ablation_step(name: str) -> TrainConfig:
+    """The config of the ablation step ``name`` (``benchmarks/ablations/steps/NAME.toml``)."""
+    return load_config(ABLATION_STEPS / f"{name}.toml")
 
 
 class Recorder:

@@ -217,5 +217,5 @@ def test_conserved_mean_is_refused_where_it_cannot_hold():
         config_from_dict({"preset": "burgers-po-baseline", "conserved_mean": True})
     with pytest.raises(ValueError, match="epochs=0"):
         Surrogate(PO, epochs=10, init="instrumental")
-    config = config_from_dict({"preset": "burgers-po-k5-observed", "conserved_mean": True})
-    assert config.conserved_mean and not PRESETS["burgers-po-k5-observed"].conserved_mean
+    config = config_from_dict({"preset": "burgers-po-k5-linear-id", "conserved_mean": False})
+    assert not config.conserved_mean and PRESETS["burgers-po-k5-linear-id"].conserved_mean

@@ -10,6 +10,7 @@ import pytest
 import scipy.linalg
 from helpers import (
     ScalarPlant,
+    ablation_step,
     assert_linearises_the_real_loop,
     central_jacobian,
     filtered_loop,
@@ -18,7 +19,7 @@ from helpers import (
     scalar_steady_gain,
 )
 
-from symctl.config import PRESETS, ConfigError, config_from_dict
+from symctl.config import ConfigError, config_from_dict
 from symctl.controllers import ProportionalController
 from symctl.data import TransitionBuffer
 from symctl.envs import make_task
@@ -161,9 +162,11 @@ def test_bad_observers_and_files_are_refused(tmp_path):
         fit_observer(_synthetic_buffer(episodes=4), 2, float("nan"))
     noiseless = {"ppo": {"observer": True}, "surrogate": {"observation_noise": False}}
     with pytest.raises(ConfigError, match="needs \\[surrogate\\] observation_noise = true"):
-        config_from_dict({"preset": "burgers-fo-k5-observed", **noiseless})
+        config_from_dict({"preset": "burgers-fo-k5-linear-id", **noiseless})
     with pytest.raises(ConfigError, match="observer = true is for Dyna runs"):
-        config_from_dict({"preset": "burgers-fo-baseline-projected", "ppo": {"observer": True}})
+        config_from_dict(
+            {"preset": "burgers-fo-baseline", "ppo": {"observer": True, "projection": 2}}
+        )
 
 
 def test_the_env_wrapper_filters_and_restarts_at_episode_ends():
@@ -223,7 +226,7 @@ def test_a_filter_fitted_to_random_steps_with_lqr_beats_the_p_controller():
 
 
 def test_an_observed_run_saves_reloads_and_evaluates_the_same(tmp_path):
-    result = train(PRESETS["burgers-po-k5-observed"], seed=0, fast=True)
+    result = train(ablation_step("burgers-po-k5-observed"), seed=0, fast=True)
     assert isinstance(result.controller, ObservedController)
     run = reloads_the_same(result, tmp_path / "run", "burgers-po")
     assert isinstance(run.controller, ObservedController)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from helpers import (
     ScalarPlant,
+    ablation_step,
     assert_linearises_the_real_loop,
     central_jacobian,
     filtered_loop,
@@ -85,8 +86,8 @@ def test_the_filter_of_a_residual_env_advances_with_the_applied_action():
 
 @pytest.mark.parametrize("preset", ["burgers-po-k5-residual", "burgers-fo-baseline-residual"])
 def test_a_residual_run_acts_with_the_feedback_and_reloads_the_same(preset, tmp_path):
-    result = train(PRESETS[preset], seed=0, fast=True)
-    observed = PRESETS[preset].ppo.observer
+    result = train(ablation_step(preset), seed=0, fast=True)
+    observed = ablation_step(preset).ppo.observer
     kind = ObservedController if observed else ResidualController
     assert isinstance(result.controller, kind) and result.controller.residual is not None
     case = "burgers-po" if "-po-" in preset else "burgers-fo"
@@ -172,8 +173,8 @@ def test_feedback_gain_is_refused_where_there_is_no_p_controller():
         config_from_dict({"preset": "ns-baseline", "ppo": {"feedback_gain": 5.0}})
     with pytest.raises(ConfigError, match="feedback_gain must be >= 0"):
         config_from_dict({"preset": "burgers-fo-k5-paper", "ppo": {"feedback_gain": -1.0}})
-    assert PRESETS["burgers-po-nu001-k5-residual"].ppo.feedback_gain == 5.0
-    assert PRESETS["burgers-po-nu001-k5-residual"].ppo.observer  # the observed preset's
+    assert ablation_step("burgers-po-nu001-k5-residual").ppo.feedback_gain == 5.0
+    assert ablation_step("burgers-po-nu001-k5-residual").ppo.observer  # the observed step's
 
 
 def test_retired_switches_load_at_their_off_value_and_are_refused_otherwise():

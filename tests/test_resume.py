@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import timeless
+from helpers import ABLATION_STEPS, ablation_step, timeless
 
 from symctl.config import PRESETS, config_to_dict
 from symctl.rl import train
@@ -62,12 +62,14 @@ def _finished(process: subprocess.Popen, log: Path) -> None:
         "burgers-po-k5-paper",
         "burgers-po-baseline",
         "burgers-po-k5",  # killed before its last refit, the fit of the whole buffer
-        "burgers-po-baseline-projected",
+        "burgers-po-baseline-projected",  # (ablation steps: TOML files)
         "burgers-po-k5-observed",
     ],
 )
 def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
-    args = ["train", preset, "--fast", "--seed", "5"]
+    config = PRESETS[preset] if preset in PRESETS else ablation_step(preset)
+    source = preset if preset in PRESETS else str(ABLATION_STEPS / f"{preset}.toml")
+    args = ["train", source, "--fast", "--seed", "5"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     done = _symctl(tmp_path / "whole.log", *args, "--out", str(whole))
     victim = _symctl(
@@ -86,9 +88,9 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(preset, tmp_path):
     b = json.loads((killed / "metrics.json").read_text())
     assert timeless(a) == timeless(b)
     names = ["policy.pt"]
-    if PRESETS[preset].method == "dyna":
+    if config.method == "dyna":
         names += ["surrogate/surrogate.pt", "surrogate-dense/surrogate.pt"]
-    if PRESETS[preset].ppo.observer:
+    if config.ppo.observer:
         with np.load(whole / "observer.npz") as x, np.load(killed / "observer.npz") as y:
             assert x.files == y.files and all(np.array_equal(x[k], y[k]) for k in x.files)
     for name in names:

@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import json
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from helpers import reloads_the_same, timeless
+from helpers import ABLATION_STEPS, ablation_step, reloads_the_same, timeless
 
 from symctl import artifacts
 from symctl.cli import main
 from symctl.config import PRESETS, RENAMED, config_from_dict, config_to_dict, load_config
+from symctl.config._presets import ABLATION_STEPS as RETIRED_STEPS
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
+from symctl.errors import ConfigError
 from symctl.evaluation import evaluate, evaluation_task
 from symctl.rl import (
     PAPER_PARAMETER_COUNTS,
@@ -45,15 +48,15 @@ def test_presets_have_the_paper_budgets():
     assert budgets["ns-baseline"] == 97_280
     assert budgets["ns-k5-lat8-paper"] == budgets["ns-k5-lat4-paper"] == 1990 + 21 * 199
     assert PRESETS["burgers-fo-nu001-k5-paper"].env_overrides == {"nu": 0.01}
-    assert len(PRESETS) == 46
+    assert len(PRESETS) == 23  # per case: the default, the paper's, linear id, model-free
     assert PRESETS["ns-k5-linear-id"].real_step_budget == budgets["ns-k5-lat8-paper"]
-    assert PRESETS["ns-baseline-projected"].real_step_budget == 1990 + 97_280
-    projected = PRESETS["burgers-fo-baseline-projected"]
+    assert ablation_step("ns-baseline-projected").real_step_budget == 1990 + 97_280
+    projected = ablation_step("burgers-fo-baseline-projected")
     assert projected.real_step_budget == 200 + 15_360  # the warm-up for the projection
-    assert PRESETS["burgers-po-k5-projected"].real_step_budget == 2_400
-    observed = PRESETS["burgers-fo-k5-observed"]  # the k5 budget, a longer random warm-up
+    assert ablation_step("burgers-po-k5-projected").real_step_budget == 2_400
+    observed = ablation_step("burgers-fo-k5-observed")  # the k5 budget, a longer warm-up
     assert observed.real_step_budget == 1000 + 7 * 200 == 2_400
-    conserved = PRESETS["burgers-po-nu001-k5-linear-id"]  # the observed preset, 3 changes
+    conserved = PRESETS["burgers-po-nu001-k5-linear-id"]  # the observed step, 3 changes
     assert conserved.conserved_mean and conserved.surrogate.activation == "identity"
     assert conserved.ppo.n_epochs == 1
     assert conserved.real_step_budget == 2_400
@@ -115,8 +118,8 @@ def test_interaction_count_equals_the_real_steps_taken(po_trained):
 
 
 def test_a_projected_policy_sees_the_persistent_directions_of_its_warmup(tmp_path):
-    result = train(PRESETS["burgers-po-baseline-projected"], seed=0, fast=True)
-    config = PRESETS["burgers-po-baseline-projected"].fast()
+    result = train(ablation_step("burgers-po-baseline-projected"), seed=0, fast=True)
+    config = ablation_step("burgers-po-baseline-projected").fast()
     assert result.fom_interactions == config.warmup_steps + 2 * 32  # warm-up counted
     assert result.model.num_timesteps == 2 * 32  # PPO itself trained on the rest
     extractor = result.model.policy.features_extractor
@@ -147,10 +150,12 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
     with pytest.raises(TypeError, match="no PersistentProjection"):
         set_projection(make_ppo(config, env, seed=0), directions, 0.0, 1.0)
     with pytest.raises(ValueError, match=r"warmup_steps \(30\) must be a positive multiple"):
-        config_from_dict({"preset": "burgers-fo-baseline-projected", "warmup_steps": 30})
+        config_from_dict(
+            {"preset": "burgers-fo-baseline", "warmup_steps": 30, "ppo": {"projection": 2}}
+        )
     with pytest.raises(ValueError, match="projection must be >= 0"):
         config_from_dict({"preset": "burgers-fo-baseline", "ppo": {"projection": -1}})
-    wide = config_from_dict({"preset": "burgers-po-baseline-projected", "ppo": {"projection": 49}})
+    wide = config_from_dict({"preset": "burgers-po-baseline", "ppo": {"projection": 49}})
     with pytest.raises(ValueError, match=r"projection \(49\) must not exceed .* \(48\)"):
         train(wide, seed=0, fast=True)  # refused before any real step is taken
     for surrogate, message in (
@@ -160,7 +165,7 @@ def test_the_projection_is_the_persistent_mean_of_noisy_sensors_and_refuses_bad_
         ({"fresh_last_refit": True}, "needs warm_start = true"),
     ):
         with pytest.raises(ValueError, match=message):
-            config_from_dict({"preset": "burgers-fo-k5-projected", "surrogate": surrogate})
+            config_from_dict({"preset": "burgers-fo-k5-linear-id", "surrogate": surrogate})
 
 
 @pytest.mark.slow
@@ -283,7 +288,7 @@ def ns_task():
 
 def _untrained_ns_run(task, phase):
     """An ``ns-baseline-projected`` result at the cut budget, its policy built, not trained."""
-    preset = PRESETS["ns-baseline-projected"]
+    preset = ablation_step("ns-baseline-projected")
     config = replace(preset, ppo=replace(preset.ppo, phase=phase)).fast()
     env = _policy_env(PDEVecEnv(task, config.ppo.n_envs), task, config.ppo)
     model = make_ppo(config.ppo, _with_phase(env, task, config.ppo), seed=0)
@@ -302,7 +307,7 @@ def test_the_ns_presets_show_the_phase_and_the_ablation_is_the_papers_observatio
     assert paper.name == "ns-k5-projected-no-time" and not paper.ppo.phase
     assert replace(paper, name=timed.name, ppo=replace(paper.ppo, phase=True)) == timed
     with pytest.raises(ValueError, match="time-invariant"):
-        config_from_dict({"preset": "burgers-fo-k5-projected", "ppo": {"phase": True}})
+        config_from_dict({"preset": "burgers-fo-k5-linear-id", "ppo": {"phase": True}})
 
 
 def test_the_ns_policy_sees_the_phase_last_on_the_real_env_and_the_field_unchanged(ns_task):
@@ -475,3 +480,30 @@ def test_every_ablation_configuration_loads():
     assert len(paths) >= 50
     for path in paths:
         assert load_config(path).name, path.name
+
+
+def test_the_ablation_steps_are_files_on_top_of_a_preset_and_their_old_names_say_so():
+    steps = sorted(ABLATION_STEPS.glob("*.toml"))
+    assert {p.stem for p in steps} == set(RETIRED_STEPS)
+    for path in steps:
+        config = load_config(path)
+        assert config.name == path.stem and config.name not in PRESETS
+        base = tomllib.loads(path.read_text())["preset"]
+        assert base in PRESETS  # one of the presets, not another step
+    observed = ablation_step("burgers-po-k5-observed")  # the linear-id preset, less 3 changes
+    linear_id = PRESETS["burgers-po-k5-linear-id"]
+    assert not observed.conserved_mean and observed.surrogate.activation == "sigmoid"
+    assert (
+        replace(
+            observed,
+            name=linear_id.name,
+            conserved_mean=True,
+            surrogate=replace(observed.surrogate, activation="identity"),
+            ppo=replace(observed.ppo, n_epochs=1),
+        )
+        == linear_id
+    )
+    with pytest.raises(ConfigError, match="steps/burgers-po-k5-observed.toml"):
+        load_config("burgers-po-k5-observed")
+    with pytest.raises(ConfigError, match="no longer a preset"):
+        config_from_dict({"preset": "ns-baseline-projected"})

@@ -7,8 +7,10 @@ from dataclasses import replace
 from typing import Any
 
 from symctl.config._schema import BURGERS_LOG_STD, PPOConfig, SurrogateConfig, TrainConfig
+from symctl.errors import ConfigError
 
 __all__ = [
+    "ABLATION_STEPS",
     "PAPER_RESULTS",
     "PRESETS",
     "RENAMED",
@@ -78,12 +80,29 @@ def _ns(
     )
 
 
-def _conserved(config: TrainConfig) -> TrainConfig:
-    """``config`` with the mean conserved, a linear autoencoder, one PPO epoch (PRESETS)."""
-    name = config.name.rsplit("-", 1)[0] + "-linear-id"
-    surrogate = replace(config.surrogate, activation="identity")
-    ppo = replace(config.ppo, n_epochs=1)
-    return replace(config, name=name, conserved_mean=True, surrogate=surrogate, ppo=ppo)
+def _linear_id(env: str, nu: bool) -> TrainConfig:
+    """The Burgers linear-identification preset of ``env`` (at nu = 0.01 with ``nu``; PRESETS)."""
+    k = 4 if nu else 2  # nu = 0.01 keeps more than the mean
+    return _burgers(
+        f"{env}-{'nu001-' if nu else ''}k5-linear-id",
+        env,
+        "dyna",
+        5,
+        # surrogate samples are cheap: four times the paper's batch per PPO update, at a
+        # third of its learning rate, one epoch (reports/ablations/paper-experiments.md)
+        ppo={
+            "projection": k,
+            "observer": True,
+            "n_samples": 1024,
+            "learning_rate": 1e-4,
+            "n_epochs": 1,
+        },
+        surrogate=replace(_instrumental(env if k == 2 else f"{env}-lat{k}"), activation="identity"),
+        warmup_steps=1000,
+        n_collections=7,  # 1000 + 7 x 200: the k5 budget of 2400 real steps
+        conserved_mean=True,
+        **({"nu": 0.01} if nu else {}),
+    )
 
 
 def _output_error(config: TrainConfig, name: str) -> TrainConfig:
@@ -114,12 +133,6 @@ def _output_error(config: TrainConfig, name: str) -> TrainConfig:
         threshold_every_refit=True,
     )
     return replace(config, name=name, surrogate=surrogate)
-
-
-def _residual(config: TrainConfig) -> TrainConfig:
-    """``config`` with its policy a residual on the P baseline (gain 5; see PRESETS)."""
-    name = config.name.rsplit("-", 1)[0] + "-residual"
-    return replace(config, name=name, ppo=replace(config.ppo, feedback_gain=5.0))
 
 
 PRESETS: dict[str, TrainConfig] = {
@@ -157,74 +170,9 @@ PRESETS: dict[str, TrainConfig] = {
             ppo={"projection": 6, "n_samples": 1024, "learning_rate": 1e-4},
             surrogate=replace(_instrumental("ns-lat8"), observation_noise=False),  # no noise
         ),
-        _ns("ns-baseline-projected", "model-free", "ns-lat8", ppo={"projection": 6}),
-        *(
-            _burgers(
-                f"{env}-k5-predictive",
-                env,
-                "dyna",
-                5,
-                surrogate=SurrogateConfig(
-                    architecture=env, init="predictive", sparsity=0.01, consistency=0.0
-                ),
-            )
-            for env in ("burgers-fo", "burgers-po")
-        ),
-        *(
-            _burgers(
-                f"{env}-{nu}k5-projected",
-                env,
-                "dyna",
-                5,
-                ppo={"projection": 2},
-                surrogate=_instrumental(env),
-                **({"nu": 0.01} if nu else {}),
-            )
-            for env in ("burgers-fo", "burgers-po")
-            for nu in ("", "nu001-")
-        ),
-        *(
-            _burgers(
-                f"{env}-{nu}k5-observed",
-                env,
-                "dyna",
-                5,
-                # surrogate samples are cheap: four times the paper's batch per PPO update,
-                # at a third of its learning rate (reports/ablations/paper-experiments.md)
-                ppo={"projection": k, "observer": True, "n_samples": 1024, "learning_rate": 1e-4},
-                surrogate=_instrumental(env if k == 2 else f"{env}-lat{k}"),
-                warmup_steps=1000,
-                n_collections=7,  # 1000 + 7 x 200: the k5 budget of 2400 real steps
-                **({"nu": 0.01} if nu else {}),
-            )
-            for env in ("burgers-fo", "burgers-po")
-            for nu, k in (("", 2), ("nu001-", 4))  # nu = 0.01 keeps more than the mean
-        ),
-        *(
-            _burgers(
-                f"{env}-{nu}baseline-projected",
-                env,
-                "model-free",
-                None,
-                ppo={"projection": 2},
-                **({"nu": 0.01} if nu else {}),
-            )
-            for env in ("burgers-fo", "burgers-po")
-            for nu in ("", "nu001-")
-        ),
+        *(_linear_id(env, nu) for env in ("burgers-fo", "burgers-po") for nu in (False, True)),
     ]
 }
-PRESETS.update(
-    (f"{env}-{nu}{kind}-residual", _residual(PRESETS[f"{env}-{nu}{kind}-{base}"]))
-    for env in ("burgers-fo", "burgers-po")
-    for nu in ("", "nu001-")
-    for kind, base in (("k5", "observed"), ("baseline", "projected"))
-)
-PRESETS.update(
-    (f"{env}-{nu}k5-linear-id", _conserved(PRESETS[f"{env}-{nu}k5-observed"]))
-    for env in ("burgers-fo", "burgers-po")
-    for nu in ("", "nu001-")
-)
 PRESETS.update(
     (name, _output_error(PRESETS[f"{name}-linear-id"], name))
     for name in [f"{env}-{nu}k5" for env in ("burgers-fo", "burgers-po") for nu in ("", "nu001-")]
@@ -246,28 +194,24 @@ PRESETS.update(
 ``{case}`` is ``burgers-fo``, ``burgers-po``, ``burgers-fo-nu001`` or ``burgers-po-nu001``.
 Old names of presets resolve through :data:`RENAMED`.
 
-The other presets are the steps that led to the linear-identification ones, kept for the
-ablations under ``benchmarks/ablations/`` that start from them. The ``*-k5-predictive``
-presets start the paper's surrogate from the linear least-squares model of the warm-up data
-with a sparsity weight of 0.01 and no consistency term. The ``*-k5-projected`` Burgers presets
-take as the latent model the linear model that instrumental variables estimate from the data
-(``init="instrumental"``, ``epochs = 0``) re-estimated on the whole buffer at every refit, give
-the policy the projection of the observation onto the two persistent directions of the
-warm-up (``[ppo] projection = 2``) and make the surrogate env add the real sensor noise to what
-the policy sees; the ``*-baseline-projected`` presets are the model-free baseline with the same
-policy. The ``*-k5-observed`` presets put a Kalman filter between the sensors and the policy
-(``[ppo] observer = true``) at the same 2400 real steps split as a random warm-up of 1000 and 7
-collections of 200, with PPO updates of 1024 surrogate samples at a learning rate of 1e-4; at
-nu = 0.01 the filter, the policy's input and the latent state have 4 dimensions. The
-``*-residual`` presets make the policy's action a residual on the P baseline (``[ppo]
-feedback_gain = 5``). The ``*-k5-linear-id`` presets are the observed ones with the
-observations' mean conserved at zero action (``conserved_mean = true``), linear autoencoders
-and one PPO epoch per update (reports/ablations/paper-experiments.md). ``ns-k5-linear-id`` shows its
-policy six persistent directions and ``ns-baseline-projected`` is the model-free NS baseline
-with the same policy. Every Navier--Stokes preset, the paper's included, shows its policy and
-critic the phase ``t / 199`` of the episode (``[ppo] phase = true``: the reward tracks a
-reference flow that changes with the step); ``[ppo] phase = false`` is the paper's
-observation (``benchmarks/ablations/ns-k5-projected-no-time.toml``)."""
+The linear-identification presets came out of a chain of ablation steps (a fit from the
+least-squares model, the policy on a projection, a Kalman filter in front of it, a
+residual on P; reports/ablations/): each step is a TOML file on top of one of these
+presets in ``benchmarks/ablations/steps/``, under its old preset name, which
+:func:`resolve_preset` points to. The Burgers linear-identification presets
+(:func:`_linear_id`) take as the latent model the linear model that instrumental variables
+estimate (``init="instrumental"``, ``epochs = 0``) re-estimated on the whole buffer at every
+refit, behind a linear projection onto the warm-up's persistent directions with the mean
+conserved at zero action (``conserved_mean = true``); the policy sees a Kalman filter's
+estimate (``[ppo] observer = true``) of that projection (2 directions, 4 at nu = 0.01), and
+the 2400 real steps are a random warm-up of 1000 and 7 collections of 200, with PPO updates
+of 1024 surrogate samples at a learning rate of 1e-4 and one epoch. ``ns-k5-linear-id``
+shows its policy six persistent directions.
+
+Every Navier--Stokes preset, the paper's included, shows its policy and critic the phase
+``t / 199`` of the episode (``[ppo] phase = true``: the reward tracks a reference flow that
+changes with the step); ``[ppo] phase = false`` is the paper's observation
+(``benchmarks/ablations/ns-k5-projected-no-time.toml``)."""
 
 
 #: The paper's reported results per preset: per-step reward (train window; NS: its episode
@@ -304,8 +248,41 @@ RENAMED: dict[str, str] = {
 }
 
 
+#: Presets that became TOML files of ``benchmarks/ablations/steps/`` (the steps that led to
+#: the linear-identification presets), by their old names.
+ABLATION_STEPS: frozenset[str] = frozenset(
+    [
+        *(f"{env}-k5-predictive" for env in ("burgers-fo", "burgers-po")),
+        *(
+            f"{env}-{nu}{kind}"
+            for env in ("burgers-fo", "burgers-po")
+            for nu in ("", "nu001-")
+            for kind in (
+                "k5-projected",
+                "k5-observed",
+                "k5-residual",
+                "baseline-projected",
+                "baseline-residual",
+            )
+        ),
+        "ns-baseline-projected",
+    ]
+)
+
+
 def resolve_preset(name: str) -> str:
-    """``name``, or the preset it was renamed to (with a one-line notice on stderr)."""
+    """``name``, or the preset it was renamed to (with a one-line notice on stderr).
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is an ablation step, which is a TOML file now (the message names it).
+    """
+    if name in ABLATION_STEPS:
+        raise ConfigError(
+            f"{name!r} is no longer a preset: it is the ablation step "
+            f"benchmarks/ablations/steps/{name}.toml of the repository; pass that file"
+        )
     if name in RENAMED:
         new = RENAMED[name]
         print(f"symctl: preset {name!r} is now called {new!r}", file=sys.stderr)
@@ -319,12 +296,6 @@ _FAMILIES = {
     "-paper": "the paper's configuration (nonlinear autoencoders, gradient fit)",
     "-linear-id": "linear identification: instrumental variables, no gradient step",
     "-baseline": "model-free PPO",
-    "-predictive": "ablation step: the paper's fit from the least-squares model",
-    "-projected": "ablation step: instrumental variables, the policy on a projection",
-    "-observed": "ablation step: the projected preset behind a Kalman filter",
-    "-residual": "ablation step: the policy a residual on the P controller",
-    "-baseline-projected": "ablation step: model-free PPO, the policy on a projection",
-    "-baseline-residual": "ablation step: model-free PPO, a residual on the P controller",
 }
 
 

@@ -91,7 +91,7 @@ ARCHITECTURES: dict[str, Architecture] = {
     "burgers-fo-lat8": Architecture(256, 8, 8, 4, 22, 4),
 }
 """The paper's widths per setting, and Burgers with a 4 + 4 latent space (for nu = 0.01,
-where more than the mean persists: the ``*-nu001-k5-observed`` presets) and, fully
+where more than the mean persists: the ``*-nu001-k5-linear-id`` presets) and, fully
 observed, an 8 + 4 one."""
 
 

@@ -241,7 +241,7 @@ def test_bad_leaderboard_arguments_are_refused(board, tmp_path, capsys, po_pipel
     [
         ("burgers-fo-k5-linear-id", ["burgers-fo"]),
         ("burgers-po-nu001-k5-linear-id", ["burgers-po-nu001", "burgers-po-bell"]),
-        ("burgers-fo-nu001-k5-residual", ["burgers-fo-nu001", "burgers-fo-bell"]),
+        ("burgers-fo-nu001-k5", ["burgers-fo-nu001", "burgers-fo-bell"]),
         ("ns-k5-linear-id", ["ns"]),
     ],
 )
