@@ -46,6 +46,13 @@ FIT_METHODS = ("gradient", "output-error")
 """Values of ``Surrogate(method=...)``: the paper's minibatch loss, or output error."""
 
 logger = logging.getLogger(__name__)
+
+#: Gauss-Newton steps on the windows' initial states before every output-error fit
+#: (:class:`~symctl.surrogate.output_error.OutputErrorFit`): started from the encoder's
+#: shrunk estimate, the joint steps of a short warm refit weaken the actuators (the deployed
+#: nu = 1 FO model's mean gain 0.63 of the truth, against 1.14 before its thresholding's
+#: refits); one step is exact for a linear latent map.
+STATE_STEPS = 2
 Callback = Callable[[dict[str, Any]], None]
 
 
@@ -518,6 +525,7 @@ class Surrogate:
             iterations=iterations,
             lr=self.lr,
             sparsity=self.weights.sparsity,
+            state_steps=STATE_STEPS,
         )
         train: dict[str, float] = {}
         diverged_at: int | None = None

@@ -85,6 +85,12 @@ class OutputErrorFit:
         :math:`\lambda_1`, on :math:`\sum |\Xi \odot M|`.
     grad_clip : float
         Largest gradient norm of a step.
+    state_steps : int
+        Gauss-Newton steps on the windows' initial states alone, the model held, before the
+        joint steps: a warm refit's windows then start from the states the model itself
+        explains rather than from the encoder's estimate (a regression on one noisy
+        observation, so shrunk), towards which the joint steps would otherwise pull the
+        model (its actuators weaken: docs/surrogate.md).
     """
 
     horizon: int = 20
@@ -94,8 +100,11 @@ class OutputErrorFit:
     encoder_weight: float = 1.0
     sparsity: float = 0.0
     grad_clip: float = 10.0
+    state_steps: int = 0
 
     def __post_init__(self) -> None:
+        if self.state_steps < 0:
+            raise ValueError(f"state_steps must be >= 0, got {self.state_steps}")
         if min(self.horizon, self.stride, self.iterations) < 1 or self.lr <= 0:
             raise ValueError(
                 f"need horizon, stride, iterations >= 1 and lr > 0, got {self.horizon}, "
@@ -153,6 +162,47 @@ def _windows(
         logger.warning("no window starts at a multiple of %d steps; fitting the first", stride)
         return runs[:1]
     return runs[steps % stride == 0]
+
+
+def _fit_states(
+    model: AESINDyC,
+    zeta: torch.nn.Parameter,
+    actions: torch.Tensor,
+    target: torch.Tensor,
+    steps: int,
+) -> None:
+    """Gauss-Newton steps on every window's initial state ``zeta``, the model held.
+
+    Each window's residual, its decoded rollout less its observations, is linearised in its
+    initial state by one forward-mode derivative per latent direction; the damped normal
+    equations then give every window's step at once. Exact in one step for a linear latent
+    map and decoder. A step that makes the residual non-finite is not taken.
+    """
+    sx = model.state_ae
+
+    def residual(z0: torch.Tensor) -> torch.Tensor:
+        states = torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
+        return (sx.decoder(states) - target).flatten(1)  # (S, (H + 1) n_obs)
+
+    k = zeta.shape[1]
+    with torch.no_grad():
+        z = zeta.detach().clone()
+        for _ in range(steps):
+            r = residual(z)
+            basis = torch.eye(k, dtype=z.dtype)
+            jac = torch.stack(
+                [torch.func.jvp(residual, (z,), (basis[i].expand_as(z),))[1] for i in range(k)],
+                -1,
+            )  # (S, (H + 1) n_obs, k)
+            normal = jac.transpose(1, 2) @ jac
+            damping = 1e-9 * normal.diagonal(dim1=1, dim2=2).mean(1).clamp_min(1e-12)
+            normal = normal + damping[:, None, None] * torch.eye(k, dtype=z.dtype)
+            step = torch.linalg.solve(normal, -(jac.transpose(1, 2) @ r[..., None]))[..., 0]
+            trial = z + step
+            if not torch.all(torch.isfinite(residual(trial))):
+                break
+            z = trial
+        zeta.copy_(z)
 
 
 def fit_output_error(
@@ -217,6 +267,8 @@ def fit_output_error(
         p.requires_grad_(False)
     try:
         model.train()
+        if s.state_steps:
+            _fit_states(model, zeta, actions, target, s.state_steps)
         diverged: int | None = None
         previous = start, zeta.detach().clone()
         for iteration in range(s.iterations):

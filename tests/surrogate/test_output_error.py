@@ -130,6 +130,53 @@ def test_one_step_least_squares_on_the_same_data_is_biased(known):
     assert np.abs(eigenvalues_at_rest(model)).max() < np.abs(TRUE_EIGENVALUES).max()
 
 
+def _state_gradient(model, buffer, states) -> float:
+    """The norm of the output-error loss's gradient in the windows' initial states."""
+    from symctl.surrogate.output_error import _windows
+
+    runs = _windows(buffer, None, 20, 10)
+    obs = np.concatenate([buffer.observations[runs[:, :1]], buffer.next_observations[runs]], 1)
+    sx = model.state_ae
+    target = (torch.tensor(obs, dtype=torch.float32) - sx.mean) / sx.scale
+    actions = torch.tensor(buffer.actions[runs], dtype=torch.float32)
+    zeta = torch.tensor(states, dtype=torch.float32, requires_grad=True)
+    rollout = torch.cat([zeta[:, None], model.rollout(zeta, actions)], 1)
+    loss = ((sx.decoder(rollout) - target) ** 2).sum(-1).mean()
+    (grad,) = torch.autograd.grad(loss, zeta)
+    return float(grad.norm())
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_the_state_steps_give_each_window_the_state_its_model_explains(known, degree):
+    """Gauss-Newton on the initial states alone, the model held: the loss is stationary in
+    them afterwards (exactly so for a linear latent map, after one step), where the
+    encoder's estimate is not."""
+    train = known["train"]
+    if degree == 1:  # a linear map behind linear autoencoders: the instrumental start
+        arch = Architecture(N_OBS, 2, 2, 2, 2, 2, activation="identity")
+        model = Surrogate(arch, init="instrumental", epochs=0, warm_start_refits=False)
+        model = model.fit(train).model_
+    else:
+        model = AESINDyC(known["model"].architecture)
+        model.load_state_dict(known["model"].state_dict())
+    held = OutputErrorFit(iterations=1, lr=1e-12)  # one joint step that moves nothing
+    encoded = fit_output_error(_copy(model), train, settings=held).initial_states
+    steps = 1 if degree == 1 else 3
+    solved = fit_output_error(
+        _copy(model), train, settings=replace(held, state_steps=steps)
+    ).initial_states
+    before, after = _state_gradient(model, train, encoded), _state_gradient(model, train, solved)
+    assert after < (1e-3 if degree == 1 else 0.05) * before, (before, after)
+    with pytest.raises(ValueError, match="state_steps"):
+        OutputErrorFit(state_steps=-1)
+
+
+def _copy(model: AESINDyC) -> AESINDyC:
+    out = AESINDyC(model.architecture)
+    out.load_state_dict(model.state_dict())
+    return out
+
+
 def test_bad_settings_and_data_are_refused():
     with pytest.raises(ValueError, match="horizon"):
         OutputErrorFit(horizon=0)
