@@ -7,7 +7,7 @@ values are the input::
 
     git show 5ace47a:results/leaderboard/values.json > old-values.json
     .venv/bin/python benchmarks/claims.py --values old-values.json \
-        --json results/claims.json --markdown reports/claims-on-test.md
+        --json results/claims.json --markdown reports/ablations/claims-on-test.md
 
 Each claim the README and the reports made from the five ``dev`` seeds (and held-out
 training seeds) is restated as a paired comparison on ``test``: a controller against the one
@@ -168,7 +168,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--values", type=Path, default=Path("results/leaderboard/values.json"))
     parser.add_argument("--json", type=Path, default=Path("results/claims.json"))
-    parser.add_argument("--markdown", type=Path, default=Path("reports/claims-on-test.md"))
+    parser.add_argument(
+        "--markdown", type=Path, default=Path("reports/ablations/claims-on-test.md")
+    )
     args = parser.parse_args()
     listed = check(read_values(args.values))
     command = "python benchmarks/claims.py" + "".join(
