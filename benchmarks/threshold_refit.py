@@ -5,8 +5,11 @@ Run on a finished Dyna run of an output-error preset (a minute on one core)::
     python benchmarks/threshold_refit.py runs/leaderboard/burgers-fo-k5/seed-0
 
 On the run's buffer: one output-error fit from the instrumental start (1,500 iterations, no
-state steps, as the run's final fresh fit), then the run's thresholding (threshold 0.01,
-two rounds, each a warm refit of 100 iterations with the mask frozen), once with every
+state steps, ``OutputErrorFit``'s defaults as in ``benchmarks/model_quality.py``: a learning
+rate of 3e-3 where the presets' surrogate takes 1e-3), then a thresholding like the run's
+(threshold 0.01, two rounds, each a warm refit of 100 iterations with the mask frozen;
+written out here, since ``symctl.surrogate.threshold`` refits through ``Surrogate``, which
+always takes the state steps), once with every
 window's initial state re-encoded at the refit's start (``state_steps = 0``, what the
 refits did before) and once with the states first solved by Gauss-Newton with the model
 held (``state_steps = 2``, what ``Surrogate`` does now). Beside them the run's own saved
