@@ -36,6 +36,40 @@ __all__ = ["LatentPlant", "Linearisation", "linearise", "task_cost"]
 Array = NDArray[np.float64]
 
 
+class _Evaluator:
+    """A dense one-input, one-output ``casadi.Function`` called through its ``FunctionBuffer``.
+
+    The buffer reads its input from and writes its output to arrays of this object, so a call
+    skips CasADi's conversion of Python arguments: about 2 us instead of about 30 for the
+    encoder of a control step (``benchmarks/mpc_latency.py``).
+    """
+
+    def __init__(self, function: Any) -> None:
+        self.function = function
+        self.size_in, self.size_out = int(function.nnz_in(0)), int(function.nnz_out(0))
+        dense = (self.size_in, self.size_out) == (function.numel_in(0), function.numel_out(0))
+        if function.n_in() != 1 or function.n_out() != 1 or not dense:
+            raise ValueError(f"{function.name()}: expected one dense input and one dense output")
+        self._arg, self._res = np.zeros(self.size_in), np.zeros(self.size_out)
+        self._buffer, self._eval = function.buffer()
+        self._buffer.set_arg(0, self._arg.data)
+        self._buffer.set_res(0, self._res.data)
+
+    def __call__(self, x: ArrayLike) -> Array:
+        value = np.asarray(x, np.float64)
+        if value.size != self.size_in:
+            raise ValueError(
+                f"{self.function.name()} takes {self.size_in} values; got an array of shape "
+                f"{value.shape}"
+            )
+        self._arg[:] = value.ravel()
+        self._eval()
+        return self._res.copy()
+
+    def __reduce__(self) -> tuple[type[_Evaluator], tuple[Any]]:
+        return _Evaluator, (self.function,)  # the buffer holds pointers: rebuilt on load
+
+
 def _identity(name: str, n: int) -> Any:
     import casadi
 
@@ -225,12 +259,20 @@ class LatentPlant:
         return self.obs_ref[min(max(int(t), 0), len(self.obs_ref) - 1)]
 
     def encode(self, observation: ArrayLike) -> Array:
-        """Latent state ``(n_state,)`` of one observation."""
-        return np.asarray(self.encode_state(np.asarray(observation, np.float64))).ravel()
+        """Latent state ``(n_state,)`` of one observation ``(n_obs,)``."""
+        return self._encoder(observation)
 
     def decode(self, z: ArrayLike) -> Array:
-        """Observation ``(n_obs,)`` of one latent state."""
-        return np.asarray(self.decode_state(np.asarray(z, np.float64))).ravel()
+        """Observation ``(n_obs,)`` of one latent state ``(n_state,)``."""
+        return self._decoder(z)
+
+    @cached_property
+    def _encoder(self) -> _Evaluator:
+        return _Evaluator(self.encode_state)
+
+    @cached_property
+    def _decoder(self) -> _Evaluator:
+        return _Evaluator(self.decode_state)
 
     def latent_references(self) -> Array:
         """The latent reference of every row of ``obs_ref``, shape ``(T, n_state)``."""

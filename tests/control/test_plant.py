@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import pickle
 
 import numpy as np
 import pytest
@@ -40,6 +41,22 @@ def test_noisy_sensors_put_the_reference_at_the_mean_encoding(model):
     np.testing.assert_array_equal(moved.latent_references(), [[0.1, -0.2]])
     with pytest.raises(ValueError, match="latent_ref must have shape"):
         plant.with_latent_reference(np.zeros((3, 2)))
+
+
+def test_encode_and_decode_are_the_casadi_functions(model):
+    plant = LatentPlant.from_surrogate(model, make_task("burgers-po")[0])
+    rng = np.random.default_rng(0)
+    y, z = rng.normal(0, 0.5, 48), rng.normal(0, 1, 2)
+    first = plant.encode(y)
+    np.testing.assert_array_equal(first, np.asarray(plant.encode_state(y)).ravel())
+    np.testing.assert_array_equal(plant.decode(z), np.asarray(plant.decode_state(z)).ravel())
+    plant.encode(2 * y)  # a later call does not write into an earlier result
+    np.testing.assert_array_equal(first, np.asarray(plant.encode_state(y)).ravel())
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(plant)).encode(y), first)
+    with pytest.raises(ValueError, match="takes 48 values; got an array of shape"):
+        plant.encode(np.zeros(47))
+    with pytest.raises(ValueError, match="takes 48 values"):
+        plant.encode(1.0)  # not broadcast
 
 
 def test_linearisation_goes_through_the_control_encoder(model):
