@@ -61,10 +61,13 @@ def main() -> None:
     if board.exists():
         wall = json.loads(board.read_text())["wall_time_s"]
         print(f"{board}: wall time {wall:.0f} s; the jobs' seconds below: {total:.0f} s\n")
-    print("| controller | evaluations | seconds | share |")
-    print("|---|---|---|---|")
+    print("| controller | evaluations | seconds | share | per evaluation |")
+    print("|---|---|---|---|---|")
     for kind, seconds in sorted(by_kind.items(), key=lambda kv: -kv[1]):
-        print(f"| {kind} | {count[kind]} | {seconds:.0f} s | {seconds / total:.0%} |")
+        print(
+            f"| {kind} | {count[kind]} | {seconds:.0f} s | {seconds / total:.0%} | "
+            f"{seconds / count[kind]:.1f} s |"
+        )
     print("\n| case | seconds | share |")
     print("|---|---|---|")
     for case, seconds in sorted(by_case.items(), key=lambda kv: -kv[1]):

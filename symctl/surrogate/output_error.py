@@ -50,6 +50,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import torch
@@ -205,6 +206,73 @@ def _fit_states(
         zeta.copy_(z)
 
 
+class _MeanChannel:
+    r"""Holds a conserved mean's latent coordinate exactly in a linear state autoencoder.
+
+    In the autoencoder's normalised units :math:`\hat x = (x - \mu) / \sigma`, the
+    effective encoder :math:`E = W_2 W_1` and decoder :math:`D = V_2 V_1` (identity units)
+    are projected, after every step, onto
+
+    .. math::
+
+        E_0 = e_0, \quad E_{1:}\, \sigma^{-1} = 0, \quad
+        D_{:,0} \propto \sigma^{-1}\ (\text{elementwise}), \quad E_0 D_{:,0} = 1, \quad
+        \sigma^\top D_{:,1:} = 0:
+
+    the first coordinate is the raw mean (``e_0`` is the initialisation's
+    :func:`~symctl.surrogate.init.mean_direction`), a uniform field moves no other
+    coordinate, the first decodes to a uniform field and the others to fields of zero
+    mean. Without it the joint fit turned the "conserved" coordinate into a learned
+    direction whose decoded shape varied by 27-71 % across the sensors (docs/surrogate.md).
+    The projected maps are written back in the canonical factorisation (``W_1``'s first
+    rows and ``V_2``'s first columns carry them, ``W_2`` and ``V_1`` are the identity on
+    the first units, the other hidden units are zero), with the effective biases kept:
+    a projection through the factors themselves drifts along their scale symmetry until a
+    factor is singular.
+    """
+
+    def __init__(self, model: AESINDyC) -> None:
+        ae = model.state_ae
+        self.w1, self.w2, self.v1, self.v2 = (
+            cast(torch.nn.Linear, layer)
+            for layer in (ae.encoder[0], ae.encoder[2], ae.decoder[0], ae.decoder[2])
+        )
+        self.k = self.w2.weight.shape[0]
+        if self.w1.weight.shape[0] < self.k:
+            raise ValueError(
+                f"a conserved mean needs a hidden width >= the latent size {self.k}, got "
+                f"{self.w1.weight.shape[0]}"
+            )
+        sigma = ae.scale.detach().to(model.xi.dtype)
+        self.inverse, self.sigma = 1.0 / sigma, sigma  # 1 / sigma: a uniform field, normalised
+        with torch.no_grad():
+            self.e0 = (self.w2.weight @ self.w1.weight)[0].clone()
+            self.d0 = self.inverse / (self.e0 @ self.inverse)  # E_0 D_:,0 = 1
+
+    @torch.no_grad()
+    def project(self) -> None:
+        """Project the effective encoder and decoder onto the constraints, in place."""
+        w1, w2, v1, v2 = self.w1, self.w2, self.v1, self.v2
+        k, c, s = self.k, self.inverse, self.sigma
+        encoder = w2.weight @ w1.weight
+        encoder[0] = self.e0
+        encoder[1:] -= torch.outer(encoder[1:] @ c, c) / (c @ c)
+        decoder = v2.weight @ v1.weight
+        decoder[:, 0] = self.d0
+        decoder[:, 1:] -= torch.outer(s, s @ decoder[:, 1:]) / (s @ s)
+        bias_e = w2.weight @ w1.bias + w2.bias  # the effective biases, kept
+        bias_d = v2.weight @ v1.bias + v2.bias
+        for layer in (w1, w2, v1, v2):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        w1.weight[:k] = encoder
+        w2.weight[:, :k] = torch.eye(k, dtype=encoder.dtype)
+        v1.weight[:k] = torch.eye(k, dtype=decoder.dtype)
+        v2.weight[:, :k] = decoder
+        w2.bias.copy_(bias_e)
+        v2.bias.copy_(bias_d)
+
+
 def fit_output_error(
     model: AESINDyC,
     buffer: TransitionBuffer,
@@ -245,6 +313,10 @@ def fit_output_error(
     target = (torch.as_tensor(obs, dtype=dtype) - sx.mean) / sx.scale  # (S, H + 1, n_obs)
     actions = torch.as_tensor(buffer.actions[runs], dtype=dtype)
     start = {k: v.clone() for k, v in model.state_dict().items()}
+    channel = None
+    if model.architecture.conserved_mean and sx.activation == "identity":
+        channel = _MeanChannel(model)
+        channel.project()
     with torch.no_grad():
         zeta = torch.nn.Parameter(sx.encoder(target[:, 0]).clone())
     kept = [p for n, p in model.named_parameters() if not model.centred and n.endswith("bias")]
@@ -294,6 +366,8 @@ def fit_output_error(
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, s.grad_clip)
             optimiser.step()
+            if channel is not None:
+                channel.project()
             if iteration % 100 == 0:
                 history.append(float(loss.detach()))
     finally:

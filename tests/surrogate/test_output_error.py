@@ -227,3 +227,34 @@ def test_a_step_that_leaves_the_floating_point_range_stops_the_fit_at_the_iterat
     assert np.isfinite(result.output_error)
     for key, value in model.state_dict().items():
         assert torch.equal(value, before[key]), key
+
+
+def test_a_conserved_mean_stays_the_raw_mean_through_the_joint_fit():
+    """The coordinate is the sensors' mean, decodes to a uniform field, and nothing leaks."""
+    from symctl.envs import make_task
+    from tests.helpers import real_warmup
+
+    task, _ = make_task("burgers-po")  # 48 sensors, noise 0.5: the free fit mixed shapes in
+    buffer = real_warmup(task, 400)
+    arch = Architecture(task.n_obs, task.n_actions, 2, 2, 2, 2, "identity", 1, 1)
+    model = Surrogate(
+        replace(arch, conserved_mean=True), init="instrumental", epochs=0, warm_start_refits=False
+    )
+    model = model.fit(buffer).model_.double()  # the instrumental start
+    fit_output_error(model, buffer, settings=OutputErrorFit(iterations=300, lr=1e-2))
+    n, rng = task.n_obs, np.random.default_rng(0)
+    y = torch.as_tensor(rng.normal(0, 1, (5, n)))
+    with torch.no_grad():
+        shifted = model.encode(y + 0.3) - model.encode(y)  # a uniform field added
+        z = model.encode(y)
+        step = model.decode(z + torch.tensor([0.1, 0.0], dtype=z.dtype)) - model.decode(z)
+        other = model.decode(z + torch.tensor([0.0, 0.1], dtype=z.dtype)) - model.decode(z)
+    assert torch.allclose(shifted[:, 1], torch.zeros(5, dtype=z.dtype), atol=1e-5)  # no leak
+    # the first coordinate is the raw mean up to one factor, exactly
+    factor = z[:, 0] / (y.mean(1) - model.state_ae.mean.double().mean())
+    assert torch.allclose(factor, factor[0].expand(5), rtol=1e-5)
+    assert float(step.std(1).max()) < 1e-5 * float(step.abs().mean())  # uniform
+    tenth, zero = torch.full((5,), 0.1, dtype=z.dtype), torch.zeros(5, dtype=z.dtype)
+    assert torch.allclose(step.mean(1) * factor[0], tenth, rtol=1e-5)
+    assert torch.allclose(other.mean(1), zero, atol=1e-6)  # the rest: of mean zero
+    assert float(other.std()) > 1e-3  # and not nothing
