@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from symctl.config import PPOConfig, TrainConfig
 from symctl.data import TransitionBuffer
-from symctl.envs import PDETask
+from symctl.envs import PDETask, make_task
 from symctl.errors import ConfigError
 from symctl.rl._run import Progress, TrainResult, _diverged, _Run
 from symctl.rl.checkpoint import Checkpoint
@@ -186,6 +186,13 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
         }
     )
     weights = LossWeights(s.reconstruction, s.sparsity, s.consistency, s.multistep, s.horizon)
+    # the sensors' mean is the conserved field mean only where they see every grid point
+    hold_mean = (
+        arch.conserved_mean
+        and s.fit == "output-error"
+        and arch.activation == "identity"
+        and _observes_every_grid_point(config)
+    )
     return Surrogate(
         arch,
         weights,
@@ -197,7 +204,16 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
         warm_start_refits=s.warm_start,
         method=s.fit,
         refit_epochs=s.refit_epochs or None,
+        hold_mean=hold_mean,
     )
+
+
+def _observes_every_grid_point(config: TrainConfig) -> bool:
+    """Whether the config's env has a sensor at every point of its grid (Burgers FO)."""
+    task, _ = make_task(config.env, **config.env_overrides)
+    sensors = getattr(task, "sensors", None)
+    grid = np.arange(int(np.prod(task.state_shape)))
+    return sensors is not None and np.array_equal(np.asarray(sensors), grid)
 
 
 def train_dyna(

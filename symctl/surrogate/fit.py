@@ -228,6 +228,12 @@ class Surrogate:
     refit_epochs : int or None
         Epochs (iterations) of a warm-started refit, which starts near its answer (default:
         ``epochs``).
+    hold_mean : bool
+        With a conserved mean, linear autoencoders and the output-error fit: hold the
+        conserved coordinate to be exactly the observations' mean
+        (:attr:`OutputErrorFit.hold_mean`). Right where the observations' mean is the
+        conserved quantity itself (sensors at every grid point); ``make_surrogate`` sets it
+        there.
 
     Notes
     -----
@@ -265,6 +271,7 @@ class Surrogate:
         warm_start_refits: bool = True,
         method: str = "gradient",
         refit_epochs: int | None = None,
+        hold_mean: bool = False,
     ) -> None:
         if method not in FIT_METHODS:
             raise UnknownNameError("surrogate fit method", method, FIT_METHODS)
@@ -309,6 +316,17 @@ class Surrogate:
                 "output-error fit or without gradient steps: it needs init='instrumental' and "
                 f"epochs=0 or method='output-error', got {init!r}, {epochs} and {method!r}"
             )
+        if hold_mean and not (
+            architecture.conserved_mean
+            and method == "output-error"
+            and architecture.activation == "identity"
+        ):
+            raise ValueError(
+                "hold_mean holds a conserved mean's coordinate in the output-error fit of linear "
+                "autoencoders: it needs conserved_mean, method='output-error' and the identity "
+                f"activation, got {architecture.conserved_mean}, {method!r} and "
+                f"{architecture.activation!r}"
+            )
         self.architecture = architecture
         self.weights = weights or LossWeights()
         self.lr, self.batch_size, self.epochs, self.grad_clip = lr, batch_size, epochs, grad_clip
@@ -319,6 +337,7 @@ class Surrogate:
         self.init = init
         self.warm_start_refits = warm_start_refits
         self.method, self.refit_epochs = method, refit_epochs
+        self.hold_mean = hold_mean
         self._n_fits = 0
 
     @property
@@ -526,6 +545,7 @@ class Surrogate:
             lr=self.lr,
             sparsity=self.weights.sparsity,
             state_steps=STATE_STEPS,
+            hold_mean=self.hold_mean,
         )
         train: dict[str, float] = {}
         diverged_at: int | None = None

@@ -92,6 +92,14 @@ class OutputErrorFit:
         explains rather than from the encoder's estimate (a regression on one noisy
         observation, so shrunk), towards which the joint steps would otherwise pull the
         model (its actuators weaken: docs/surrogate.md).
+    hold_mean : bool
+        For a model with a conserved mean and linear state autoencoders: after every step,
+        project the encoder and decoder so that the conserved coordinate is exactly the
+        observations' mean, decodes to a uniform field, and is the only coordinate a
+        uniform field moves or that decodes to a change of the mean (``_MeanChannel``).
+        Right where the observations' mean is the conserved quantity itself (sensors at
+        every grid point); with fewer sensors their mean is not conserved, and holding it
+        made the partially observed Burgers models worse (docs/surrogate.md).
     """
 
     horizon: int = 20
@@ -102,6 +110,7 @@ class OutputErrorFit:
     sparsity: float = 0.0
     grad_clip: float = 10.0
     state_steps: int = 0
+    hold_mean: bool = False
 
     def __post_init__(self) -> None:
         if self.state_steps < 0:
@@ -314,7 +323,12 @@ def fit_output_error(
     actions = torch.as_tensor(buffer.actions[runs], dtype=dtype)
     start = {k: v.clone() for k, v in model.state_dict().items()}
     channel = None
-    if model.architecture.conserved_mean and sx.activation == "identity":
+    if s.hold_mean:
+        if not model.architecture.conserved_mean or sx.activation != "identity":
+            raise ValueError(
+                "hold_mean needs a model with a conserved mean and linear (identity) state "
+                "autoencoders"
+            )
         channel = _MeanChannel(model)
         channel.project()
     with torch.no_grad():

@@ -3,6 +3,7 @@ one-step least-squares fit of the same data is biased."""
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -234,14 +235,18 @@ def test_a_conserved_mean_stays_the_raw_mean_through_the_joint_fit():
     from symctl.envs import make_task
     from tests.helpers import real_warmup
 
-    task, _ = make_task("burgers-po")  # 48 sensors, noise 0.5: the free fit mixed shapes in
+    task, _ = make_task("burgers-po")  # 48 sensors, noise 0.5: the free fit mixes shapes in
     buffer = real_warmup(task, 400)
     arch = Architecture(task.n_obs, task.n_actions, 2, 2, 2, 2, "identity", 1, 1)
     model = Surrogate(
         replace(arch, conserved_mean=True), init="instrumental", epochs=0, warm_start_refits=False
     )
-    model = model.fit(buffer).model_.double()  # the instrumental start
-    fit_output_error(model, buffer, settings=OutputErrorFit(iterations=300, lr=1e-2))
+    start = model.fit(buffer).model_.double()  # the instrumental start
+    free = copy.deepcopy(start)
+    fit_output_error(free, buffer, settings=OutputErrorFit(iterations=300, lr=1e-2))
+    model = copy.deepcopy(start)
+    settings = OutputErrorFit(iterations=300, lr=1e-2, hold_mean=True)
+    fit_output_error(model, buffer, settings=settings)
     n, rng = task.n_obs, np.random.default_rng(0)
     y = torch.as_tensor(rng.normal(0, 1, (5, n)))
     with torch.no_grad():
@@ -258,3 +263,20 @@ def test_a_conserved_mean_stays_the_raw_mean_through_the_joint_fit():
     assert torch.allclose(step.mean(1) * factor[0], tenth, rtol=1e-5)
     assert torch.allclose(other.mean(1), zero, atol=1e-6)  # the rest: of mean zero
     assert float(other.std()) > 1e-3  # and not nothing
+    with torch.no_grad():  # without holding it, the fit moves a uniform field's coordinates
+        leaked = free.encode(y + 0.3) - free.encode(y)
+    assert float(leaked[:, 1].abs().min()) > 1e-3 * float(leaked[:, 0].abs().max())
+    unconserved = Surrogate(arch, epochs=1).fit(buffer).model_
+    with pytest.raises(ValueError, match="hold_mean needs a model with a conserved mean"):
+        fit_output_error(unconserved, buffer, settings=settings)
+    with pytest.raises(ValueError, match="hold_mean holds a conserved mean"):
+        Surrogate(arch, method="output-error", hold_mean=True)
+
+
+def test_the_sensor_mean_is_held_where_the_sensors_see_the_whole_field():
+    from symctl.rl.train import make_surrogate
+
+    held = {name: make_surrogate(PRESETS[name], 0).hold_mean for name in PRESETS}
+    assert held["burgers-fo-k5"] and held["burgers-fo-nu001-k5"]
+    assert not held["burgers-po-k5"] and not held["burgers-po-nu001-k5"]  # 48 of 256 points
+    assert not held["burgers-fo-k5-linear-id"] and not held["ns-k5"]  # no output-error fit / mean
