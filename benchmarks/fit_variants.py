@@ -12,10 +12,12 @@ On each run's buffer, every variant starts from the instrumental initialisation 
 fitted by output error as the default presets' fresh last refit is (1,500 iterations,
 windows of 20), unthresholded:
 
-- ``output error``: that fit, linear autoencoders and library (the default presets' model);
+- ``output error``: that fit, linear autoencoders and library (the default presets' model;
+  on FO the conserved coordinate held as the presets' fit holds it, ``OutputErrorFit.hold_mean``,
+  and in the bagged members too);
 - ``tanh autoencoders``: both autoencoders made nonlinear, :data:`HIDDEN` tanh units, set
   to the linear start through units in their linear range (gain :data:`GAIN`; the other
-  units start near zero), then the same fit;
+  units start near zero), then the same fit (only the conserved update held);
 - ``tanh autoencoders, quadratic``: the same with the quadratic library;
 - ``bagged, median``: :data:`MEMBERS` fits on random :data:`SUBSAMPLE` of the buffer's
   episodes (subagging, as E-SINDy does with bootstraps), one model of the element-wise median
@@ -183,7 +185,8 @@ def score(model: mq.Predictor, held_out: dict[str, mq.Trajectories]) -> dict[str
 def measure(name: str, directory: str) -> dict[str, Any]:
     case = mq.load_case(name, directory)
     held_out = {f: mq.simulate(case, f, HELD_OUT) for f in mq.FAMILIES}
-    settings = OutputErrorFit()
+    settings = OutputErrorFit()  # the tanh autoencoders: only the update is held
+    linear = OutputErrorFit(hold_mean=mq.holds_mean(case))  # as the presets' fit
     rows: dict[str, Any] = {}
 
     def record(variant: str, predictor: mq.Predictor, tic: float, **extra: Any) -> None:
@@ -198,7 +201,7 @@ def measure(name: str, directory: str) -> dict[str, Any]:
     start = mq.instrumental_start(case, 1)
     tic = time.perf_counter()
     plain = copy.deepcopy(start)
-    fit_output_error(plain, case.buffer, settings=settings)
+    fit_output_error(plain, case.buffer, settings=linear)
     record("output error", mq.TorchModel(plain), tic)
     for variant, degree in (("tanh autoencoders", 1), ("tanh autoencoders, quadratic", 2)):
         tic = time.perf_counter()
@@ -210,11 +213,11 @@ def measure(name: str, directory: str) -> dict[str, Any]:
     members = []
     for _ in range(MEMBERS):
         member = copy.deepcopy(start)
-        fit_output_error(member, case.buffer, subsample(case.buffer, SUBSAMPLE, rng), settings)
+        fit_output_error(member, case.buffer, subsample(case.buffer, SUBSAMPLE, rng), linear)
         members.append(member)
     record("bagged, median", mq.TorchModel(median_model(members)), tic)
     record("bagged, mean prediction", MeanPrediction([mq.TorchModel(m) for m in members]), tic)
-    return {"run": directory, "variants": rows}
+    return {"run": directory, "hold_mean": linear.hold_mean, "variants": rows}
 
 
 # -- the report ----------------------------------------------------------------------------

@@ -7,8 +7,9 @@ core)::
 
 On each run's buffer, one output-error fit from the instrumental start (the settings of a
 fresh fit of the presets: 1,500 iterations at lr 1e-3, horizon 20, two state steps), twice:
-with the mean channel held (``symctl.surrogate.output_error._MeanChannel``, what every fit
-does) and with its projection switched off (the fit as it was before). Each model is scored
+with the conserved coordinate held (``OutputErrorFit.hold_mean``, what the FO presets' fits
+do, where the sensors see every grid point) and without (the PO presets' fits, and every
+fit before). Each model is scored
 as in ``benchmarks/model_quality.py``: the 20-step error on its held-out trajectories (16
 per action family: random / smooth / closed-loop) from the noise-free observation, from one
 noisy observation and from the run's Kalman estimate; and the conserved coordinate itself:
@@ -26,14 +27,14 @@ import model_quality as mq
 import numpy as np
 import torch
 
-import symctl.surrogate.output_error as output_error
 from symctl.surrogate import AESINDyC, OutputErrorFit, fit_output_error
 
 RUNS = tuple(
     f"runs/leaderboard/{preset}/seed-0"
     for preset in ("burgers-fo-k5", "burgers-po-k5", "burgers-fo-nu001-k5", "burgers-po-nu001-k5")
 )
-SETTINGS = OutputErrorFit(iterations=1500, lr=1e-3, state_steps=2)
+HELD = OutputErrorFit(iterations=1500, lr=1e-3, state_steps=2, hold_mean=True)
+FREE = OutputErrorFit(iterations=1500, lr=1e-3, state_steps=2)
 
 
 def coordinate(model: AESINDyC) -> tuple[float, float]:
@@ -52,20 +53,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="*", default=list(RUNS))
     args = parser.parse_args()
-    held = output_error._MeanChannel.project
     print("| run | fit | noise-free start | noisy start | Kalman start | spread | leak |")
     print("|---|---|---|---|---|---|---|")
     for run in args.runs:
         case = mq.load_case(run, run)
         data = {family: mq.simulate(case, family, 16) for family in mq.FAMILIES}
         start = mq.instrumental_start(case, degree=1)
-        for label, project in (("mean held", held), ("before", lambda self: None)):
+        for label, settings in (("held", HELD), ("free", FREE)):
             model = copy.deepcopy(start)
-            output_error._MeanChannel.project = project  # type: ignore[method-assign]
-            try:
-                fit_output_error(model, case.buffer, settings=SETTINGS)
-            finally:
-                output_error._MeanChannel.project = held  # type: ignore[method-assign]
+            fit_output_error(model, case.buffer, settings=settings)
             predictor = mq.TorchModel(copy.deepcopy(model))
             cells = []
             for name in ("clean", "noisy", "kalman"):

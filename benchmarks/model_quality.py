@@ -363,11 +363,23 @@ def instrumental_start(case: Case, degree: int) -> AESINDyC:
     return surrogate.fit(case.buffer).model_
 
 
+def holds_mean(case: Case) -> bool:
+    """Whether the presets' output-error fit holds the case's conserved coordinate.
+
+    ``OutputErrorFit.hold_mean``: with a conserved mean, where the sensors see every grid
+    point (``symctl.rl.make_surrogate`` decides the same from the config).
+    """
+    sensors = getattr(case.task, "sensors", None)
+    grid = np.arange(int(np.prod(case.task.state_shape)))
+    full = sensors is not None and np.array_equal(np.asarray(sensors), grid)
+    return bool(case.deployed.architecture.conserved_mean and full)
+
+
 def fit_by_output_error(case: Case, degree: int) -> Fitted:
-    """The output-error fit of the buffer from :func:`instrumental_start`."""
+    """The output-error fit of the buffer from :func:`instrumental_start`, as the presets'."""
     tic = time.perf_counter()
     model = instrumental_start(case, degree)
-    settings = OutputErrorFit()
+    settings = OutputErrorFit(hold_mean=holds_mean(case))
     result = fit_output_error(model, case.buffer, settings=settings)
     details = {
         **describe(model),
