@@ -7,7 +7,9 @@ Run: ``.venv/bin/python benchmarks/leaderboard_breakdown.py [LOG] [--leaderboard
 (``CASE: CONTROLLER: MEAN per step (SECONDS s)``) and per tuning on ``dev``
 (``CASE: tuned the WHAT on dev: VALUE (SECONDS s)``); with ``--jobs 2`` they go to stderr,
 so the log is ``symctl leaderboard --runs runs/leaderboard --oracle results/oracle --out
-results/leaderboard --jobs 2 2> results/leaderboard/progress.log``.
+results/leaderboard --jobs 2 2> runs/leaderboard.log``, copied to
+``results/leaderboard/progress.log`` once the leaderboard is written (redirected into the
+tracked file itself, the log would make the tree the leaderboard records dirty).
 
 This sums those seconds by kind of controller (a learned run's ``PRESET/nmpc`` counts as
 ``nmpc``; its evaluation covers every training seed's run) and by case, and prints two

@@ -40,8 +40,8 @@ class _Evaluator:
     """A dense one-input, one-output ``casadi.Function`` called through its ``FunctionBuffer``.
 
     The buffer reads its input from and writes its output to arrays of this object, so a call
-    skips CasADi's conversion of Python arguments: about 2 us instead of about 30 for the
-    encoder of a control step (``benchmarks/mpc_latency.py``).
+    skips CasADi's conversion of Python arguments: a few microseconds instead of about 30
+    for the encoder of a control step (``benchmarks/mpc_latency.py``).
     """
 
     def __init__(self, function: Any) -> None:

@@ -228,8 +228,9 @@ class _MeanChannel:
         D_{:,0} \propto \sigma^{-1}\ (\text{elementwise}), \quad E_0 D_{:,0} = 1, \quad
         \sigma^\top D_{:,1:} = 0:
 
-    the first coordinate is the raw mean (``e_0`` is the initialisation's
-    :func:`~symctl.surrogate.init.mean_direction`), a uniform field moves no other
+    the first coordinate is the raw mean (``e_0`` is the encoder's first row as the fit
+    finds it: the instrumental initialisation's
+    :func:`~symctl.surrogate.init.mean_direction`, or a held fit's), a uniform field moves no other
     coordinate, the first decodes to a uniform field and the others to fields of zero
     mean. Without it the joint fit turned the "conserved" coordinate into a learned
     direction whose decoded shape varied by 27-71 % across the sensors (docs/surrogate.md).
