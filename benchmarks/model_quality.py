@@ -110,6 +110,7 @@ from symctl.controllers import make_baseline
 from symctl.controllers.physics import burgers_linearisation
 from symctl.data import TransitionBuffer
 from symctl.envs._base import BatchedPDE, PDETask
+from symctl.envs.tasks import BurgersTask
 from symctl.evaluation import evaluation_task
 from symctl.results import read_result, write_result
 from symctl.rl.observer import LinearObserver
@@ -369,9 +370,7 @@ def holds_mean(case: Case) -> bool:
     ``OutputErrorFit.hold_mean``: with a conserved mean, where the sensors see every grid
     point (``symctl.rl.make_surrogate`` decides the same from the config).
     """
-    sensors = getattr(case.task, "sensors", None)
-    grid = np.arange(int(np.prod(case.task.state_shape)))
-    full = sensors is not None and np.array_equal(np.asarray(sensors), grid)
+    full = isinstance(case.task, BurgersTask) and case.task.full_field
     return bool(case.deployed.architecture.conserved_mean and full)
 
 

@@ -43,6 +43,7 @@ from symctl.surrogate.losses import LossWeights, loss_terms
 from symctl.surrogate.model import AESINDyC
 
 Loss = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+Gradients = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], None]
 
 
 class Problem:
@@ -78,12 +79,16 @@ class Problem:
 def minibatch_fit(
     problem: Problem,
     model: AESINDyC,
-    loss: Loss,
+    gradients: Gradients,
     epochs: int,
     batch: int = 64,
     lr: float = 1e-3,
 ) -> tuple[float, int, float]:
-    """Adam over shuffled minibatches: the wall time, the steps, the median epoch's per step."""
+    """Adam over shuffled minibatches: the wall time, the steps, the median epoch's per step.
+
+    ``gradients(obs, actions, next_obs)`` fills the parameters' ``.grad`` (after
+    ``zero_grad``); the norm is clipped at 1, as in the library's fit.
+    """
     obs, actions, next_obs = problem.train
     params = list(model.parameters())
     optimiser = torch.optim.Adam(params, lr=lr, fused=True)
@@ -97,9 +102,8 @@ def minibatch_fit(
         order = torch.randperm(len(obs), generator=generator)
         for start in range(0, len(order), batch):
             rows = order[start : start + batch]
-            total = loss(obs[rows], actions[rows], next_obs[rows])
             optimiser.zero_grad(set_to_none=True)
-            total.backward()
+            gradients(obs[rows], actions[rows], next_obs[rows])
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             optimiser.step()
             steps += 1
@@ -107,6 +111,11 @@ def minibatch_fit(
     model.eval()
     per_step = float(np.median(epoch_times)) * epochs / steps
     return time.perf_counter() - tic, steps, per_step
+
+
+def backward(loss: Loss) -> Gradients:
+    """Gradients by autograd: ``loss(...).backward()``."""
+    return lambda o, a, n: loss(o, a, n).backward()
 
 
 class _LossOf(torch.nn.Module):
@@ -120,8 +129,8 @@ class _LossOf(torch.nn.Module):
         return loss_terms(self.model, o, a, n, LossWeights()).total
 
 
-def functional_fit(problem: Problem, model: AESINDyC, epochs: int) -> tuple[float, int, float]:
-    """The minibatch loop with the gradient from ``torch.func.grad_and_value``."""
+def functional(model: AESINDyC) -> Gradients:
+    """Gradients by ``torch.func.grad_and_value`` over the parameters as a dict."""
     module = _LossOf(model)
     named = dict(module.named_parameters())
     buffers = dict(module.named_buffers())
@@ -130,28 +139,14 @@ def functional_fit(problem: Problem, model: AESINDyC, epochs: int) -> tuple[floa
         return torch.func.functional_call(module, {**params, **buffers}, batch)
 
     grad_and_value = torch.func.grad_and_value(total)
-    obs, actions, next_obs = problem.train
-    params = list(named.values())
-    optimiser = torch.optim.Adam(params, lr=1e-3, fused=True)
-    generator = torch.Generator().manual_seed(0)
-    steps = 0
-    tic = time.perf_counter()
-    epoch_times = []
-    for _ in range(epochs):
-        epoch_tic = time.perf_counter()
-        order = torch.randperm(len(obs), generator=generator)
-        for start in range(0, len(order), 64):
-            rows = order[start : start + 64]
-            detached = {k: v.detach() for k, v in named.items()}
-            grads, _ = grad_and_value(detached, obs[rows], actions[rows], next_obs[rows])
-            for name, p in named.items():
-                p.grad = grads[name]
-            torch.nn.utils.clip_grad_norm_(params, 1.0)
-            optimiser.step()
-            steps += 1
-        epoch_times.append(time.perf_counter() - epoch_tic)
-    per_step = float(np.median(epoch_times)) * epochs / steps
-    return time.perf_counter() - tic, steps, per_step
+
+    def gradients(o: torch.Tensor, a: torch.Tensor, n: torch.Tensor) -> None:
+        detached = {k: v.detach() for k, v in named.items()}
+        grads, _ = grad_and_value(detached, o, a, n)
+        for name, p in named.items():
+            p.grad = grads[name]
+
+    return gradients
 
 
 def lbfgs_fit(problem: Problem, model: AESINDyC, iterations: int) -> tuple[float, int, float]:
@@ -213,7 +208,9 @@ def main() -> None:
         return lambda o, a, n: loss_terms(model, o, a, n, weights).total
 
     model = problem.model()
-    results.append(("eager", minibatch_fit(problem, model, eager_loss(model), args.epochs), 0.0))
+    results.append(
+        ("eager", minibatch_fit(problem, model, backward(eager_loss(model)), args.epochs), 0.0)
+    )
     results[-1] = (*results[-1][:2], problem.error(model))
     steps = results[0][1][1]
     tic = time.perf_counter()
@@ -227,10 +224,10 @@ def main() -> None:
         torch._dynamo.reset()
         model = problem.model()
         compiled = torch.compile(eager_loss(model), dynamic=False)
-        fit = minibatch_fit(problem, model, compiled, args.epochs)
+        fit = minibatch_fit(problem, model, backward(compiled), args.epochs)
         results.append((f"`torch.compile`, {cache} cache", fit, problem.error(model)))
     model = problem.model()
-    fit = functional_fit(problem, model, args.epochs)
+    fit = minibatch_fit(problem, model, functional(model), args.epochs)
     results.append(("`torch.func`", fit, problem.error(model)))
     tic = time.perf_counter()
     lr = 1e-3 * 8**0.5

@@ -28,11 +28,10 @@ import sys
 
 import model_quality as mq
 import numpy as np
-import torch
 
 from symctl.runs import load_surrogate
 from symctl.surrogate import AESINDyC, OutputErrorFit, fit_output_error
-from symctl.surrogate.threshold import sparsity_mask
+from symctl.surrogate.threshold import apply_threshold
 
 THRESHOLD, ROUNDS, REFIT_ITERATIONS = 0.01, 2, 100
 
@@ -42,15 +41,7 @@ def thresholded(dense: AESINDyC, case: mq.Case, state_steps: int) -> AESINDyC:
     model = copy.deepcopy(dense)
     settings = OutputErrorFit(iterations=REFIT_ITERATIONS, state_steps=state_steps)
     for _ in range(ROUNDS):
-        mask = sparsity_mask(
-            model.coefficients.detach().numpy(),
-            THRESHOLD,
-            model.mask.numpy() > 0,
-            model.fixed_columns,
-        )
-        with torch.no_grad():
-            model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
-            model.xi.mul_(model.mask)
+        apply_threshold(model, THRESHOLD)
         fit_output_error(model, case.buffer, settings=settings)
     return model
 

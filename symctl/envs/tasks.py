@@ -115,6 +115,11 @@ class BurgersTask(PDETask):
         self.divergence_bound = float(divergence_bound)
 
     @property
+    def full_field(self) -> bool:
+        """Whether there is a sensor at every grid point: the sensors' mean is the field's."""
+        return self.n_obs == self.state_shape[0]
+
+    @property
     def sensor_matrix(self) -> Array:
         """The observation matrix ``C``, shape (n_sensors, n_grid), with ``obs = C x``."""
         c = np.zeros((self.n_obs, self.state_shape[0]))

@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from symctl.config import PPOConfig, TrainConfig
 from symctl.data import TransitionBuffer
-from symctl.envs import PDETask, make_task
+from symctl.envs import BurgersTask, PDETask, make_task
 from symctl.errors import ConfigError
 from symctl.rl._run import Progress, TrainResult, _diverged, _Run
 from symctl.rl.checkpoint import Checkpoint
@@ -209,11 +209,9 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
 
 
 def _observes_every_grid_point(config: TrainConfig) -> bool:
-    """Whether the config's env has a sensor at every point of its grid (Burgers FO)."""
+    """Whether the config's env is Burgers with a sensor at every grid point (FO)."""
     task, _ = make_task(config.env, **config.env_overrides)
-    sensors = getattr(task, "sensors", None)
-    grid = np.arange(int(np.prod(task.state_shape)))
-    return sensors is not None and np.array_equal(np.asarray(sensors), grid)
+    return isinstance(task, BurgersTask) and task.full_field
 
 
 def train_dyna(

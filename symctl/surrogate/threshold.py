@@ -27,7 +27,7 @@ import torch
 from symctl.data.buffer import TransitionBuffer
 from symctl.errors import NotFittedError
 
-__all__ = ["ThresholdResult", "sparsity_mask", "threshold"]
+__all__ = ["ThresholdResult", "apply_threshold", "sparsity_mask", "threshold"]
 
 
 def sparsity_mask(
@@ -111,6 +111,31 @@ class ThresholdResult:
         }
 
 
+def apply_threshold(model: Any, value: float) -> np.ndarray:
+    """Mask ``model``'s coefficients below ``value`` in place, within its mask; the new mask.
+
+    :func:`sparsity_mask` of the model's coefficients, its mask and its fixed columns; the
+    masked entries of Xi are zeroed too, so a refit starts from the masked model.
+
+    Parameters
+    ----------
+    model : AESINDyC
+    value : float
+        The threshold on ``|xi|``.
+
+    Returns
+    -------
+    ndarray of bool, shape (d, n)
+    """
+    mask = sparsity_mask(
+        model.coefficients.detach().numpy(), value, model.mask.numpy() > 0, model.fixed_columns
+    )
+    with torch.no_grad():
+        model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
+        model.xi.mul_(model.mask)
+    return mask
+
+
 def threshold(
     surrogate: Any,
     buffer: TransitionBuffer,
@@ -146,14 +171,10 @@ def threshold(
     active = [int(model.mask.sum())]
     done = 0
     for _ in range(rounds):
-        mask = sparsity_mask(
-            model.coefficients.detach().numpy(), value, model.mask.numpy() > 0, model.fixed_columns
-        )
+        # a mask within the last one with as many terms is the last one: applying it is a no-op
+        mask = apply_threshold(model, value)
         if done and int(mask.sum()) == active[-1]:
             break
-        with torch.no_grad():
-            model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
-            model.xi.mul_(model.mask)
         surrogate.fit(buffer, callback=callback, warm=True)  # from the masked model
         active.append(int(mask.sum()))
         done += 1

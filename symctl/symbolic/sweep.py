@@ -13,10 +13,7 @@ import copy
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-import torch
-
-from symctl.surrogate.threshold import sparsity_mask, threshold
+from symctl.surrogate.threshold import apply_threshold, threshold
 from symctl.symbolic.expressions import term_name
 
 __all__ = ["coefficient_table", "threshold_sweep"]
@@ -56,14 +53,7 @@ def threshold_sweep(
         if refit:
             threshold(trial, buffer, value, rounds)
         else:
-            mask = sparsity_mask(
-                model.coefficients.detach().numpy(),
-                value,
-                model.mask.numpy() > 0,
-                model.fixed_columns,
-            )
-            with torch.no_grad():
-                model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
+            apply_threshold(model, value)
         one_step, rollout = trial.held_out_errors(buffer)
         points.append(
             {
