@@ -81,10 +81,10 @@ from symctl.artifacts import atomic_write_text
 from symctl.controllers import PhysicsLQG
 from symctl.controllers.base import as_batch
 from symctl.controllers.physics import (
-    _live_modes,
     burgers_linearisation,
     empirical_prior,
     initial_prior,
+    live_modes,
     lqr_gain,
 )
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
@@ -199,7 +199,7 @@ class ExtendedKalmanLQR:
         prior_cov = np.asarray(prior_cov, dtype=np.float64)
         self.noise_var = float(task.observation_noise_std) ** 2
         self.sensors = np.asarray(task.sensors, dtype=np.int64)
-        self.basis, _ = _live_modes(lin)
+        self.basis, _ = live_modes(lin)
         self.observed = self.basis[self.sensors]  # H
         self.normal = self.observed.T @ self.observed  # N
         cov_c = prior_cov[self.sensors]
@@ -320,7 +320,8 @@ def control_headroom(cases: tuple[str, ...], jobs: int) -> dict[str, Any]:
 # -- report ------------------------------------------------------------------------------------
 
 
-def _prediction_table(data: dict[str, Any]) -> list[str]:
+def prediction_table(data: dict[str, Any]) -> list[str]:
+    """Every horizon's errors of the true PDE and of the linearisation, per case and family."""
     head = [f"{f} h={h}" for f in mq.FAMILIES for h in mq.HORIZONS]
     lines = ["| case | dynamics | " + " | ".join(head) + " |", "|---|---|" + "---:|" * len(head)]
     for case, families in data["prediction"].items():
@@ -330,12 +331,26 @@ def _prediction_table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def twenty_step_table(data: dict[str, Any]) -> list[str]:
+    """The 20-step errors only: ``true-pde / linearisation`` per case and family."""
+    h = str(max(mq.HORIZONS))
+    lines = ["| case | " + " | ".join(mq.FAMILIES) + " |", "|---|" + "---:|" * len(mq.FAMILIES)]
+    for case, families in data["prediction"].items():
+        cells = [
+            f"{families[f]['true-pde'][h]:.3g} / {families[f]['linearisation'][h]:.3g}"
+            for f in mq.FAMILIES
+        ]
+        lines.append(f"| `{case}` | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _ci(entry: dict[str, Any]) -> str:
     low, high = entry["ci95"]
     return f"{entry['mean']:+.4g} [{low:+.4g}, {high:+.4g}]"
 
 
-def _control_table(data: dict[str, Any]) -> list[str]:
+def control_table(data: dict[str, Any]) -> list[str]:
+    """LQG against the EKF's LQR per case and window, with the leaderboard's figures."""
     lines = [
         "| case | window | lqg | ekf-lqr | ekf-lqr - lqg | lqr-privileged | oracle (20) "
         "| best learned |",
@@ -379,7 +394,7 @@ def markdown(data: dict[str, Any]) -> str:
         "(`linearisation`). The first is near the floor of any model from one noisy "
         "observation; the difference is all that nonlinear dynamics could add.",
         "",
-        *_prediction_table(data),
+        *prediction_table(data),
         "",
         "## Control from the noisy sensors",
         "",
@@ -392,7 +407,7 @@ def markdown(data: dict[str, Any]) -> str:
         "true state), the `oracle` (open loops optimised on the true PDE, first 20 members) "
         "and the best learned controller of the case.",
         "",
-        *_control_table(data),
+        *control_table(data),
         "",
         f"Total wall time {data['wall_time_s'] / 60:.1f} min.",
         "",

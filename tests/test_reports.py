@@ -83,9 +83,17 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
             "quadratic-capacity",
         ),
         (["benchmarks/fit_variants.py", "--from", "results/fit-variants.json"], "fit-variants"),
+        (["benchmarks/headroom.py", "--from", "results/headroom.json"], "headroom"),
         (["benchmarks/results_page.py"], "RESULTS"),
     ],
-    ids=["model-quality", "output-error-dyna", "quadratic-capacity", "fit-variants", "RESULTS"],
+    ids=[
+        "model-quality",
+        "output-error-dyna",
+        "quadratic-capacity",
+        "fit-variants",
+        "headroom",
+        "RESULTS",
+    ],
 )
 def test_generated_reports_regenerate_from_their_committed_json(argv, committed, tmp_path):
     out = tmp_path / f"{committed}.md"

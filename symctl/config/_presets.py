@@ -182,7 +182,8 @@ PRESETS.update(
 
 - ``{case}-k5`` and ``ns-k5``, the default Dyna method: autoencoders and SINDy-C learned
   jointly by output error (:func:`_output_error`), thresholded at every refit (on ``test``
-  better than linear identification at nu = 0.01 and on the cavity, worse at nu = 1 FO).
+  better than linear identification at nu = 0.01 and on the cavity; at nu = 1 FO not
+  separated in the train window, worse in extrapolation: reports/output-error-dyna.md).
 - ``{case}-k5-paper``, ``burgers-{fo,po}-k10-paper``, ``ns-k5-lat8-paper`` and
   ``ns-k5-lat4-paper``, the paper's configurations: nonlinear autoencoders, the gradient fit
   of its loss, one threshold after the last update.

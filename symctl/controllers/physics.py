@@ -21,6 +21,7 @@ accuracy of its contour-integral coefficients (at most 4e-13 relative, at the mo
 
 - :func:`burgers_linearisation`: ``A``, ``B``, the sensor matrix ``C`` and the cost weights
   of a :class:`~symctl.envs.BurgersTask`.
+- :func:`live_modes`: the orthonormal Fourier modes that survive one control step.
 - :func:`lqr_gain`: the discrete LQR gain for the env's own stage cost.
 - :class:`PhysicsLQR`: the *privileged* controller :math:`u = -K x` on the true full state,
   which no sensor of the benchmark gives; it runs on noise-free full-state observations
@@ -47,6 +48,7 @@ __all__ = [
     "PhysicsLQR",
     "burgers_linearisation",
     "initial_prior",
+    "live_modes",
     "lqr_gain",
 ]
 
@@ -120,7 +122,7 @@ def burgers_linearisation(task: Any) -> BurgersLinearisation:
     )
 
 
-def _live_modes(lin: BurgersLinearisation) -> tuple[Array, Array]:
+def live_modes(lin: BurgersLinearisation) -> tuple[Array, Array]:
     r"""Orthonormal real Fourier modes of ``A`` that survive one step, and their eigenvalues.
 
     Returns
@@ -175,7 +177,7 @@ def lqr_gain(lin: BurgersLinearisation) -> Array:
     ndarray, shape (n_actuators, n_grid)
     """
     q, b = lin.q_weight, lin.B
-    basis, eigenvalues = _live_modes(lin)
+    basis, eigenvalues = live_modes(lin)
     a_live, b_live = np.diag(eigenvalues), basis.T @ b
     r_eff = lin.r_weight * np.eye(b.shape[1]) + q * (b.T @ b - b_live.T @ b_live)
     riccati = scipy.linalg.solve_discrete_are(a_live, b_live, q * np.eye(len(a_live)), r_eff)
@@ -415,7 +417,7 @@ class PhysicsLQG:
         self.noise_var = float(task.observation_noise_std) ** 2
         self.process_var = float(process_noise_std) ** 2
         self.sensors = np.asarray(task.sensors, dtype=np.int64)  # C selects these grid points
-        self._basis, self._live_decay = _live_modes(lin)
+        self._basis, self._live_decay = live_modes(lin)
         observed = self._basis[self.sensors]  # H = C V_L
         self._normal = observed.T @ observed  # H^T H
         self._live_gains: list[Array] = []  # J_t of the steps t = 1, 2, ...
