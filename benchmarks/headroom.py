@@ -38,8 +38,9 @@ sensor noise and no process noise:
 
 - ``lqg``: :class:`~symctl.controllers.PhysicsLQG`, the Kalman filter of the linearisation
   (the leaderboard's reference);
-- ``ekf-lqr``: :class:`ExtendedKalmanLQR`, an extended Kalman filter on the true nonlinear
-  solver.
+- ``ekf-lqr``: :class:`~symctl.controllers.PhysicsEKF`, an extended Kalman filter on the
+  true nonlinear solver (the committed results were measured with this benchmark's own copy
+  of the filter, before it moved into the library; the two agree to 1e-9 relative).
 
 Paired per initial condition, ``ekf-lqr - lqg`` per window with its 95 % bootstrap interval
 (:func:`~symctl.evaluation.paired_difference`). Beside them, from
@@ -68,7 +69,6 @@ import shlex
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -78,15 +78,8 @@ import torch
 from numpy.typing import NDArray
 
 from symctl.artifacts import atomic_write_text
-from symctl.controllers import PhysicsLQG
-from symctl.controllers.base import as_batch
-from symctl.controllers.physics import (
-    burgers_linearisation,
-    empirical_prior,
-    initial_prior,
-    live_modes,
-    lqr_gain,
-)
+from symctl.controllers import PhysicsEKF, PhysicsLQG
+from symctl.controllers.physics import burgers_linearisation, empirical_prior
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
 from symctl.evaluation.protocol import CASES
 from symctl.results import provenance, read_result, write_result
@@ -105,7 +98,6 @@ CONTROL_CASES = (
 )
 LEADERBOARD = Path("results/leaderboard/leaderboard.json")
 LEADERBOARD_FORMAT = ("symctl-leaderboard", 1)
-FINITE_DIFFERENCE = 1e-6  # the step of the Jacobian's columns (states are of order 1)
 
 
 def log(message: str) -> None:
@@ -163,105 +155,11 @@ def prediction_errors(case: mq.Case, family: str, trajectories: int) -> dict[str
 # -- control -----------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class FilterState:
-    """What :meth:`ExtendedKalmanLQR.predict` remembers for every member of a batch."""
-
-    prediction: Array  # (B, n): the state predicted for the next observation
-    covariance: Array  # (B, n_live, n_live): its covariance on the live Fourier modes
-
-
-class ExtendedKalmanLQR:
-    r"""The linearisation's LQR gain behind an extended Kalman filter on the true solver.
-
-    Like :class:`~symctl.controllers.PhysicsLQG` (the same first update from the prior, the
-    same gain, clipped actions, no process noise), but the prediction is the nonlinear
-    solver's step, :math:`\hat x_{t+1|t} = f(\hat x_{t|t}, u_t)`, and the covariance moves
-    with its Jacobian :math:`F_t` at :math:`(\hat x_{t|t}, u_t)`. As in ``PhysicsLQG`` the
-    covariance after the first step lives on the live Fourier modes :math:`V_L` (a dead mode
-    is gone within one step); :math:`F_t V_L` comes from one batched solver call on the
-    estimate and its perturbations along the live modes (forward differences), and the
-    covariance keeps its live part, :math:`\Sigma_{t+1} = G \Sigma_{t|t} G^T` with
-    :math:`G = V_L^T F_t V_L`. The update in the live modes, with :math:`H = C V_L` and
-    :math:`N = H^T H`: :math:`\Sigma_{t|t} = \sigma^2 (\Sigma_t N + \sigma^2 I)^{-1}
-    \Sigma_t`, :math:`\hat x_{t|t} = \hat x_{t|t-1} + V_L \Sigma_{t|t} H^T e_t / \sigma^2`.
-    """
-
-    def __init__(self, task: Any, prior_mean: Any = None, prior_cov: Any = None) -> None:
-        if not task.observation_noise_std > 0:
-            raise ValueError("ExtendedKalmanLQR needs noisy sensors (sensor_noise_std > 0)")
-        self.task = task
-        lin = burgers_linearisation(task)
-        self.gain = lqr_gain(lin)
-        if prior_mean is None or prior_cov is None:
-            prior_mean, prior_cov = initial_prior(task)
-        self.prior_mean = np.asarray(prior_mean, dtype=np.float64)
-        prior_cov = np.asarray(prior_cov, dtype=np.float64)
-        self.noise_var = float(task.observation_noise_std) ** 2
-        self.sensors = np.asarray(task.sensors, dtype=np.int64)
-        self.basis, _ = live_modes(lin)
-        self.observed = self.basis[self.sensors]  # H
-        self.normal = self.observed.T @ self.observed  # N
-        cov_c = prior_cov[self.sensors]
-        innovation = cov_c[:, self.sensors] + self.noise_var * np.eye(len(self.sensors))
-        self.first_gain = np.linalg.solve(innovation, cov_c).T
-        self.first_posterior = self.basis.T @ (prior_cov - self.first_gain @ cov_c) @ self.basis
-
-    def predict(
-        self,
-        observation: Array,
-        state: FilterState | None = None,
-        episode_start: NDArray[np.bool_] | None = None,
-        deterministic: bool = True,
-    ) -> tuple[Array, FilterState]:
-        """SB3's ``predict``: update, act, predict. ``episode_start[i]`` restarts member ``i``."""
-        obs, _ = as_batch(observation, len(self.sensors))
-        batch, live = len(obs), self.basis.shape[1]
-        if state is None:
-            start = np.ones(batch, bool)
-        elif episode_start is None:
-            start = np.zeros(batch, bool)
-        else:
-            start = np.asarray(episode_start, bool)
-        estimate = np.empty((batch, self.basis.shape[0]))
-        posterior = np.empty((batch, live, live))
-        first = np.flatnonzero(start)
-        estimate[first] = (
-            self.prior_mean + (obs[first] - self.prior_mean[self.sensors]) @ self.first_gain.T
-        )
-        posterior[first] = self.first_posterior
-        rest = np.flatnonzero(~start)
-        if len(rest):
-            assert state is not None
-            prior = state.covariance[rest]
-            shrink = prior @ self.normal + self.noise_var * np.eye(live)
-            post = self.noise_var * np.linalg.solve(shrink, prior)
-            posterior[rest] = 0.5 * (post + post.transpose(0, 2, 1))
-            innovation = (obs[rest] - state.prediction[rest][:, self.sensors]) @ self.observed
-            correction = np.einsum("bij,bj->bi", posterior[rest], innovation) / self.noise_var
-            estimate[rest] = state.prediction[rest] + correction @ self.basis.T
-        action = np.clip(-estimate @ self.gain.T, self.task.action_low, self.task.action_high)
-        rows = estimate[:, None, :] + np.concatenate(
-            [np.zeros((1, self.basis.shape[0])), FINITE_DIFFERENCE * self.basis.T]
-        )  # (B, 1 + n_live, n): the estimate and its perturbations
-        stepped = self.task.solver.step(
-            rows.reshape(-1, rows.shape[2]), np.repeat(action, live + 1, axis=0)
-        ).reshape(rows.shape)
-        if not np.all(np.isfinite(stepped)):
-            raise FloatingPointError("the filter's prediction left the floating-point range")
-        prediction = stepped[:, 0]
-        moved = (stepped[:, 1:] - prediction[:, None]) @ self.basis / FINITE_DIFFERENCE
-        jacobian = moved.transpose(0, 2, 1)  # G = V_L^T F V_L, (B, out, in)
-        covariance = jacobian @ posterior @ jacobian.transpose(0, 2, 1)
-        covariance = 0.5 * (covariance + covariance.transpose(0, 2, 1))
-        return action, FilterState(prediction, covariance)
-
-
 def _controllers(case: str) -> dict[str, Any]:
     task = evaluation_task(case)
     warmup = CASES[case].warmup_steps
     prior = empirical_prior(task, warmup) if warmup else (None, None)
-    return {"lqg": PhysicsLQG(task, *prior), "ekf-lqr": ExtendedKalmanLQR(task, *prior)}
+    return {"lqg": PhysicsLQG(task, *prior), "ekf-lqr": PhysicsEKF(task, *prior)}
 
 
 def _run_control(case: str, name: str) -> tuple[Array, float]:
@@ -443,7 +341,7 @@ def main(argv: list[str] | None = None) -> None:
         "prior_trajectories": PRIOR_TRAJECTORIES,
         "horizons": list(mq.HORIZONS),
         "members": "every member of the test set",
-        "finite_difference": FINITE_DIFFERENCE,
+        "finite_difference": PhysicsEKF.FINITE_DIFFERENCE,
         "json": str(args.json),
     }
     data = {

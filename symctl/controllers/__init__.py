@@ -24,7 +24,9 @@ from symctl.controllers.oracle import (
 )
 from symctl.controllers.physics import (
     BurgersLinearisation,
+    ExtendedKalmanState,
     KalmanState,
+    PhysicsEKF,
     PhysicsLQG,
     PhysicsLQR,
     burgers_linearisation,
@@ -41,9 +43,11 @@ __all__ = [
     "BurgersLinearisation",
     "ConstantController",
     "Controller",
+    "ExtendedKalmanState",
     "KalmanState",
     "OpenLoopController",
     "OracleResult",
+    "PhysicsEKF",
     "PhysicsLQG",
     "PhysicsLQR",
     "ProportionalController",

@@ -28,6 +28,8 @@ accuracy of its contour-integral coefficients (at most 4e-13 relative, at the mo
   (a task with ``n_sensors=256`` and ``sensor_noise_std=0``).
 - :class:`PhysicsLQG`: the same gain behind a time-varying Kalman filter on the noisy sensors
   of the benchmark (fully or partially observed).
+- :class:`PhysicsEKF`: the same gain behind an extended Kalman filter on the true nonlinear
+  solver, for states where the zero-state linearisation is not the dynamics (the bell cases).
 """
 
 from __future__ import annotations
@@ -40,10 +42,13 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from symctl.controllers.base import Array, StatelessController, as_batch
+from symctl.errors import DivergenceError
 
 __all__ = [
     "BurgersLinearisation",
+    "ExtendedKalmanState",
     "KalmanState",
+    "PhysicsEKF",
     "PhysicsLQG",
     "PhysicsLQR",
     "burgers_linearisation",
@@ -423,6 +428,7 @@ class PhysicsLQG:
         self._live_gains: list[Array] = []  # J_t of the steps t = 1, 2, ...
         self._live_cov: Array | None = None  # Sigma of the first step not yet computed
         self._first_gain: Array | None = None
+        self._first_posterior: Array | None = None  # Sigma_{0|0} on the live modes
 
     def _first_update(self) -> None:
         """The dense update of step 0 from the prior, and ``Sigma_1``."""
@@ -432,6 +438,7 @@ class PhysicsLQG:
         gain = scipy.linalg.cho_solve(scipy.linalg.cho_factor(innovation_cov), cov_c).T
         live_posterior = self._basis.T @ (cov - gain @ cov_c) @ self._basis
         self._first_gain = gain
+        self._first_posterior = live_posterior
         self._live_cov = self._predict_cov(live_posterior)
 
     def _predict_cov(self, live_posterior: Array) -> Array:
@@ -503,4 +510,130 @@ class PhysicsLQG:
         action = np.clip(-estimate @ self.gain.T, self.action_low, self.action_high)
         lin = self.linearisation
         new_state = KalmanState(estimate, estimate @ lin.A.T + action @ lin.B.T, steps + 1)
+        return (action[0] if single else action), new_state
+
+
+@dataclass(frozen=True, eq=False)
+class ExtendedKalmanState:
+    r"""What :meth:`PhysicsEKF.predict` remembers for every member of a batch.
+
+    Attributes
+    ----------
+    estimate : ndarray, shape (B, n_grid)
+        The filtered state :math:`\hat x_{t|t}` of the last observation.
+    prediction : ndarray, shape (B, n_grid)
+        :math:`\hat x_{t+1|t} = f(\hat x_{t|t}, u_t)`, the solver's step: the prior of the next
+        observation.
+    covariance : ndarray, shape (B, n_live, n_live)
+        Its covariance :math:`\Sigma_{t+1}` on the live Fourier modes.
+    """
+
+    estimate: Array
+    prediction: Array
+    covariance: Array
+
+
+class PhysicsEKF(PhysicsLQG):
+    r"""The LQR gain of :func:`lqr_gain` behind an extended Kalman filter on the task's solver.
+
+    :class:`PhysicsLQG` with the nonlinear model in its filter: the same prior, first update,
+    gain, clipped actions and sensor noise, and no process noise, but the prediction is one
+    step of the env's own solver, :math:`\hat x_{t+1|t} = f(\hat x_{t|t}, u_t)`, and the
+    covariance moves with the solver's Jacobian :math:`F_t` at :math:`(\hat x_{t|t}, u_t)`.
+    As in ``PhysicsLQG`` the covariance lives on the live Fourier modes :math:`V_L` after the
+    first step (a dead mode is gone within one); :math:`F_t V_L` comes from one batched solver
+    call on the estimate and its perturbations by :attr:`FINITE_DIFFERENCE` along the live
+    modes (forward differences), and the covariance keeps its live part,
+    :math:`\Sigma_{t+1} = G \Sigma_{t|t} G^T` with :math:`G = V_L^T F_t V_L`. The update, with
+    :math:`H = C V_L` and :math:`N = H^T H`:
+
+    .. math:: \Sigma_{t|t} = \sigma^2 (\Sigma_t N + \sigma^2 I)^{-1} \Sigma_t, \qquad
+              \hat x_{t|t} = \hat x_{t|t-1} + V_L \Sigma_{t|t} H^T (y_t - C \hat x_{t|t-1})
+              / \sigma^2.
+
+    Each step costs ``1 + n_live`` solver steps per member (8 at ``nu = 1``, 88 at
+    ``nu = 0.01``). On the uniform initial states it scores what ``PhysicsLQG`` does; on the
+    bell cases, whose steep fronts the linearisation does not follow, far better
+    (reports/headroom.md).
+
+    Parameters
+    ----------
+    task : BurgersTask
+        The task the controller runs on (its solver, sensors, noise, bounds and cost weights).
+    prior_mean, prior_cov : array_like, optional
+        As for :class:`PhysicsLQG`.
+
+    Raises
+    ------
+    ValueError
+        As :class:`PhysicsLQG`.
+    """
+
+    FINITE_DIFFERENCE = 1e-6
+    """The step of the Jacobian's columns (the states are of order 1 to 10)."""
+
+    def __init__(self, task: Any, prior_mean: Any = None, prior_cov: Any = None) -> None:
+        super().__init__(task, prior_mean, prior_cov)
+        self.solver = task.solver
+        self._first_update()
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: Array,
+        state: ExtendedKalmanState | None = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, ExtendedKalmanState]:
+        """SB3's ``predict``: update, act, predict; returns the advanced state.
+
+        ``state=None`` or ``episode_start[i]`` restarts member ``i`` from the prior.
+
+        Raises
+        ------
+        ValueError
+            If ``state`` or ``episode_start`` belongs to a batch of another size.
+        DivergenceError
+            If the filter's prediction leaves the floating-point range.
+        """
+        obs, single = as_batch(observation, self.n_obs)
+        batch, (n, live) = len(obs), self._basis.shape
+        start = np.ones(batch, bool)
+        if state is not None:
+            if len(state.estimate) != batch:
+                raise ValueError(f"state is for a batch of {len(state.estimate)}, got {batch}")
+            start = np.zeros(batch, bool)
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool)
+            if starts.shape != (batch,):
+                raise ValueError(f"episode_start must have {batch} entries, got {starts.shape}")
+            start |= starts
+        estimate, posterior = np.empty((batch, n)), np.empty((batch, live, live))
+        first, rest = np.flatnonzero(start), np.flatnonzero(~start)
+        mean = self.prior_mean
+        estimate[first] = mean + (obs[first] - mean[self.sensors]) @ np.asarray(self._first_gain).T
+        posterior[first] = self._first_posterior
+        if len(rest):
+            assert state is not None
+            prior = state.covariance[rest]
+            shrink = prior @ self._normal + self.noise_var * np.eye(live)
+            post = self.noise_var * np.linalg.solve(shrink, prior)
+            posterior[rest] = 0.5 * (post + post.transpose(0, 2, 1))
+            observed = self._basis[self.sensors]  # H
+            innovation = (obs[rest] - state.prediction[rest][:, self.sensors]) @ observed
+            correction = np.einsum("bij,bj->bi", posterior[rest], innovation) / self.noise_var
+            estimate[rest] = state.prediction[rest] + correction @ self._basis.T
+        action = np.clip(-estimate @ self.gain.T, self.action_low, self.action_high)
+        offsets = np.concatenate([np.zeros((1, n)), self.FINITE_DIFFERENCE * self._basis.T])
+        rows = estimate[:, None, :] + offsets  # (B, 1 + n_live, n): the estimate, perturbed
+        stepped = self.solver.step(
+            rows.reshape(-1, n), np.repeat(action, live + 1, axis=0)
+        ).reshape(rows.shape)
+        if not np.all(np.isfinite(stepped)):
+            raise DivergenceError("the extended Kalman filter's prediction is not finite")
+        prediction = stepped[:, 0]
+        moved = (stepped[:, 1:] - prediction[:, None]) @ self._basis / self.FINITE_DIFFERENCE
+        jacobian = moved.transpose(0, 2, 1)  # G = V_L^T F V_L, (B, out, in)
+        covariance = jacobian @ posterior @ jacobian.transpose(0, 2, 1)
+        covariance = 0.5 * (covariance + covariance.transpose(0, 2, 1))
+        new_state = ExtendedKalmanState(estimate, prediction, covariance)
         return (action[0] if single else action), new_state

@@ -15,7 +15,11 @@ Burgers cases: ``zero``; ``p`` (gain 5, the paper's); ``p-tuned`` (the gain of
 the true noise-free state, which no sensor gives: an upper mark, not a competitor); ``lqg``
 (the same gain behind the time-varying Kalman filter on the case's noisy sensors,
 :class:`~symctl.controllers.PhysicsLQG`, from the initial states' prior; on the bell cases
-from :func:`~symctl.controllers.empirical_prior` of the state after the warm-up).
+from :func:`~symctl.controllers.empirical_prior` of the state after the warm-up); on the bell
+cases ``ekf-lqr`` too (the same gain and prior behind an extended Kalman filter on the true
+solver, :class:`~symctl.controllers.PhysicsEKF`: there the strongest physics-known baseline;
+on the uniform cases it scores what ``lqg`` does, reports/headroom.md, at about a hundred
+times its cost, so it is not run there).
 Navier--Stokes: ``zero``; ``constant`` (lid 2);
 ``constant-tuned`` (the lid of :data:`~symctl.evaluation.LIDS` best on ``dev``);
 ``open-loop`` (3 - 5 t); ``reference-lid`` (the reference's own lid, as an open loop).
@@ -77,6 +81,7 @@ from numpy.typing import NDArray
 from symctl.artifacts import atomic_write_text
 from symctl.controllers import (
     ConstantController,
+    PhysicsEKF,
     PhysicsLQG,
     PhysicsLQR,
     ProportionalController,
@@ -119,6 +124,9 @@ __all__ = [
 
 LEADERBOARD_FORMAT = ("symctl-leaderboard", 1)
 VALUES_FORMAT = ("symctl-leaderboard-values", 1)
+EKF_CASES = ("burgers-fo-bell", "burgers-po-bell")
+"""The cases with the ``ekf-lqr`` baseline: where the zero-state linearisation is not the
+dynamics of the states the filter must follow (the bell's steep front)."""
 REFERENCES = {case: "constant-tuned" if case == "ns" else "lqg" for case in CASES}
 """The reference controller every controller of a case is compared with."""
 HEADLINE_WINDOWS = {case: "episode" if case == "ns" else "train" for case in CASES}
@@ -129,6 +137,7 @@ _DESCRIPTIONS = {
     "p": "P, gain 5",
     "lqr-privileged": "LQR on the exact linearisation, true noise-free state (privileged)",
     "lqg": "LQR on the exact linearisation behind a time-varying Kalman filter",
+    "ekf-lqr": "LQR on the exact linearisation behind an extended Kalman filter on the solver",
     "constant": "constant lid 2",
     "open-loop": "open loop, lid 3 - 5 t",
     "reference-lid": "open loop, the reference's lid 4 - 10 t",
@@ -190,6 +199,8 @@ def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
     if warmup:  # the filter starts after the warm-up: the prior of the state it starts from
         prior = empirical_prior(task, warmup)
         add("lqg", "physics", partial(PhysicsLQG, task, *prior), prior="empirical")
+        if case in EKF_CASES:
+            add("ekf-lqr", "physics", partial(PhysicsEKF, task, *prior), prior="empirical")
     else:
         add("lqg", "physics", partial(PhysicsLQG, task), prior="initial")
     privileged = evaluation_task(case, n_sensors=task.state_shape[0], sensor_noise_std=0.0)
@@ -910,6 +921,7 @@ HEADLINE_COLUMNS = (
     ("P, k = 5", "p"),
     ("P, tuned", "p-tuned"),
     ("LQR, true state†", "lqr-privileged"),
+    ("LQR + EKF", "ekf-lqr"),
     ("DMDc + MPC", "dmdc-mpc"),
     ("PPO", "ppo"),
     ("NMPC", "nmpc"),

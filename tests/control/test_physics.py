@@ -9,14 +9,18 @@ from helpers import Recorder
 
 from symctl.controllers import make_baseline
 from symctl.controllers.physics import (
+    ExtendedKalmanState,
     KalmanState,
+    PhysicsEKF,
     PhysicsLQG,
     PhysicsLQR,
     burgers_linearisation,
+    empirical_prior,
     initial_prior,
     lqr_gain,
 )
 from symctl.envs import BurgersTask
+from symctl.errors import DivergenceError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
 
 WINDOWS = ("train", "extrapolation")
@@ -191,3 +195,57 @@ def test_filter_resets_at_episode_start_and_is_deterministic():
         alone.append(action)
     np.testing.assert_allclose(restarted[3:, 1], np.array(alone), rtol=1e-12, atol=1e-12)
     assert not np.allclose(restarted[3:, 1], first[3:, 1])
+
+
+def test_the_extended_filter_is_the_kalman_filter_at_the_zero_state():
+    """At the zero field the solver's Jacobian is the linearisation: the two filters agree.
+
+    A zero first observation leaves both estimates at the prior mean 0 and the action at 0;
+    the EKF's covariance after that step (the solver's Jacobian by finite differences) is then
+    the LQG's, and the next update from the same observation gives the same estimate.
+    """
+    task = evaluation_task("burgers-po-nu001")
+    ekf, lqg = PhysicsEKF(task), PhysicsLQG(task)
+    zero = np.zeros((2, task.n_obs))
+    action, state = ekf.predict(zero)
+    _, lqg_state = lqg.predict(zero)
+    assert isinstance(state, ExtendedKalmanState)
+    np.testing.assert_array_equal(action, 0.0)
+    np.testing.assert_allclose(state.prediction, 0.0, atol=1e-14)
+    live = np.asarray(lqg._live_cov)  # Sigma_1 of the linear filter
+    np.testing.assert_allclose(state.covariance[0], live, rtol=1e-5, atol=1e-8 * np.abs(live).max())
+    small = 0.01 * np.random.default_rng(0).normal(size=(2, task.n_obs))
+    action, state = ekf.predict(small, state)
+    lqg_action, lqg_state = lqg.predict(small, lqg_state)
+    np.testing.assert_allclose(state.estimate, lqg_state.estimate, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(action, lqg_action, rtol=1e-5, atol=1e-9)
+
+
+def test_the_extended_filter_beats_the_kalman_filter_on_a_bell_front():
+    """On the bell case's steep front the linearisation's filter lags; the EKF follows it.
+
+    First dev seed, train window: measured +155 per step (+42 to +199 over the five dev
+    seeds; +78 on average over the test set, reports/headroom.md).
+    """
+    task = evaluation_task("burgers-fo-bell")
+    prior = empirical_prior(task, 20)
+    seeds = SEEDS[:1]
+    ekf = evaluate(PhysicsEKF(task, *prior), "burgers-fo-bell", seeds, task=task)
+    lqg = evaluate(PhysicsLQG(task, *prior), "burgers-fo-bell", seeds, task=task)
+    assert ekf.diverged == lqg.diverged == 0
+    gain = ekf.windows["train"].per_step_mean - lqg.windows["train"].per_step_mean
+    assert gain > 50.0, gain
+
+
+def test_the_extended_filter_refuses_bad_input_and_reports_divergence():
+    task = evaluation_task("burgers-fo")
+    with pytest.raises(ValueError, match="noisy sensors"):
+        PhysicsEKF(evaluation_task("burgers-fo", sensor_noise_std=0.0))
+    ekf = PhysicsEKF(task)
+    _, state = ekf.predict(np.zeros((2, task.n_obs)))
+    with pytest.raises(ValueError, match="batch of 2"):
+        ekf.predict(np.zeros((3, task.n_obs)), state)
+    with pytest.raises(ValueError, match="episode_start"):
+        ekf.predict(np.zeros((2, task.n_obs)), state, np.ones(3, bool))
+    with pytest.raises(DivergenceError, match="not finite"):
+        ekf.predict(np.full((1, task.n_obs), 1e200))
