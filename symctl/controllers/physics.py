@@ -577,6 +577,13 @@ class PhysicsEKF(PhysicsLQG):
         self.solver = task.solver
         self._first_update()
 
+    def filter_gain(self, step: int) -> Array:
+        """Not defined here: the extended filter's gain depends on the estimate (TypeError)."""
+        raise TypeError(
+            "PhysicsEKF's Kalman gain depends on the state it linearises at, not on the step "
+            "alone; PhysicsLQG.filter_gain is the linear filter's"
+        )
+
     def predict(  # type: ignore[override]
         self,
         observation: Array,

@@ -249,3 +249,5 @@ def test_the_extended_filter_refuses_bad_input_and_reports_divergence():
         ekf.predict(np.zeros((2, task.n_obs)), state, np.ones(3, bool))
     with pytest.raises(DivergenceError, match="not finite"):
         ekf.predict(np.full((1, task.n_obs), 1e200))
+    with pytest.raises(TypeError, match="depends on the state"):
+        ekf.filter_gain(1)
