@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import model_quality as mq
@@ -94,22 +95,30 @@ def pair_table(base: Path, ablation: Path, labels: tuple[str, str]) -> list[str]
     return [*lines, ""]
 
 
+def emit(tables: Iterable[list[str]], markdown: str | None) -> None:
+    """Print each table as it comes and, with ``markdown``, write them all to that file."""
+    lines = []
+    for table in tables:
+        print("\n".join(table), flush=True)
+        lines += table
+    if markdown:
+        Path(markdown).write_text("\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("pairs", nargs="+", metavar="PRESET_RUNS=ABLATION_RUNS")
     parser.add_argument("--labels", nargs=2, default=("preset", "ablation"))
     parser.add_argument("--markdown", help="also write the tables to this file")
     args = parser.parse_args()
-    lines = []
+    pairs = []
     for pair in args.pairs:
         base, sep, ablation = pair.partition("=")
         if not sep:
             raise SystemExit(f"expected PRESET_RUNS=ABLATION_RUNS, got {pair!r}")
-        table = pair_table(Path(base), Path(ablation), tuple(args.labels))
-        print("\n".join(table), flush=True)
-        lines += table
-    if args.markdown:
-        Path(args.markdown).write_text("\n".join(lines))
+        pairs.append((Path(base), Path(ablation)))
+    labels = (args.labels[0], args.labels[1])
+    emit((pair_table(base, ablation, labels) for base, ablation in pairs), args.markdown)
 
 
 if __name__ == "__main__":

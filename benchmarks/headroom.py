@@ -155,17 +155,18 @@ def prediction_errors(case: mq.Case, family: str, trajectories: int) -> dict[str
 # -- control -----------------------------------------------------------------------------------
 
 
-def _controllers(case: str) -> dict[str, Any]:
+def _controller(case: str, name: str) -> Any:
+    """``lqg`` or ``ekf-lqr`` on ``case``, from the leaderboard's prior."""
     task = evaluation_task(case)
     warmup = CASES[case].warmup_steps
     prior = empirical_prior(task, warmup) if warmup else (None, None)
-    return {"lqg": PhysicsLQG(task, *prior), "ekf-lqr": PhysicsEKF(task, *prior)}
+    return {"lqg": PhysicsLQG, "ekf-lqr": PhysicsEKF}[name](task, *prior)
 
 
 def _run_control(case: str, name: str) -> tuple[Array, float]:
     """One controller's per-step rewards on every ``test`` member, and its wall time."""
     torch.set_num_threads(1)
-    controller = _controllers(case)[name]
+    controller = _controller(case, name)
     tic = time.perf_counter()
     result = evaluate(controller, case, seeds="test", controller_name=name)
     return result.rewards, time.perf_counter() - tic

@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ablation_pairs import pair_table
+from ablation_pairs import emit, pair_table
 
 PRESETS = ("burgers-fo-k5", "burgers-po-k5", "burgers-fo-nu001-k5", "burgers-po-nu001-k5")
 
@@ -35,14 +35,11 @@ def main() -> None:
     parser.add_argument("--warm", default="runs/warm-last-refit", help="the ablation's runs")
     parser.add_argument("--markdown", help="also write the tables to this file")
     args = parser.parse_args()
-    lines = []
-    for preset in PRESETS:
-        base, other = Path(args.fresh) / preset, Path(args.warm) / ablation(preset)
-        table = pair_table(base, other, ("fresh last refit", "warm last refit"))
-        print("\n".join(table), flush=True)
-        lines += table
-    if args.markdown:
-        Path(args.markdown).write_text("\n".join(lines))
+    labels = ("fresh last refit", "warm last refit")
+    tables = (
+        pair_table(Path(args.fresh) / p, Path(args.warm) / ablation(p), labels) for p in PRESETS
+    )
+    emit(tables, args.markdown)
 
 
 if __name__ == "__main__":

@@ -314,6 +314,25 @@ class PhysicsLQR(StatelessController):
         return np.clip(-observation @ self.gain.T, self.action_low, self.action_high)
 
 
+def _restarts(
+    batch: int, previous: int | None, episode_start: NDArray[np.bool_] | None
+) -> NDArray[np.bool_]:
+    """Which members of a batch start from the prior: all without a previous state.
+
+    Raises ValueError if the previous state (``previous`` members) or ``episode_start``
+    belongs to a batch of another size.
+    """
+    if previous is not None and previous != batch:
+        raise ValueError(f"state is for a batch of {previous}, got {batch}")
+    starts = np.full(batch, previous is None)
+    if episode_start is not None:
+        given = np.asarray(episode_start, dtype=bool)
+        if given.shape != (batch,):
+            raise ValueError(f"episode_start must have {batch} entries, got {given.shape}")
+        starts |= given
+    return starts
+
+
 @dataclass(frozen=True, eq=False)
 class KalmanState:
     r"""What :meth:`PhysicsLQG.predict` remembers for every member of a batch.
@@ -423,8 +442,8 @@ class PhysicsLQG:
         self.process_var = float(process_noise_std) ** 2
         self.sensors = np.asarray(task.sensors, dtype=np.int64)  # C selects these grid points
         self._basis, self._live_decay = live_modes(lin)
-        observed = self._basis[self.sensors]  # H = C V_L
-        self._normal = observed.T @ observed  # H^T H
+        self._observed = self._basis[self.sensors]  # H = C V_L
+        self._normal = self._observed.T @ self._observed  # H^T H
         self._live_gains: list[Array] = []  # J_t of the steps t = 1, 2, ...
         self._live_cov: Array | None = None  # Sigma of the first step not yet computed
         self._first_gain: Array | None = None
@@ -490,18 +509,13 @@ class PhysicsLQG:
         """
         obs, single = as_batch(observation, self.n_obs)
         batch = len(obs)
+        starts = _restarts(batch, None if state is None else len(state.steps), episode_start)
         if state is None:
             prediction = np.tile(self.prior_mean, (batch, 1))
             steps = np.zeros(batch, np.int64)
-        elif len(state.steps) != batch:
-            raise ValueError(f"state is for a batch of {len(state.steps)}, got {batch}")
         else:
             prediction, steps = state.prediction.copy(), state.steps.copy()
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool)
-            if starts.shape != (batch,):
-                raise ValueError(f"episode_start must have {batch} entries, got {starts.shape}")
-            prediction[starts], steps[starts] = self.prior_mean, 0
+        prediction[starts], steps[starts] = self.prior_mean, 0
         estimate = prediction.copy()
         for step in np.unique(steps):
             rows = steps == step
@@ -604,16 +618,7 @@ class PhysicsEKF(PhysicsLQG):
         """
         obs, single = as_batch(observation, self.n_obs)
         batch, (n, live) = len(obs), self._basis.shape
-        start = np.ones(batch, bool)
-        if state is not None:
-            if len(state.estimate) != batch:
-                raise ValueError(f"state is for a batch of {len(state.estimate)}, got {batch}")
-            start = np.zeros(batch, bool)
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool)
-            if starts.shape != (batch,):
-                raise ValueError(f"episode_start must have {batch} entries, got {starts.shape}")
-            start |= starts
+        start = _restarts(batch, None if state is None else len(state.estimate), episode_start)
         estimate, posterior = np.empty((batch, n)), np.empty((batch, live, live))
         first, rest = np.flatnonzero(start), np.flatnonzero(~start)
         mean = self.prior_mean
@@ -625,8 +630,7 @@ class PhysicsEKF(PhysicsLQG):
             shrink = prior @ self._normal + self.noise_var * np.eye(live)
             post = self.noise_var * np.linalg.solve(shrink, prior)
             posterior[rest] = 0.5 * (post + post.transpose(0, 2, 1))
-            observed = self._basis[self.sensors]  # H
-            innovation = (obs[rest] - state.prediction[rest][:, self.sensors]) @ observed
+            innovation = (obs[rest] - state.prediction[rest][:, self.sensors]) @ self._observed
             correction = np.einsum("bij,bj->bi", posterior[rest], innovation) / self.noise_var
             estimate[rest] = state.prediction[rest] + correction @ self._basis.T
         action = np.clip(-estimate @ self.gain.T, self.action_low, self.action_high)
