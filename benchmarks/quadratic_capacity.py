@@ -189,7 +189,7 @@ def fit_output_error(model: FourierModel, windows: np.ndarray, actions: np.ndarr
     y, u = torch.as_tensor(windows), torch.as_tensor(actions)
     basis = torch.as_tensor(model.basis)
     w, q = model.w.clone().requires_grad_(True), model.q.clone().requires_grad_(True)
-    zeta = torch.nn.Parameter(y[:, 0] @ basis.T)
+    zeta = torch.nn.Parameter(torch.as_tensor(model.project(windows[:, 0])))
     params = [w, zeta] + ([q] if q.numel() else [])
     optimiser = torch.optim.Adam(params, lr=LR)
     trial = FourierModel(model.basis, model.kind, w, q)

@@ -1,0 +1,501 @@
+r"""What a latent model of the presets' size could gain on the bell cases, and what stops it.
+
+Run on demand (about twenty minutes on two cores)::
+
+    python benchmarks/latent_headroom.py \
+        --json results/latent-headroom.json --markdown reports/latent-headroom.md
+
+and re-render the Markdown from the JSON alone with ``--from results/latent-headroom.json``.
+
+``benchmarks/headroom.py`` found the bell cases' headroom in the filter: the LQR gain of the
+exact linearisation behind an extended Kalman filter on the true 256-point solver beats the
+same gain behind the linearisation's Kalman filter (the leaderboard's ``lqg``) by about 80
+per step. This benchmark asks whether a model of a latent model's size can hold that gain,
+and where the learned ones lose it, by changing one thing at a time: the *model* inside the
+filter. Everything else is the ``lqg``'s: the control law
+:math:`u = \operatorname{clip}(-K V \hat z)` (the physics LQR gain ``K`` on the decoded
+estimate), the prior (:func:`~symctl.controllers.physics.empirical_prior` of the state after
+the warm-up, projected), the sensors and their noise.
+
+**Coordinates.** :math:`z = V^\top x` on the grid, ``V`` the orthonormal Fourier basis
+(:func:`quadratic_capacity.fourier_basis`: the mean, then cosine and sine pairs; what POD
+gives on a periodic domain), :data:`LATENT` states. The filter observes
+:math:`y = C V z + v`.
+
+**Models** :math:`z_{t+1} = f(z_t, u_t)`:
+
+- ``true solver``: :math:`V^\top S(V z, u)`, one step of the env's own solver from the
+  decoded state, projected back (the best an ``r``-state model can be);
+- ``true linearisation``: :math:`V^\top (A V z + B u)`, the exact zero-state linearisation
+  projected;
+- fitted, ``linear`` or ``quadratic`` (:class:`quadratic_capacity.FourierModel`: every
+  product :math:`z_i z_j`, with a constant), on :data:`TRAJECTORIES` trajectories of
+  :data:`STEPS` steps (2,400 transitions: the Dyna budget) of the *training* case's physics
+  (``burgers-*-nu001``: uniform initial conditions, amplitude 1, never a bell): the ``lqg``
+  closed loop plus Gaussian exploration of std :data:`EXPLORATION`, from children of
+  ``SeedSequence(ENTROPY)`` (neither the ``dev`` seeds nor the ``test`` set). Fitted to the
+  true states' coordinates (``noise-free``, one-step least squares: the model class alone),
+  or to the same trajectories' noisy sensors (``noisy``): one-step least squares on the
+  least-squares lift of the sensors, or output error
+  (:func:`quadratic_capacity.fit_output_error`: windows of 20 steps every 10, each with a
+  free initial state, from the one-step fit).
+
+**Filter.** An extended Kalman filter on ``f`` (on a linear ``f`` the Kalman filter), the
+Jacobian by forward differences of :data:`FINITE_DIFFERENCE` in the latent coordinates, with
+process noise :math:`\sigma_w^2 I`, :math:`\sigma_w^2` one of :data:`PROCESS_NOISE` times
+the sensor noise variance, picked per row on the five ``dev`` initial conditions (best
+train-window mean); the truncated modes are not modelled (the filter sees them as sensor
+noise). The ``lqg`` row is :class:`~symctl.controllers.PhysicsLQG` itself, and ``lqg, process
+noise`` the same with its process noise picked on ``dev`` the same way.
+
+**Scores.** Every ``test`` initial condition of the case, mean reward per step of each
+window, and the paired difference to the ``lqg`` with its 95 % bootstrap interval
+(:func:`~symctl.evaluation.paired_difference`). Beside them, from
+``results/headroom.json``: the full-state ``ekf-lqr``; from
+``results/leaderboard/leaderboard.json``: the best learned controller of the case.
+
+JSON (``symctl-latent-headroom``, version 1; :func:`symctl.results.write_result`)::
+
+    {"format", "format_version", "provenance",
+     "settings": {"latent", "process_noise", "trajectories", "steps", "exploration", ...},
+     "cases": {case: {"rows": [{"model", "latent", "data", "fit", "process_noise", "dev",
+                                "windows": {window: {"mean", "ci95", "difference"}},
+                                "wall_time_s"}],
+                      "beside": {window: {name: mean}}}},
+     "wall_time_s"}
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import quadratic_capacity as qc
+import torch
+from numpy.typing import NDArray
+
+from symctl.artifacts import atomic_write_text
+from symctl.controllers import PhysicsLQG
+from symctl.controllers.base import as_batch
+from symctl.controllers.physics import (
+    _restarts,
+    burgers_linearisation,
+    empirical_prior,
+    lqr_gain,
+)
+from symctl.envs._base import BatchedPDE
+from symctl.errors import DivergenceError
+from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
+from symctl.evaluation.protocol import CASES
+from symctl.results import provenance, read_result, write_result
+
+Array = NDArray[np.float64]
+LatentMap = Callable[[Array, Array], Array]
+FORMAT = ("symctl-latent-headroom", 1)
+BELL_CASES = ("burgers-fo-bell", "burgers-po-bell")
+LATENT = (4, 8)
+PROCESS_NOISE = (0.0, 0.01, 0.1)  # times the sensor noise variance
+TRAJECTORIES, STEPS, EXPLORATION = 24, 100, 1.0
+ENTROPY = 0x1A7E17
+FINITE_DIFFERENCE = 1e-6
+HEADROOM = Path("results/headroom.json")
+LEADERBOARD = Path("results/leaderboard/leaderboard.json")
+KINDS = ("linear", "quadratic")
+
+
+def log(message: str) -> None:
+    print(f"[latent-headroom {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+# -- the filter --------------------------------------------------------------------------------
+
+
+class LatentFilterLQR:
+    r"""The physics LQR gain on :math:`V \hat z`, :math:`\hat z` from an EKF on a latent map.
+
+    Parameters
+    ----------
+    task : BurgersTask
+        The task it runs on (sensors, noise, bounds, cost weights, solver).
+    basis : ndarray, shape (n_grid, r)
+        Orthonormal columns ``V``.
+    step : callable
+        The latent map ``f(z (B, r), u (B, m)) -> (B, r)``.
+    prior_mean, prior_cov : ndarray
+        The prior of the first state on the grid (projected here).
+    process_var : float
+        :math:`\sigma_w^2`.
+    """
+
+    def __init__(
+        self,
+        task: Any,
+        basis: Array,
+        step: LatentMap,
+        prior_mean: Array,
+        prior_cov: Array,
+        process_var: float,
+    ) -> None:
+        self.basis, self.step, self.process_var = basis, step, process_var
+        self.gain = lqr_gain(burgers_linearisation(task)) @ basis  # K V
+        self.observed = basis[np.asarray(task.sensors)]  # H = C V
+        self.normal = self.observed.T @ self.observed
+        self.prior_mean, self.prior_cov = basis.T @ prior_mean, basis.T @ prior_cov @ basis
+        self.noise_var = float(task.observation_noise_std) ** 2
+        self.n_obs, self.low, self.high = task.n_obs, task.action_low, task.action_high
+
+    def predict(
+        self,
+        observation: Array,
+        state: tuple[Array, Array] | None = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = True,
+    ) -> tuple[Array, tuple[Array, Array]]:
+        """SB3's ``predict``: update, act, predict; the state is (prediction, covariance)."""
+        obs, single = as_batch(observation, self.n_obs)
+        batch, r = len(obs), self.basis.shape[1]
+        starts = _restarts(batch, None if state is None else len(state[0]), episode_start)
+        if state is None:
+            prediction = np.tile(self.prior_mean, (batch, 1))
+            cov = np.tile(self.prior_cov, (batch, 1, 1))
+        else:
+            prediction, cov = state[0].copy(), state[1].copy()
+        prediction[starts], cov[starts] = self.prior_mean, self.prior_cov
+        eye = np.eye(r)
+        posterior = self.noise_var * np.linalg.solve(cov @ self.normal + self.noise_var * eye, cov)
+        posterior = 0.5 * (posterior + posterior.transpose(0, 2, 1))
+        innovation = (obs - prediction @ self.observed.T) @ self.observed
+        estimate = prediction + np.einsum("bij,bj->bi", posterior, innovation) / self.noise_var
+        action = np.clip(-estimate @ self.gain.T, self.low, self.high)
+        rows = estimate[:, None, :] + np.concatenate([np.zeros((1, r)), FINITE_DIFFERENCE * eye])
+        stepped = self.step(rows.reshape(-1, r), np.repeat(action, r + 1, axis=0))
+        stepped = np.asarray(stepped).reshape(batch, r + 1, r)
+        if not np.all(np.isfinite(stepped)):
+            raise DivergenceError("the latent filter's prediction is not finite")
+        nxt = stepped[:, 0]
+        jacobian = ((stepped[:, 1:] - nxt[:, None]) / FINITE_DIFFERENCE).transpose(0, 2, 1)
+        cov = jacobian @ posterior @ jacobian.transpose(0, 2, 1) + self.process_var * eye
+        return (action[0] if single else action), (nxt, 0.5 * (cov + cov.transpose(0, 2, 1)))
+
+
+# -- the models --------------------------------------------------------------------------------
+
+
+@dataclass
+class Trajectories:
+    """Closed-loop data of the training case: true states, noisy sensors, actions."""
+
+    states: Array  # (N, T + 1, n_grid)
+    noisy: Array  # (N, T + 1, n_obs)
+    actions: Array  # (N, T, m)
+
+
+def training_data(case: str) -> Trajectories:
+    """:data:`TRAJECTORIES` closed-loop trajectories of the training case of a bell case."""
+    task = evaluation_task(case.replace("-bell", "-nu001"))
+    lqg = PhysicsLQG(task)
+    batch = BatchedPDE(task, TRAJECTORIES)
+    children = np.random.SeedSequence(ENTROPY).spawn(TRAJECTORIES + 1)
+    batch.rngs = [np.random.Generator(np.random.PCG64(c)) for c in children[:-1]]
+    explore = np.random.Generator(np.random.PCG64(children[-1]))
+    rows = np.arange(TRAJECTORIES)
+    obs = batch.reset()
+    states, noisy, actions, memory = [batch.states.copy()], [obs], [], None
+    for _ in range(STEPS):
+        action, memory = lqg.predict(obs, memory)
+        action = action + EXPLORATION * explore.standard_normal(action.shape)
+        action = np.clip(action, task.action_low, task.action_high)
+        out = batch.step(action, rows)
+        if np.any(out["diverged"]):
+            raise RuntimeError("a training trajectory diverged")
+        obs = out["obs"]
+        states.append(batch.states.copy())
+        noisy.append(obs)
+        actions.append(action)
+    return Trajectories(np.stack(states, 1), np.stack(noisy, 1), np.stack(actions, 1))
+
+
+@dataclass
+class GridModel(qc.FourierModel):
+    r"""A :class:`quadratic_capacity.FourierModel` on grid coordinates seen through sensors.
+
+    ``basis`` is :math:`(C V)^\top`, so the model decodes to the sensors; ``lift`` maps
+    sensors to coordinates (the least-squares inverse of ``C V``).
+    """
+
+    lift: Array | None = None
+
+    def project(self, observations: np.ndarray) -> np.ndarray:
+        """The coordinates of sensor values: the lift."""
+        assert self.lift is not None
+        return np.asarray(observations @ self.lift)
+
+
+def fitted_model(
+    data: Trajectories, task: Any, basis: Array, kind: str, how: str
+) -> tuple[LatentMap, bool]:
+    r"""The latent map of ``kind`` fitted ``how`` (noise-free, one-step or output error).
+
+    ``noise-free`` fits the true states' coordinates :math:`V^\top x` (the model class
+    alone); the others the noisy sensors through the lift. Also returns False if the output
+    error fit left the floating-point range (it keeps the last finite iterate).
+    """
+    if how == "noise-free":
+        observed, windows = basis, data.states
+    else:
+        observed, windows = basis[np.asarray(task.sensors)], data.noisy
+    model = GridModel(observed.T.copy(), kind, *_zero_parameters(basis.shape[1], kind, task))
+    model.lift = np.linalg.pinv(observed).T
+    qc.fit_one_step(model, *qc.transitions(windows, data.actions))
+    finite = True
+    if how == "output error":
+        starts = range(0, STEPS - qc.HORIZON + 1, qc.STRIDE)
+        cut = np.concatenate([windows[:, s : s + qc.HORIZON + 1] for s in starts])
+        acts = np.concatenate([data.actions[:, s : s + qc.HORIZON] for s in starts])
+        finite = qc.fit_output_error(model, cut, acts)
+    return model.step, finite
+
+
+def _zero_parameters(r: int, kind: str, task: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    zero = qc.FourierModel.zero(np.eye(r), kind, task.n_actions)
+    return zero.w, zero.q
+
+
+def physics_model(task: Any, basis: Array, name: str) -> LatentMap:
+    """The projected true solver or the projected exact linearisation."""
+    if name == "true solver":
+        solver = task.solver
+        return lambda z, u: np.asarray(solver.step(z @ basis.T, u) @ basis)
+    lin = burgers_linearisation(task)
+    a, b = basis.T @ lin.A @ basis, basis.T @ lin.B
+    return lambda z, u: z @ a.T + u @ b.T
+
+
+# -- one case ----------------------------------------------------------------------------------
+
+
+def _windows(rewards: Array, case: str) -> dict[str, Array]:
+    return {w: rewards[:, a:b].mean(axis=1) for w, (a, b) in CASES[case].windows.items()}
+
+
+def _pick_and_score(case: str, build: Callable[[float], Any], reference: dict[str, Array]) -> dict:
+    """Pick the process noise on ``dev``, then score on ``test`` against the reference."""
+    tic = time.perf_counter()
+    noise_var = evaluation_task(case).observation_noise_std ** 2
+    dev = {}
+    for factor in PROCESS_NOISE:
+        try:
+            rewards = evaluate(build(factor * noise_var), case, seeds="dev").rewards
+            dev[factor] = float(_windows(rewards, case)["train"].mean())
+        except DivergenceError:
+            dev[factor] = float("-inf")
+    best = max(dev, key=lambda f: dev[f])
+    entry: dict[str, Any] = {"process_noise": best, "dev": {str(k): v for k, v in dev.items()}}
+    if not np.isfinite(dev[best]):
+        entry["windows"] = None
+        return entry
+    means = _windows(evaluate(build(best * noise_var), case, seeds="test").rewards, case)
+    entry["windows"] = {}
+    for window, m in means.items():
+        diff = paired_difference(m, reference[window])
+        entry["windows"][window] = {
+            "mean": summarize(m).mean,
+            "ci95": list(summarize(m).ci95),
+            "difference": {"mean": diff.mean, "ci95": list(diff.ci95), "p_value": diff.p_value},
+        }
+    entry["wall_time_s"] = time.perf_counter() - tic
+    return entry
+
+
+def measure(case: str) -> dict[str, Any]:
+    """Every row of one bell case."""
+    torch.set_num_threads(1)
+    task = evaluation_task(case)
+    prior = empirical_prior(task, CASES[case].warmup_steps)
+    lqg = evaluate(PhysicsLQG(task, *prior), case, seeds="test").rewards
+    reference = _windows(lqg, case)
+    rows = [
+        {
+            "model": "lqg",
+            "latent": None,
+            "data": "-",
+            "fit": "-",
+            "process_noise": 0.0,
+            "dev": {},
+            "windows": {
+                w: {"mean": summarize(m).mean, "ci95": list(summarize(m).ci95)}
+                for w, m in reference.items()
+            },
+        }
+    ]
+
+    def lqg_with(var: float) -> PhysicsLQG:
+        return PhysicsLQG(task, *prior, process_noise_std=float(np.sqrt(var)))
+
+    rows.append(
+        {
+            "model": "lqg, process noise",
+            "latent": None,
+            "data": "-",
+            "fit": "-",
+            **_pick_and_score(case, lqg_with, reference),
+        }
+    )
+    log(f"{case}: lqg done")
+    data = training_data(case)
+    n = task.state_shape[0]
+    for r in LATENT:
+        basis = qc.fourier_basis(n, r).T
+        models: list[tuple[str, str, str, LatentMap, bool]] = [
+            (name, "-", "-", physics_model(task, basis, name), True)
+            for name in ("true solver", "true linearisation")
+        ]
+        for kind in KINDS:
+            for data_name, fit, how in (
+                ("noise-free", "one-step", "noise-free"),
+                ("noisy", "one-step", "one-step"),
+                ("noisy", "output error", "output error"),
+            ):
+                models.append((kind, data_name, fit, *fitted_model(data, task, basis, kind, how)))
+        for model, data_name, fit, step, finite in models:
+
+            def build(var: float, step: LatentMap = step, basis: Array = basis) -> Any:
+                return LatentFilterLQR(task, basis, step, *prior, var)
+
+            rows.append(
+                {
+                    "model": model,
+                    "latent": r,
+                    "data": data_name,
+                    "fit": fit,
+                    "finite_fit": finite,
+                    **_pick_and_score(case, build, reference),
+                }
+            )
+            log(f"{case}: r={r} {model} {data_name} {fit} done")
+    return {"rows": rows, "beside": _beside(case)}
+
+
+def _beside(case: str) -> dict[str, dict[str, float]]:
+    """The full-state EKF (results/headroom.json) and the best learned controller."""
+    room = read_result(HEADROOM, ("symctl-headroom", 1))["control"][case]["windows"]
+    board = read_result(LEADERBOARD, ("symctl-leaderboard", 1))["cases"][case]["controllers"]
+    learned = {k: v for k, v in board.items() if "/" in k}
+    out = {}
+    for window in CASES[case].windows:
+        best = max(learned, key=lambda k: learned[k]["windows"][window]["mean"])
+        out[window] = {
+            "ekf-lqr (full state, headroom.json)": room[window]["ekf-lqr"]["mean"],
+            f"best learned ({best})": learned[best]["windows"][window]["mean"],
+        }
+    return out
+
+
+# -- report ------------------------------------------------------------------------------------
+
+
+def _ci(entry: dict[str, Any]) -> str:
+    low, high = entry["ci95"]
+    return f"{entry['mean']:+.4g} [{low:+.4g}, {high:+.4g}]"
+
+
+def case_table(entry: dict[str, Any]) -> list[str]:
+    """One row per model: dev's process noise, each window's mean and difference to lqg."""
+    windows = list(entry["beside"])
+    head = " | ".join(f"{w} | {w} - lqg" for w in windows)
+    lines = [
+        f"| model | latent | data, fit | process noise | {head} |",
+        "|---|---|---|---|" + "---:|---|" * len(windows),
+    ]
+    for row in entry["rows"]:
+        latent = "full" if row["latent"] is None else str(row["latent"])
+        fit = "-" if row["data"] == "-" else f"{row['data']}, {row['fit']}"
+        if not row.get("finite_fit", True):
+            fit += " (left the floating-point range; last finite iterate)"
+        cells = []
+        for w in windows:
+            if row["windows"] is None:
+                cells += ["diverged on dev", ""]
+                continue
+            win = row["windows"][w]
+            diff = win.get("difference")
+            cells += [f"{win['mean']:.4g}", "" if diff is None else _ci(diff)]
+        lines.append(
+            f"| {row['model']} | {latent} | {fit} | {row['process_noise']:g} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    for name in entry["beside"][windows[0]]:
+        values = " | ".join(f"{entry['beside'][w][name]:.4g} | " for w in windows)
+        lines.append(f"| {name} | full | - | - | {values}|")
+    return lines
+
+
+def markdown(data: dict[str, Any]) -> str:
+    command = data["provenance"].get("command", "python benchmarks/latent_headroom.py")
+    s = data["settings"]
+    lines = [
+        f"<!-- generated by `{command}`; re-render with `python benchmarks/latent_headroom.py "
+        f"--from {s['json']} --markdown <this file>` -->",
+        "",
+        "# The bell cases' headroom at a latent model's size",
+        "",
+        "The physics LQR gain behind a Kalman filter whose model is changed one thing at a "
+        "time (`benchmarks/latent_headroom.py`; its docstring defines every row): the true "
+        f"solver projected on {' or '.join(map(str, s['latent']))} Fourier coordinates, the "
+        "projected linearisation, and linear and quadratic latent maps fitted on "
+        f"{s['trajectories'] * s['steps']:,} transitions of the training case's physics "
+        "(uniform initial conditions, never a bell), once to the true states and once to the "
+        "same trajectories' noisy sensors. Every `test` initial condition, mean reward per "
+        "step (higher is better); `- lqg`: paired difference to the leaderboard's reference "
+        "and its 95 % bootstrap interval. Process noise: the factor of the sensor noise "
+        f"variance picked on `dev` from {', '.join(map(str, s['process_noise']))}.",
+        "",
+    ]
+    for case, entry in data["cases"].items():
+        lines += [f"## `{case}`", "", *case_table(entry), ""]
+    lines += [f"Total wall time {data['wall_time_s'] / 60:.1f} min.", ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--json", type=Path, default=Path("results/latent-headroom.json"))
+    parser.add_argument("--markdown", type=Path, default=Path("reports/latent-headroom.md"))
+    parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
+    args = parser.parse_args(argv)
+    if args.source is not None:
+        atomic_write_text(args.markdown, markdown(read_result(args.source, FORMAT)))
+        return
+    argv_used = sys.argv[1:] if argv is None else list(argv)
+    command = shlex.join(["python", "benchmarks/latent_headroom.py", *argv_used])
+    origin = provenance(command)
+    tic = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        cases = dict(zip(BELL_CASES, pool.map(measure, BELL_CASES), strict=True))
+    settings = {
+        "latent": list(LATENT),
+        "process_noise": list(PROCESS_NOISE),
+        "trajectories": TRAJECTORIES,
+        "steps": STEPS,
+        "exploration": EXPLORATION,
+        "finite_difference": FINITE_DIFFERENCE,
+        "json": str(args.json),
+    }
+    data = {"settings": settings, "cases": cases, "wall_time_s": time.perf_counter() - tic}
+    write_result(args.json, FORMAT, data, command, origin=origin)
+    atomic_write_text(args.markdown, markdown(read_result(args.json, FORMAT)))
+    log(f"wrote {args.json} and {args.markdown}")
+
+
+if __name__ == "__main__":
+    main()
