@@ -384,7 +384,7 @@ def measure(case: str) -> dict[str, Any]:
     return {"rows": rows, "beside": _beside(case)}
 
 
-def _beside(case: str) -> dict[str, dict[str, float]]:
+def _beside(case: str) -> dict[str, dict[str, Any]]:
     """The full-state EKF (results/headroom.json) and the best learned controller."""
     room = read_result(HEADROOM, ("symctl-headroom", 1))["control"][case]["windows"]
     board = read_result(LEADERBOARD, ("symctl-leaderboard", 1))["cases"][case]["controllers"]
@@ -393,8 +393,8 @@ def _beside(case: str) -> dict[str, dict[str, float]]:
     for window in CASES[case].windows:
         best = max(learned, key=lambda k: learned[k]["windows"][window]["mean"])
         out[window] = {
-            "ekf-lqr (full state, headroom.json)": room[window]["ekf-lqr"]["mean"],
-            f"best learned ({best})": learned[best]["windows"][window]["mean"],
+            "ekf-lqr": room[window]["ekf-lqr"]["mean"],
+            "best learned": {"name": best, "mean": learned[best]["windows"][window]["mean"]},
         }
     return out
 
@@ -433,9 +433,11 @@ def case_table(entry: dict[str, Any]) -> list[str]:
             + " | ".join(cells)
             + " |"
         )
-    for name in entry["beside"][windows[0]]:
-        values = " | ".join(f"{entry['beside'][w][name]:.4g} | " for w in windows)
-        lines.append(f"| {name} | full | - | - | {values}|")
+    ekf = " | ".join(f"{entry['beside'][w]['ekf-lqr']:.4g} | " for w in windows)
+    lines.append(f"| ekf-lqr (the true solver, `results/headroom.json`) | full | - | - | {ekf}|")
+    best = [entry["beside"][w]["best learned"] for w in windows]
+    cells = " | ".join(f"{b['mean']:.4g} | `{b['name']}`" for b in best)
+    lines.append(f"| best learned controller (leaderboard) | - | - | - | {cells} |")
     return lines
 
 
