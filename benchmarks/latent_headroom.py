@@ -32,8 +32,10 @@ gives on a periodic domain), :data:`LATENT` states. The filter observes
   product :math:`z_i z_j`, with a constant), on :data:`TRAJECTORIES` trajectories of
   :data:`STEPS` steps (2,400 transitions: the Dyna budget) of the *training* case's physics
   (``burgers-*-nu001``: uniform initial conditions, amplitude 1, never a bell): the ``lqg``
-  closed loop plus Gaussian exploration of std :data:`EXPLORATION`, from children of
-  ``SeedSequence(ENTROPY)`` (neither the ``dev`` seeds nor the ``test`` set). Fitted to the
+  closed loop plus Gaussian exploration of std :data:`EXPLORATIONS` (1 and 3, against the
+  presets' warm-up of uniform actions in [-1, 1], std 0.58), from children of
+  ``SeedSequence(ENTROPY)`` (neither the ``dev`` seeds nor the ``test`` set; the same
+  initial conditions and exploration draws, scaled, at both strengths). Fitted to the
   true states' coordinates (``noise-free``, one-step least squares: the model class alone),
   or to the same trajectories' noisy sensors (``noisy``): one-step least squares on the
   least-squares lift of the sensors, or output error
@@ -57,11 +59,13 @@ window, and the paired difference to the ``lqg`` with its 95 % bootstrap interva
 JSON (``symctl-latent-headroom``, version 1; :func:`symctl.results.write_result`)::
 
     {"format", "format_version", "provenance",
-     "settings": {"latent", "process_noise", "trajectories", "steps", "exploration", ...},
-     "cases": {case: {"rows": [{"model", "latent", "data", "fit", "process_noise", "dev",
+     "settings": {"latent", "process_noise", "trajectories", "steps", "explorations", ...},
+     "cases": {case: {"rows": [{"model", "latent", "exploration", "data", "fit",
+                                "finite_fit", "process_noise", "dev",
                                 "windows": {window: {"mean", "ci95", "difference"}},
                                 "wall_time_s"}],
-                      "beside": {window: {name: mean}}}},
+                      "beside": {window: {"ekf-lqr": mean,
+                                          "best learned": {"name", "mean"}}}}},
      "wall_time_s"}
 """
 
@@ -103,7 +107,8 @@ FORMAT = ("symctl-latent-headroom", 1)
 BELL_CASES = ("burgers-fo-bell", "burgers-po-bell")
 LATENT = (4, 8)
 PROCESS_NOISE = (0.0, 0.01, 0.1)  # times the sensor noise variance
-TRAJECTORIES, STEPS, EXPLORATION = 24, 100, 1.0
+TRAJECTORIES, STEPS = 24, 100
+EXPLORATIONS = (1.0, 3.0)  # the std of the exploration added to the lqg's actions
 ENTROPY = 0x1A7E17
 FINITE_DIFFERENCE = 1e-6
 HEADROOM = Path("results/headroom.json")
@@ -198,7 +203,7 @@ class Trajectories:
     actions: Array  # (N, T, m)
 
 
-def training_data(case: str) -> Trajectories:
+def training_data(case: str, exploration: float) -> Trajectories:
     """:data:`TRAJECTORIES` closed-loop trajectories of the training case of a bell case."""
     task = evaluation_task(case.replace("-bell", "-nu001"))
     lqg = PhysicsLQG(task)
@@ -211,7 +216,7 @@ def training_data(case: str) -> Trajectories:
     states, noisy, actions, memory = [batch.states.copy()], [obs], [], None
     for _ in range(STEPS):
         action, memory = lqg.predict(obs, memory)
-        action = action + EXPLORATION * explore.standard_normal(action.shape)
+        action = action + exploration * explore.standard_normal(action.shape)
         action = np.clip(action, task.action_low, task.action_high)
         out = batch.step(action, rows)
         if np.any(out["diverged"]):
@@ -350,22 +355,24 @@ def measure(case: str) -> dict[str, Any]:
         }
     )
     log(f"{case}: lqg done")
-    data = training_data(case)
+    data = {std: training_data(case, std) for std in EXPLORATIONS}
     n = task.state_shape[0]
     for r in LATENT:
         basis = qc.fourier_basis(n, r).T
-        models: list[tuple[str, str, str, LatentMap, bool]] = [
-            (name, "-", "-", physics_model(task, basis, name), True)
+        models: list[tuple[str, float | None, str, str, LatentMap, bool]] = [
+            (name, None, "-", "-", physics_model(task, basis, name), True)
             for name in ("true solver", "true linearisation")
         ]
-        for kind in KINDS:
-            for data_name, fit, how in (
-                ("noise-free", "one-step", "noise-free"),
-                ("noisy", "one-step", "one-step"),
-                ("noisy", "output error", "output error"),
-            ):
-                models.append((kind, data_name, fit, *fitted_model(data, task, basis, kind, how)))
-        for model, data_name, fit, step, finite in models:
+        for std in EXPLORATIONS:
+            for kind in KINDS:
+                for data_name, fit, how in (
+                    ("noise-free", "one-step", "noise-free"),
+                    ("noisy", "one-step", "one-step"),
+                    ("noisy", "output error", "output error"),
+                ):
+                    fitted = fitted_model(data[std], task, basis, kind, how)
+                    models.append((kind, std, data_name, fit, *fitted))
+        for model, std, data_name, fit, step, finite in models:
 
             def build(var: float, step: LatentMap = step, basis: Array = basis) -> Any:
                 return LatentFilterLQR(task, basis, step, *prior, var)
@@ -374,13 +381,14 @@ def measure(case: str) -> dict[str, Any]:
                 {
                     "model": model,
                     "latent": r,
+                    "exploration": std,
                     "data": data_name,
                     "fit": fit,
                     "finite_fit": finite,
                     **_pick_and_score(case, build, reference),
                 }
             )
-            log(f"{case}: r={r} {model} {data_name} {fit} done")
+            log(f"{case}: r={r} {model} {std} {data_name} {fit} done")
     return {"rows": rows, "beside": _beside(case)}
 
 
@@ -418,6 +426,8 @@ def case_table(entry: dict[str, Any]) -> list[str]:
     for row in entry["rows"]:
         latent = "full" if row["latent"] is None else str(row["latent"])
         fit = "-" if row["data"] == "-" else f"{row['data']}, {row['fit']}"
+        if row.get("exploration") is not None:
+            fit = f"exploration {row['exploration']:g}: {fit}"
         if not row.get("finite_fit", True):
             fit += " (left the floating-point range; last finite iterate)"
         cells = []
@@ -455,8 +465,10 @@ def markdown(data: dict[str, Any]) -> str:
         f"solver projected on {' or '.join(map(str, s['latent']))} Fourier coordinates, the "
         "projected linearisation, and linear and quadratic latent maps fitted on "
         f"{s['trajectories'] * s['steps']:,} transitions of the training case's physics "
-        "(uniform initial conditions, never a bell), once to the true states and once to the "
-        "same trajectories' noisy sensors. Every `test` initial condition, mean reward per "
+        "(uniform initial conditions, never a bell) under the `lqg` plus Gaussian exploration "
+        f"of std {' or '.join(f'{e:g}' for e in s['explorations'])} (the presets' warm-up: "
+        "uniform in [-1, 1], std 0.58), once to the true states and once to the same "
+        "trajectories' noisy sensors. Every `test` initial condition, mean reward per "
         "step (higher is better); `- lqg`: paired difference to the leaderboard's reference "
         "and its 95 % bootstrap interval. Process noise: the factor of the sensor noise "
         f"variance picked on `dev` from {', '.join(map(str, s['process_noise']))}.",
@@ -489,7 +501,7 @@ def main(argv: list[str] | None = None) -> None:
         "process_noise": list(PROCESS_NOISE),
         "trajectories": TRAJECTORIES,
         "steps": STEPS,
-        "exploration": EXPLORATION,
+        "explorations": list(EXPLORATIONS),
         "finite_difference": FINITE_DIFFERENCE,
         "json": str(args.json),
     }
