@@ -15,7 +15,7 @@ training seed, the two runs compared on:
 - its active terms;
 - the run's own benchmark on the five ``dev`` initial conditions, train window, per-step
   reward of the NMPC and of the PPO policy (the LMPC scores what the NMPC does where the
-  models are linear);
+  models are linear); with ``--bell`` also the LMPC's, and the three on the bell case;
 - the wall time of the last refit (the runs come from two sweeps on a shared machine: an
   indication, not a benchmark).
 """
@@ -40,6 +40,12 @@ METRICS = (
     ("PPO on dev, train window", "ppo", 3),
     ("last refit, s", "last_fit_s", 1),
 )
+BELL_METRICS = (
+    ("LMPC on dev, train window", "lmpc", 3),
+    ("NMPC on dev, bell train window", "nmpc_bell", 1),
+    ("LMPC on dev, bell train window", "lmpc_bell", 1),
+    ("PPO on dev, bell train window", "ppo_bell", 1),
+)
 
 
 def held_out(directory: Path) -> dict[str, mq.Trajectories]:
@@ -48,7 +54,9 @@ def held_out(directory: Path) -> dict[str, mq.Trajectories]:
     return {family: mq.simulate(case, family, 16) for family in mq.FAMILIES}
 
 
-def measure(directory: Path, data: dict[str, mq.Trajectories]) -> dict[str, float]:
+def measure(
+    directory: Path, data: dict[str, mq.Trajectories], bell: bool = False
+) -> dict[str, float]:
     """One run's figures on the held-out trajectories ``data``."""
     case = mq.load_case(directory.name, directory)
     model = mq.TorchModel(copy.deepcopy(case.deployed))
@@ -63,8 +71,8 @@ def measure(directory: Path, data: dict[str, mq.Trajectories]) -> dict[str, floa
     benchmark = json.loads((directory / "benchmark.json").read_text())["controllers"]
     active = metrics["threshold"]["active_terms"]
 
-    def train_window(name: str) -> float:
-        return benchmark[name]["cases"]["nominal"]["windows"]["train"]["per_step_mean"]
+    def train_window(name: str, case: str = "nominal") -> float:
+        return benchmark[name]["cases"][case]["windows"]["train"]["per_step_mean"]
 
     return {
         "noisy": float(np.mean(noisy)),
@@ -72,21 +80,30 @@ def measure(directory: Path, data: dict[str, mq.Trajectories]) -> dict[str, floa
         "active": float(active[-1] if isinstance(active, list) else active),
         "nmpc": train_window("nmpc"),
         "ppo": train_window("ppo"),
+        "lmpc": train_window("lmpc"),
+        **{f"{c}_bell": train_window(c, "bell") for c in ("nmpc", "lmpc", "ppo") if bell},
         "last_fit_s": metrics["surrogate_fits"][-1]["wall_time_s"],
     }
 
 
-def pair_table(base: Path, ablation: Path, labels: tuple[str, str]) -> list[str]:
-    """The Markdown table of one pair: means and the per-seed differences."""
+def pair_table(
+    base: Path, ablation: Path, labels: tuple[str, str], bell: bool = False
+) -> list[str]:
+    """The Markdown table of one pair: means and the per-seed differences.
+
+    With ``bell`` also the LMPC's train window and the learned controllers' on the bell case.
+    """
     data = held_out(base / f"seed-{SEEDS[0]}")
-    rows = [[measure(root / f"seed-{seed}", data) for seed in SEEDS] for root in (base, ablation)]
+    rows = [
+        [measure(root / f"seed-{seed}", data, bell) for seed in SEEDS] for root in (base, ablation)
+    ]
     lines = [
         f"### `{base.name}` against `{ablation.name}`",
         "",
         f"| measure | {labels[0]}, mean | {labels[1]}, mean | {labels[1]} - {labels[0]} by seed |",
         "|---|---|---|---|",
     ]
-    for title, key, digits in METRICS:
+    for title, key, digits in METRICS + (BELL_METRICS if bell else ()):
         first, second = (np.array([r[key] for r in runs]) for runs in rows)
         per_seed = ", ".join(f"{d:+.{digits}f}" for d in second - first)
         lines.append(
@@ -110,6 +127,9 @@ def main() -> None:
     parser.add_argument("pairs", nargs="+", metavar="PRESET_RUNS=ABLATION_RUNS")
     parser.add_argument("--labels", nargs=2, default=("preset", "ablation"))
     parser.add_argument("--markdown", help="also write the tables to this file")
+    parser.add_argument(
+        "--bell", action="store_true", help="also the LMPC and the bell case's train window"
+    )
     args = parser.parse_args()
     pairs = []
     for pair in args.pairs:
@@ -118,7 +138,8 @@ def main() -> None:
             raise SystemExit(f"expected PRESET_RUNS=ABLATION_RUNS, got {pair!r}")
         pairs.append((Path(base), Path(ablation)))
     labels = (args.labels[0], args.labels[1])
-    emit((pair_table(base, ablation, labels) for base, ablation in pairs), args.markdown)
+    tables = (pair_table(base, ablation, labels, args.bell) for base, ablation in pairs)
+    emit(tables, args.markdown)
 
 
 if __name__ == "__main__":
