@@ -247,10 +247,16 @@ def render(
         "",
         *headroom.control_table(room),
         "",
+        "Whether a model of a latent model's size can hold the bell cases' gain, the model "
+        "inside the filter changed one thing at a time (the projected true solver, the "
+        "projected linearisation, linear and quadratic maps fitted to noise-free and to noisy "
+        "data): [latent-headroom.md](latent-headroom.md).",
+        "",
         f"Learned controllers: {', '.join(LEARNED)}. Details: "
         "[results/leaderboard/leaderboard.md](../results/leaderboard/leaderboard.md), "
         "[model-quality.md](model-quality.md), [output-error-dyna.md](output-error-dyna.md), "
-        "[oracle.md](oracle.md), [headroom.md](headroom.md); superseded measurements: "
+        "[oracle.md](oracle.md), [headroom.md](headroom.md), "
+        "[latent-headroom.md](latent-headroom.md); superseded measurements: "
         "[ablations/](ablations/README.md).",
         "",
     ]

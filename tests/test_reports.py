@@ -84,6 +84,10 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
         ),
         (["benchmarks/fit_variants.py", "--from", "results/fit-variants.json"], "fit-variants"),
         (["benchmarks/headroom.py", "--from", "results/headroom.json"], "headroom"),
+        (
+            ["benchmarks/latent_headroom.py", "--from", "results/latent-headroom.json"],
+            "latent-headroom",
+        ),
         (["benchmarks/results_page.py"], "RESULTS"),
     ],
     ids=[
@@ -92,6 +96,7 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
         "quadratic-capacity",
         "fit-variants",
         "headroom",
+        "latent-headroom",
         "RESULTS",
     ],
 )
