@@ -35,19 +35,15 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import shlex
-import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any, cast
 
 import model_quality as mq
 import numpy as np
+import result_cli
 import torch
 
-from symctl.artifacts import atomic_write_text
-from symctl.results import provenance, read_result, write_result
 from symctl.surrogate import AESINDyC, OutputErrorFit, fit_output_error
 from symctl.surrogate.autoencoder import Autoencoder
 
@@ -269,19 +265,8 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", nargs="*", default=[], metavar="CASE=DIR")
-    parser.add_argument("--json", type=Path, default=Path("results/fit-variants.json"))
-    parser.add_argument("--markdown", type=Path, default=Path("reports/fit-variants.md"))
-    parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
-    args = parser.parse_args(argv)
-    if args.source is not None:
-        atomic_write_text(args.markdown, markdown(read_result(args.source, FORMAT)))
-        return
-    argv_used = sys.argv[1:] if argv is None else list(argv)
-    command = shlex.join(["python", "benchmarks/fit_variants.py", *argv_used])
-    origin = provenance(command)
+def measure_all(args: argparse.Namespace) -> dict[str, Any]:
+    """Every run's measurements, and the settings."""
     runs = {**DEFAULT_RUNS, **dict(v.split("=", 1) for v in args.runs)}
     cases = {name: measure(name, directory) for name, directory in runs.items()}
     settings = {
@@ -292,9 +277,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         "held_out": HELD_OUT,
         "fit": dataclasses.asdict(OutputErrorFit()),
     }
-    write_result(args.json, FORMAT, {"settings": settings, "cases": cases}, origin=origin)
-    atomic_write_text(args.markdown, markdown(read_result(args.json, FORMAT)))
-    mq.log(f"wrote {args.json} and {args.markdown}")
+    return {"settings": settings, "cases": cases}
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    options = result_cli.parser(__doc__, "fit-variants")
+    options.add_argument("--runs", nargs="*", default=[], metavar="CASE=DIR")
+    result_cli.run(options, argv, "benchmarks/fit_variants.py", FORMAT, markdown, measure_all)
 
 
 if __name__ == "__main__":

@@ -65,7 +65,6 @@ JSON (``symctl-headroom``, version 1; :func:`symctl.results.write_result`)::
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -74,15 +73,15 @@ from typing import Any
 
 import model_quality as mq
 import numpy as np
+import result_cli
 import torch
 from numpy.typing import NDArray
 
-from symctl.artifacts import atomic_write_text
 from symctl.controllers import PhysicsEKF, PhysicsLQG
 from symctl.controllers.physics import burgers_linearisation, empirical_prior
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
 from symctl.evaluation.protocol import CASES
-from symctl.results import provenance, read_result, write_result
+from symctl.results import read_result
 
 Array = NDArray[np.float64]
 FORMAT = ("symctl-headroom", 1)
@@ -314,20 +313,8 @@ def markdown(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--trajectories", type=int, default=16, metavar="N")
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--json", type=Path, default=Path("results/headroom.json"))
-    parser.add_argument("--markdown", type=Path, default=Path("reports/headroom.md"))
-    parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
-    args = parser.parse_args(argv)
-    if args.source is not None:
-        atomic_write_text(args.markdown, markdown(read_result(args.source, FORMAT)))
-        return
-    argv_used = sys.argv[1:] if argv is None else list(argv)
-    command = shlex.join(["python", "benchmarks/headroom.py", *argv_used])
-    origin = provenance(command)
+def measure_all(args: argparse.Namespace) -> dict[str, Any]:
+    """The prediction and control measurements, and the settings."""
     tic = time.perf_counter()
     torch.set_num_threads(1)
     prediction = {}
@@ -345,15 +332,19 @@ def main(argv: list[str] | None = None) -> None:
         "finite_difference": PhysicsEKF.FINITE_DIFFERENCE,
         "json": str(args.json),
     }
-    data = {
+    return {
         "settings": settings,
         "prediction": prediction,
         "control": control,
         "wall_time_s": time.perf_counter() - tic,
     }
-    write_result(args.json, FORMAT, data, command, origin=origin)
-    atomic_write_text(args.markdown, markdown(read_result(args.json, FORMAT)))
-    log(f"wrote {args.json} and {args.markdown}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    options = result_cli.parser(__doc__, "headroom")
+    options.add_argument("--trajectories", type=int, default=16, metavar="N")
+    options.add_argument("--jobs", type=int, default=2)
+    result_cli.run(options, argv, "benchmarks/headroom.py", FORMAT, markdown, measure_all)
 
 
 if __name__ == "__main__":

@@ -72,7 +72,6 @@ JSON (``symctl-latent-headroom``, version 1; :func:`symctl.results.write_result`
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import time
 from collections.abc import Callable
@@ -83,10 +82,10 @@ from typing import Any
 
 import numpy as np
 import quadratic_capacity as qc
+import result_cli
 import torch
 from numpy.typing import NDArray
 
-from symctl.artifacts import atomic_write_text
 from symctl.controllers import PhysicsLQG
 from symctl.controllers.base import as_batch
 from symctl.controllers.physics import (
@@ -99,7 +98,7 @@ from symctl.envs._base import BatchedPDE
 from symctl.errors import DivergenceError
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
 from symctl.evaluation.protocol import CASES
-from symctl.results import provenance, read_result, write_result
+from symctl.results import read_result
 
 Array = NDArray[np.float64]
 LatentMap = Callable[[Array, Array], Array]
@@ -480,19 +479,8 @@ def markdown(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--json", type=Path, default=Path("results/latent-headroom.json"))
-    parser.add_argument("--markdown", type=Path, default=Path("reports/latent-headroom.md"))
-    parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
-    args = parser.parse_args(argv)
-    if args.source is not None:
-        atomic_write_text(args.markdown, markdown(read_result(args.source, FORMAT)))
-        return
-    argv_used = sys.argv[1:] if argv is None else list(argv)
-    command = shlex.join(["python", "benchmarks/latent_headroom.py", *argv_used])
-    origin = provenance(command)
+def measure_all(args: argparse.Namespace) -> dict[str, Any]:
+    """Both bell cases, one process each, and the settings."""
     tic = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         cases = dict(zip(BELL_CASES, pool.map(measure, BELL_CASES), strict=True))
@@ -505,10 +493,14 @@ def main(argv: list[str] | None = None) -> None:
         "finite_difference": FINITE_DIFFERENCE,
         "json": str(args.json),
     }
-    data = {"settings": settings, "cases": cases, "wall_time_s": time.perf_counter() - tic}
-    write_result(args.json, FORMAT, data, command, origin=origin)
-    atomic_write_text(args.markdown, markdown(read_result(args.json, FORMAT)))
-    log(f"wrote {args.json} and {args.markdown}")
+    return {"settings": settings, "cases": cases, "wall_time_s": time.perf_counter() - tic}
+
+
+def main(argv: list[str] | None = None) -> None:
+    options = result_cli.parser(__doc__, "latent-headroom")
+    options.add_argument("--jobs", type=int, default=2)
+    script = "benchmarks/latent_headroom.py"
+    result_cli.run(options, argv, script, FORMAT, markdown, measure_all)
 
 
 if __name__ == "__main__":

@@ -92,7 +92,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -101,10 +100,10 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import result_cli
 import torch
 from numpy.typing import NDArray
 
-from symctl.artifacts import atomic_write_text
 from symctl.config import PRESETS, TrainConfig
 from symctl.controllers import make_baseline
 from symctl.controllers.physics import burgers_linearisation
@@ -112,7 +111,6 @@ from symctl.data import TransitionBuffer
 from symctl.envs._base import BatchedPDE, PDETask
 from symctl.envs.tasks import BurgersTask
 from symctl.evaluation import evaluation_task
-from symctl.results import read_result, write_result
 from symctl.rl.observer import LinearObserver
 from symctl.rl.train import make_surrogate
 from symctl.runs import RunInfo, load_buffer, load_observer, load_surrogate, read_run, verify_run
@@ -1101,18 +1099,8 @@ def _run_overrides(values: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", nargs="*", default=[], metavar="CASE=DIR")
-    parser.add_argument("--cases", nargs="*", metavar="CASE", help="default: every case")
-    parser.add_argument("--trajectories", type=int, default=16, metavar="N")
-    parser.add_argument("--json", type=Path, default=Path("results/model-quality.json"))
-    parser.add_argument("--markdown", type=Path, default=Path("reports/model-quality.md"))
-    parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
-    args = parser.parse_args(argv)
-    if args.source is not None:
-        atomic_write_text(args.markdown, markdown(read_result(args.source, FORMAT)))
-        return
+def measure_all(args: argparse.Namespace) -> dict[str, Any]:
+    """Every case's measurements, and the settings."""
     if args.trajectories < 1:
         raise SystemExit(f"--trajectories must be >= 1, got {args.trajectories}")
     runs = {**DEFAULT_CASES, **_run_overrides(args.runs)}
@@ -1135,11 +1123,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         "models": DESCRIPTIONS,
         "json": str(args.json),
     }
-    argv_used = sys.argv[1:] if argv is None else list(argv)
-    command = shlex.join(["python", "benchmarks/model_quality.py", *argv_used])
-    write_result(args.json, FORMAT, {"settings": settings, "cases": cases}, command)
-    atomic_write_text(args.markdown, markdown(read_result(args.json, FORMAT)))
-    log(f"wrote {args.json} and {args.markdown}")
+    return {"settings": settings, "cases": cases}
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    options = result_cli.parser(__doc__, "model-quality")
+    options.add_argument("--runs", nargs="*", default=[], metavar="CASE=DIR")
+    options.add_argument("--cases", nargs="*", metavar="CASE", help="default: every case")
+    options.add_argument("--trajectories", type=int, default=16, metavar="N")
+    result_cli.run(options, argv, "benchmarks/model_quality.py", FORMAT, markdown, measure_all)
 
 
 if __name__ == "__main__":

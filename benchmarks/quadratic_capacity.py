@@ -44,20 +44,15 @@ model's encoder).
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import model_quality as mq
 import numpy as np
+import result_cli
 import torch
-
-from symctl.artifacts import atomic_write_text
-from symctl.results import provenance, read_result, write_result
 
 FORMAT = ("symctl-quadratic-capacity", 1)
 DEFAULT_RUNS = {
@@ -387,20 +382,9 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", nargs="*", default=[], metavar="CASE=DIR")
-    parser.add_argument("--json", type=Path, default=Path("results/quadratic-capacity.json"))
-    parser.add_argument("--markdown", type=Path, default=Path("reports/quadratic-capacity.md"))
-    parser.add_argument("--from", dest="source", type=Path, help="only re-render this JSON")
-    args = parser.parse_args(argv)
-    if args.source is not None:
-        atomic_write_text(args.markdown, markdown(read_result(args.source, FORMAT)))
-        return
+def measure_all(args: argparse.Namespace) -> dict[str, Any]:
+    """Every run's measurements, and the settings."""
     torch.set_default_dtype(torch.float64)
-    argv_used = sys.argv[1:] if argv is None else list(argv)
-    command = shlex.join(["python", "benchmarks/quadratic_capacity.py", *argv_used])
-    origin = provenance(command)  # the code that runs, before it runs
     runs = {**DEFAULT_RUNS, **dict(v.split("=", 1) for v in args.runs)}
     cases = {name: measure(name, directory) for name, directory in runs.items()}
     settings = {
@@ -414,9 +398,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         "ridge": RIDGE,
         "encoder_ridge": ENCODER_RIDGE,
     }
-    write_result(args.json, FORMAT, {"settings": settings, "cases": cases}, origin=origin)
-    atomic_write_text(args.markdown, markdown(read_result(args.json, FORMAT)))
-    mq.log(f"wrote {args.json} and {args.markdown}")
+    return {"settings": settings, "cases": cases}
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    options = result_cli.parser(__doc__, "quadratic-capacity")
+    options.add_argument("--runs", nargs="*", default=[], metavar="CASE=DIR")
+    script = "benchmarks/quadratic_capacity.py"
+    result_cli.run(options, argv, script, FORMAT, markdown, measure_all)
 
 
 if __name__ == "__main__":
