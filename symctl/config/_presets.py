@@ -99,6 +99,10 @@ def _linear_id(env: str, nu: bool) -> TrainConfig:
         },
         surrogate=replace(_instrumental(env if k == 2 else f"{env}-lat{k}"), activation="identity"),
         warmup_steps=1000,
+        # actions uniform in [-3, 3] per actuator, not [-1, 1]: data that excite the modes
+        # the model must identify through the sensor noise (reports/ablations/warmup-box.md)
+        warmup_low=-3.0,
+        warmup_high=3.0,
         n_collections=7,  # 1000 + 7 x 200: the k5 budget of 2400 real steps
         conserved_mean=True,
         **({"nu": 0.01} if nu else {}),
