@@ -261,7 +261,8 @@ class TrainConfig:
     warmup_steps : int
         Random-action real steps before the first fit (Dyna), actions drawn uniformly from
         ``[warmup_low, warmup_high]`` per actuator in physical units (Burgers: U[-1, 1], the
-        paper's; NS: U[0, 4]).
+        paper's, and U[-3, 3] in the output-error and linear-identification presets; NS:
+        U[0, 4]).
     steps_per_collection : int
         Real steps collected with the current policy after each round of surrogate training.
     ppo_updates_per_collection : int
