@@ -11,7 +11,8 @@ For every case and every learned controller (``preset/controller``) in both, per
 each initial condition's per-step reward averaged over the training seeds, and the paired
 difference ``after - before`` over the initial conditions with its 95 % bootstrap interval
 (:func:`symctl.evaluation.paired_difference`). The training seeds of the two leaderboards
-are different runs, so they are averaged, not paired. A question asked of ``dev`` is
+are different runs, so they are averaged, not paired; a controller whose values are the same
+in both (the same runs) is left out. A question asked of ``dev`` is
 answered here without any choice made on ``test``.
 """
 
@@ -32,17 +33,26 @@ def _values(directory: Path) -> dict:
     return read_result(directory / "values.json", FORMAT)["cases"]
 
 
-def pair_table(before: Path, after: Path, labels: tuple[str, str]) -> list[str]:
-    """One Markdown table: every shared learned controller, case and window."""
+def pair_table(
+    before: Path,
+    after: Path,
+    labels: tuple[str, str],
+    only: tuple[str, ...] | None = None,
+) -> list[str]:
+    """One Markdown table: every shared learned controller (or those named), case and window."""
     old, new = _values(before), _values(after)
     lines = [
         f"| case | controller | window | {labels[0]} | {labels[1]} | {labels[1]} - {labels[0]} |",
         "|---|---|---|---:|---:|---|",
     ]
-    for case, controllers in new.items():
-        for name, windows in controllers.items():
+    for case, entries in new.items():
+        for name, windows in entries.items():
             if "/" not in name or name not in old.get(case, {}):
                 continue
+            if only is not None and name.split("/")[1] not in only:
+                continue
+            if old[case][name] == windows:
+                continue  # the same runs in both: nothing to compare
             for window, seeds in windows.items():
                 a = np.mean(np.asarray(old[case][name][window], dtype=float), axis=0)
                 b = np.mean(np.asarray(seeds, dtype=float), axis=0)
@@ -61,8 +71,10 @@ def main() -> None:
     parser.add_argument("after", type=Path)
     parser.add_argument("--labels", nargs=2, default=("before", "after"))
     parser.add_argument("--markdown", type=Path, help="also write the table to this file")
+    parser.add_argument("--controllers", nargs="*", help="only these (ppo, nmpc, lmpc, lqr)")
     args = parser.parse_args()
-    lines = pair_table(args.before, args.after, (args.labels[0], args.labels[1]))
+    only = None if args.controllers is None else tuple(args.controllers)
+    lines = pair_table(args.before, args.after, (args.labels[0], args.labels[1]), only)
     print("\n".join(lines))
     if args.markdown:
         args.markdown.write_text("\n".join(lines) + "\n")
