@@ -294,16 +294,17 @@ def _pick_and_score(case: str, build: Callable[[float], Any], reference: dict[st
     """Pick the process noise on ``dev``, then score on ``test`` against the reference."""
     tic = time.perf_counter()
     noise_var = evaluation_task(case).observation_noise_std ** 2
-    dev = {}
+    dev: dict[float, float | None] = {}  # None: the filter diverged
     for factor in PROCESS_NOISE:
         try:
             rewards = evaluate(build(factor * noise_var), case, seeds="dev").rewards
             dev[factor] = float(_windows(rewards, case)["train"].mean())
         except DivergenceError:
-            dev[factor] = float("-inf")
-    best = max(dev, key=lambda f: dev[f])
+            dev[factor] = None
+    finite = {f: v for f, v in dev.items() if v is not None}
+    best = max(finite, key=lambda f: finite[f]) if finite else None
     entry: dict[str, Any] = {"process_noise": best, "dev": {str(k): v for k, v in dev.items()}}
-    if not np.isfinite(dev[best]):
+    if best is None:
         entry["windows"] = None
         return entry
     means = _windows(evaluate(build(best * noise_var), case, seeds="test").rewards, case)
@@ -414,6 +415,10 @@ def _ci(entry: dict[str, Any]) -> str:
     return f"{entry['mean']:+.4g} [{low:+.4g}, {high:+.4g}]"
 
 
+def _noise(factor: float | None) -> str:
+    return "-" if factor is None else f"{factor:g}"
+
+
 def case_table(entry: dict[str, Any]) -> list[str]:
     """One row per model: dev's process noise, each window's mean and difference to lqg."""
     windows = list(entry["beside"])
@@ -438,7 +443,7 @@ def case_table(entry: dict[str, Any]) -> list[str]:
             diff = win.get("difference")
             cells += [f"{win['mean']:.4g}", "" if diff is None else _ci(diff)]
         lines.append(
-            f"| {row['model']} | {latent} | {fit} | {row['process_noise']:g} | "
+            f"| {row['model']} | {latent} | {fit} | {_noise(row['process_noise'])} | "
             + " | ".join(cells)
             + " |"
         )
