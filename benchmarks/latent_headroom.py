@@ -80,6 +80,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import headroom
 import numpy as np
 import quadratic_capacity as qc
 import result_cli
@@ -111,7 +112,6 @@ EXPLORATIONS = (1.0, 3.0)  # the std of the exploration added to the lqg's actio
 ENTROPY = 0x1A7E17
 FINITE_DIFFERENCE = 1e-6
 HEADROOM = Path("results/headroom.json")
-LEADERBOARD = Path("results/leaderboard/leaderboard.json")
 KINDS = ("linear", "quadratic")
 
 
@@ -256,8 +256,8 @@ def fitted_model(
         observed, windows = basis, data.states
     else:
         observed, windows = basis[np.asarray(task.sensors)], data.noisy
-    model = GridModel(observed.T.copy(), kind, *_zero_parameters(basis.shape[1], kind, task))
-    model.lift = np.linalg.pinv(observed).T
+    zero = qc.FourierModel.zero(observed.T.copy(), kind, task.n_actions)
+    model = GridModel(zero.basis, kind, zero.w, zero.q, lift=np.linalg.pinv(observed).T)
     qc.fit_one_step(model, *qc.transitions(windows, data.actions))
     finite = True
     if how == "output error":
@@ -266,11 +266,6 @@ def fitted_model(
         acts = np.concatenate([data.actions[:, s : s + qc.HORIZON] for s in starts])
         finite = qc.fit_output_error(model, cut, acts)
     return model.step, finite
-
-
-def _zero_parameters(r: int, kind: str, task: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    zero = qc.FourierModel.zero(np.eye(r), kind, task.n_actions)
-    return zero.w, zero.q
 
 
 def physics_model(task: Any, basis: Array, name: str) -> LatentMap:
@@ -394,8 +389,9 @@ def measure(case: str) -> dict[str, Any]:
 
 def _beside(case: str) -> dict[str, dict[str, Any]]:
     """The full-state EKF (results/headroom.json) and the best learned controller."""
-    room = read_result(HEADROOM, ("symctl-headroom", 1))["control"][case]["windows"]
-    board = read_result(LEADERBOARD, ("symctl-leaderboard", 1))["cases"][case]["controllers"]
+    room = read_result(HEADROOM, headroom.FORMAT)["control"][case]["windows"]
+    board = read_result(headroom.LEADERBOARD, headroom.LEADERBOARD_FORMAT)["cases"][case]
+    board = board["controllers"]
     learned = {k: v for k, v in board.items() if "/" in k}
     out = {}
     for window in CASES[case].windows:
@@ -408,11 +404,6 @@ def _beside(case: str) -> dict[str, dict[str, Any]]:
 
 
 # -- report ------------------------------------------------------------------------------------
-
-
-def _ci(entry: dict[str, Any]) -> str:
-    low, high = entry["ci95"]
-    return f"{entry['mean']:+.4g} [{low:+.4g}, {high:+.4g}]"
 
 
 def _noise(factor: float | None) -> str:
@@ -441,7 +432,7 @@ def case_table(entry: dict[str, Any]) -> list[str]:
                 continue
             win = row["windows"][w]
             diff = win.get("difference")
-            cells += [f"{win['mean']:.4g}", "" if diff is None else _ci(diff)]
+            cells += [f"{win['mean']:.4g}", "" if diff is None else headroom._ci(diff)]
         lines.append(
             f"| {row['model']} | {latent} | {fit} | {_noise(row['process_noise'])} | "
             + " | ".join(cells)
