@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -174,42 +175,127 @@ def _windows(
     return runs[steps % stride == 0]
 
 
+Trajectory = Callable[[torch.Tensor], torch.Tensor]  # initial states -> (S, H + 1, k)
+
+
+def _jacobian(f: Trajectory, z: torch.Tensor) -> torch.Tensor:
+    """The Jacobian of every window's ``m`` outputs in its own state, ``(S, m, k)``.
+
+    ``f`` maps the windows' states ``(S, k)`` to ``(S, m)``, window by window; one
+    forward-mode derivative per latent direction.
+    """
+    basis = torch.eye(z.shape[1], dtype=z.dtype)
+    return torch.stack(
+        [torch.func.jvp(f, (z,), (basis[i].expand_as(z),))[1] for i in range(len(basis))], -1
+    )
+
+
+class _Outputs:
+    """The output and encoder terms of the loss: the latent trajectories decoded and compared.
+
+    ``target`` holds the windows' observations in normalised units, ``(S, H + 1, n_obs)``.
+    """
+
+    def __init__(self, model: AESINDyC, target: torch.Tensor) -> None:
+        self.ae, self.target, self.n_obs = model.state_ae, target, target.shape[-1]
+
+    def terms(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mean squared output error per feature and the encoder's mean squared error."""
+        output = ((self.ae.decoder(states) - self.target) ** 2).sum(-1).mean() / self.n_obs
+        encoder = ((self.ae.encoder(self.target) - states.detach()) ** 2).sum(-1).mean()
+        return output, encoder
+
+    def normal_equations(
+        self, trajectory: Trajectory, z: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        r"""Every window's Gauss-Newton normal equations in its initial state.
+
+        :math:`J^\top J` and :math:`J^\top r` of the window's output residual :math:`r`,
+        ``(S, k, k)`` and ``(S, k)``.
+        """
+
+        def residual(z0: torch.Tensor) -> torch.Tensor:
+            return (self.ae.decoder(trajectory(z0)) - self.target).flatten(1)
+
+        jac = _jacobian(residual, z)  # (S, (H + 1) n_obs, k)
+        return jac.transpose(1, 2) @ jac, (jac.transpose(1, 2) @ residual(z)[..., None])[..., 0]
+
+
+class _LinearOutputs(_Outputs):
+    r"""The same terms for a linear (identity) state autoencoder, without decoding.
+
+    With the effective decoder :math:`D z + d` (the product of its two layers) and an
+    observation :math:`x`, :math:`\lVert D z + d - x\rVert^2 = z^\top G z - 2 z^\top c +
+    \lVert x - d\rVert^2`, :math:`G = D^\top D`, :math:`c = D^\top (x - d)`; the encoder is
+    :math:`E x + e`. One product of every observation with :math:`[D, E^\top]` per
+    iteration, ``n_obs`` by twice the latent size, replaces decoding every state into the
+    observation space and encoding through the hidden layer (on the cavity's 882 sensors,
+    84 hidden units and 6 latent states a refit is several times faster:
+    docs/performance.md). The same function of the same parameters, gradients included,
+    summed in float64: the form cancels (the squared error is about a hundredth of the
+    observations' energy), and in a float32 model's precision it lost three digits of the
+    gradient. The Gauss-Newton state steps work in the latent space too:
+    with :math:`\Phi_h = \partial z_h / \partial \zeta`,
+    :math:`J^\top J = \sum_h \Phi_h^\top G \Phi_h` and
+    :math:`J^\top r = \sum_h \Phi_h^\top (G z_h - c_h)`.
+    """
+
+    def __init__(self, model: AESINDyC, target: torch.Tensor) -> None:
+        super().__init__(model, target)
+        self.flat = target.reshape(-1, self.n_obs).double()
+        self.total, self.energy = self.flat.sum(0), (self.flat**2).sum()
+
+    def _maps(self) -> tuple[torch.Tensor, ...]:
+        """The effective encoder ``(k, n_obs)``, its bias, decoder ``(n_obs, k)``, its bias."""
+        maps = []
+        for layers in (self.ae.encoder, self.ae.decoder):
+            first, last = cast(torch.nn.Linear, layers[0]), cast(torch.nn.Linear, layers[2])
+            weight, bias = last.weight @ first.weight, last.weight @ first.bias + last.bias
+            maps += [weight.double(), bias.double()]
+        return tuple(maps)
+
+    def terms(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        enc, e, dec, d = self._maps()
+        k, z = dec.shape[1], states.reshape(-1, dec.shape[1]).double()
+        both = self.flat @ torch.cat([dec, enc.T], 1)  # (N, 2 k): x D and E x
+        c = both[:, :k] - d @ dec
+        rest = self.energy - 2 * d @ self.total + len(z) * d @ d  # sum of |x - d|^2
+        squares = ((z @ (dec.T @ dec)) * z).sum() - 2 * (z * c).sum() + rest
+        encoder = ((both[:, k:] + e - z.detach()) ** 2).sum(-1).mean()
+        return (squares / len(z) / self.n_obs).to(states.dtype), encoder.to(states.dtype)
+
+    def normal_equations(
+        self, trajectory: Trajectory, z: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        _, _, dec, d = self._maps()
+        gram, states = dec.T @ dec, trajectory(z).double()
+        c = (self.flat @ dec - d @ dec).reshape(states.shape)
+        phi = _jacobian(lambda z0: trajectory(z0).flatten(1), z).double()
+        phi = phi.reshape(*states.shape, -1)
+        normal = torch.einsum("shai,ab,shbj->sij", phi, gram, phi)
+        gradient = torch.einsum("shai,sha->si", phi, states @ gram - c)
+        return normal.to(z.dtype), gradient.to(z.dtype)
+
+
 def _fit_states(
-    model: AESINDyC,
-    zeta: torch.nn.Parameter,
-    actions: torch.Tensor,
-    target: torch.Tensor,
-    steps: int,
+    outputs: _Outputs, trajectory: Trajectory, zeta: torch.nn.Parameter, steps: int
 ) -> None:
     """Gauss-Newton steps on every window's initial state ``zeta``, the model held.
 
     Each window's residual, its decoded rollout less its observations, is linearised in its
-    initial state by one forward-mode derivative per latent direction; the damped normal
-    equations then give every window's step at once. Exact in one step for a linear latent
-    map and decoder. A step that makes the residual non-finite is not taken.
+    initial state (:meth:`_Outputs.normal_equations`); the damped normal equations then give
+    every window's step at once. Exact in one step for a linear latent map and decoder. A
+    step whose rollout is not finite is not taken.
     """
-    sx = model.state_ae
-
-    def residual(z0: torch.Tensor) -> torch.Tensor:
-        states = torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
-        return (sx.decoder(states) - target).flatten(1)  # (S, (H + 1) n_obs)
-
     k = zeta.shape[1]
     with torch.no_grad():
         z = zeta.detach().clone()
         for _ in range(steps):
-            r = residual(z)
-            basis = torch.eye(k, dtype=z.dtype)
-            jac = torch.stack(
-                [torch.func.jvp(residual, (z,), (basis[i].expand_as(z),))[1] for i in range(k)],
-                -1,
-            )  # (S, (H + 1) n_obs, k)
-            normal = jac.transpose(1, 2) @ jac
+            normal, gradient = outputs.normal_equations(trajectory, z)
             damping = 1e-9 * normal.diagonal(dim1=1, dim2=2).mean(1).clamp_min(1e-12)
             normal = normal + damping[:, None, None] * torch.eye(k, dtype=z.dtype)
-            step = torch.linalg.solve(normal, -(jac.transpose(1, 2) @ r[..., None]))[..., 0]
-            trial = z + step
-            if not torch.all(torch.isfinite(residual(trial))):
+            trial = z - torch.linalg.solve(normal, gradient[..., None])[..., 0]
+            if not torch.all(torch.isfinite(trajectory(trial))):
                 break
             z = trial
         zeta.copy_(z)
@@ -340,13 +426,14 @@ def fit_output_error(
     free = 1.0 - model.fixed_entries  # a conserved coordinate keeps its coefficient 1
     hook = model.xi.register_hook(lambda grad: grad * free)
     optimiser = torch.optim.Adam(params, lr=s.lr, fused=True)  # one kernel per step
-    n_obs = target.shape[-1]
     history: list[float] = []
+    outputs = (_LinearOutputs if sx.activation == "identity" else _Outputs)(model, target)
+
+    def trajectory(z0: torch.Tensor) -> torch.Tensor:
+        return torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
 
     def terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        states = torch.cat([zeta[:, None], model.rollout(zeta, actions)], 1)
-        output = ((sx.decoder(states) - target) ** 2).sum(-1).mean() / n_obs
-        encoder = ((sx.encoder(target) - states.detach()) ** 2).sum(-1).mean()
+        output, encoder = outputs.terms(trajectory(zeta))
         loss = output + s.encoder_weight * encoder + s.sparsity * model.coefficients.abs().sum()
         return loss, output, encoder
 
@@ -355,7 +442,7 @@ def fit_output_error(
     try:
         model.train()
         if s.state_steps:
-            _fit_states(model, zeta, actions, target, s.state_steps)
+            _fit_states(outputs, trajectory, zeta, s.state_steps)
         diverged: int | None = None
         previous = start, zeta.detach().clone()
         for iteration in range(s.iterations):

@@ -280,3 +280,43 @@ def test_the_sensor_mean_is_held_where_the_sensors_see_the_whole_field():
     assert held["burgers-fo-k5"] and held["burgers-fo-nu001-k5"]
     assert not held["burgers-po-k5"] and not held["burgers-po-nu001-k5"]  # 48 of 256 points
     assert not held["burgers-fo-k5-linear-id"] and not held["ns-k5"]  # no output-error fit / mean
+
+
+def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(known):
+    """The latent-space form of the loss, its gradients and the Gauss-Newton normal equations
+    (``_LinearOutputs``) equal decoding every state (``_Outputs``), in float64 to rounding."""
+    from symctl.surrogate.output_error import _LinearOutputs, _Outputs, _windows
+
+    train = known["train"]
+    arch = Architecture(N_OBS, 2, 2, 2, 6, 4, activation="identity", state_degree=2)
+    model = Surrogate(arch, epochs=1, seed=0).fit(train).model_.double()
+    with torch.no_grad():  # biases and quadratic terms nonzero: every part of the form used
+        for p in model.parameters():
+            p.add_(
+                0.05
+                * torch.randn(p.shape, dtype=p.dtype, generator=torch.Generator().manual_seed(1))
+            )
+    runs = _windows(train, None, 5, 5)  # short windows: the perturbed model stays finite
+    obs = np.concatenate([train.observations[runs[:, :1]], train.next_observations[runs]], 1)
+    sx = model.state_ae
+    target = (torch.tensor(obs) - sx.mean) / sx.scale
+    actions = torch.tensor(train.actions[runs])
+
+    def trajectory(z0):
+        return torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
+
+    found = []
+    for outputs in (_Outputs(model, target), _LinearOutputs(model, target)):
+        model.zero_grad()
+        zeta = sx.encoder(target[:, 0]).detach().requires_grad_(True)
+        output, encoder = outputs.terms(trajectory(zeta))
+        (output + 0.3 * encoder).backward()
+        grads = [p.grad.clone() for p in model.parameters() if p.grad is not None]
+        with torch.no_grad():
+            normal, gradient = outputs.normal_equations(trajectory, zeta.detach())
+        found.append([output, encoder, *grads, zeta.grad, normal, gradient])
+    assert len(found[0]) == len(found[1]) > 8
+    for decoded, latent in zip(*found, strict=True):
+        scale = float(decoded.abs().max())
+        assert 0 < scale < np.inf
+        assert float((decoded - latent).abs().max()) <= 1e-10 * scale
