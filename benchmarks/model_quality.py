@@ -910,6 +910,11 @@ def _best(
     return best, finite[best]
 
 
+def _ratio(value: float) -> str:
+    """Two decimals, or three digits and an exponent for a rollout that blew up."""
+    return f"{value:.2f}" if abs(value) < 1e3 else f"{value:.2e}"
+
+
 def _ratio_table(data: dict[str, Any]) -> list[str]:
     lines = [
         "| case | " + " | ".join(FAMILIES) + " |",
@@ -926,7 +931,7 @@ def _ratio_table(data: dict[str, Any]) -> list[str]:
             if found is None or quadratic is None:
                 cells.append("∞" if quadratic is None else "-")
                 continue
-            cells.append(f"{quadratic / found[1]:.2f} (vs {found[0]})")
+            cells.append(f"{_ratio(quadratic / found[1])} (vs {found[0]})")
         lines.append(f"| `{case}` | " + " | ".join(cells) + " |")
     return lines
 
@@ -950,7 +955,7 @@ def target_table(data: dict[str, Any]) -> list[str]:
                     cells.append("-")
                     continue
                 best, theirs = found
-                cells.append(f"{mine:.3g} / {theirs:.3g} = {mine / theirs:.2f} ({best})")
+                cells.append(f"{mine:.3g} / {theirs:.3g} = {_ratio(mine / theirs)} ({best})")
             lines.append(f"| `{case}` | {start} | " + " | ".join(cells) + " |")
     return lines
 
