@@ -314,7 +314,7 @@ def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(know
         grads = [p.grad.clone() for p in model.parameters() if p.grad is not None]
         with torch.no_grad():
             normal, gradient = outputs.normal_equations(trajectory, zeta.detach())
-        found.append([output, encoder, *grads, zeta.grad, normal, gradient])
+        found.append([t.detach() for t in (output, encoder, *grads, zeta.grad, normal, gradient)])
     assert len(found[0]) == len(found[1]) > 8
     for decoded, latent in zip(*found, strict=True):
         scale = float(decoded.abs().max())
