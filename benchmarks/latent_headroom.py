@@ -1,6 +1,6 @@
 r"""What a latent model of the presets' size could gain on the bell cases, and what stops it.
 
-Run on demand (about twenty minutes on two cores)::
+Run on demand (about twenty-five minutes on two cores)::
 
     python benchmarks/latent_headroom.py \
         --json results/latent-headroom.json --markdown reports/latent-headroom.md
@@ -28,8 +28,12 @@ gives on a periodic domain), :data:`LATENT` states. The filter observes
   decoded state, projected back (the best an ``r``-state model can be);
 - ``true linearisation``: :math:`V^\top (A V z + B u)`, the exact zero-state linearisation
   projected;
-- fitted, ``linear`` or ``quadratic`` (:class:`quadratic_capacity.FourierModel`: every
-  product :math:`z_i z_j`, with a constant), on :data:`TRAJECTORIES` trajectories of
+- fitted, ``linear``, ``quadratic`` (:class:`quadratic_capacity.FourierModel`: every
+  product :math:`z_i z_j`, with a constant) or ``energy-preserving`` (the quadratic part
+  :math:`q(z) = \sum_{k} z_k (Q_k - Q_k^\top) z`, orthogonal to :math:`z` as Burgers'
+  advection is to the field on the periodic domain: it moves energy between the modes and
+  neither adds nor removes any; 224 quadratic coefficients at 8 states instead of 288),
+  on :data:`TRAJECTORIES` trajectories of
   :data:`STEPS` steps (2,400 transitions: the Dyna budget) of the *training* case's physics
   (``burgers-*-nu001``: uniform initial conditions, amplitude 1, never a bell): the ``lqg``
   closed loop plus Gaussian exploration of std :data:`EXPLORATIONS` (1 and 3, against the
@@ -112,7 +116,7 @@ EXPLORATIONS = (1.0, 3.0)  # the std of the exploration added to the lqg's actio
 ENTROPY = 0x1A7E17
 FINITE_DIFFERENCE = 1e-6
 HEADROOM = Path("results/headroom.json")
-KINDS = ("linear", "quadratic")
+KINDS = ("linear", "quadratic", "energy-preserving")
 
 
 def log(message: str) -> None:
@@ -458,7 +462,8 @@ def markdown(data: dict[str, Any]) -> str:
         "The physics LQR gain behind a Kalman filter whose model is changed one thing at a "
         "time (`benchmarks/latent_headroom.py`; its docstring defines every row): the true "
         f"solver projected on {' or '.join(map(str, s['latent']))} Fourier coordinates, the "
-        "projected linearisation, and linear and quadratic latent maps fitted on "
+        "projected linearisation, and linear, quadratic and energy-preserving quadratic "
+        "latent maps fitted on "
         f"{s['trajectories'] * s['steps']:,} transitions of the training case's physics "
         "(uniform initial conditions, never a bell) under the `lqg` plus Gaussian exploration "
         f"of std {' or '.join(f'{e:g}' for e in s['explorations'])} (the presets' warm-up: "
