@@ -249,8 +249,8 @@ def render(
         "",
         "Whether a model of a latent model's size can hold the bell cases' gain, the model "
         "inside the filter changed one thing at a time (the projected true solver, the "
-        "projected linearisation, linear and quadratic maps fitted to noise-free and to noisy "
-        "data): [latent-headroom.md](latent-headroom.md).",
+        "projected linearisation, linear, quadratic and energy-preserving quadratic maps "
+        "fitted to noise-free and to noisy data): [latent-headroom.md](latent-headroom.md).",
         "",
         f"Learned controllers: {', '.join(LEARNED)}. Details: "
         "[results/leaderboard/leaderboard.md](../results/leaderboard/leaderboard.md), "
