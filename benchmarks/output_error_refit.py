@@ -1,6 +1,6 @@
 """One warm output-error refit, decoding every state against the latent-space form (a benchmark).
 
-Run: ``.venv/bin/python benchmarks/output_error_refit.py [--repeats 3]`` (about two minutes
+Run: ``.venv/bin/python benchmarks/output_error_refit.py [--repeats 3]`` (about three minutes
 on 2 cores; reads the leaderboard's ``seed-0`` runs, ``runs/leaderboard``, which
 ``symctl sweep benchmarks/leaderboard/sweep.toml --out runs/leaderboard`` makes).
 
