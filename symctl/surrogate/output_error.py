@@ -227,14 +227,16 @@ class _LinearOutputs(_Outputs):
     With the effective decoder :math:`D z + d` (the product of its two layers) and an
     observation :math:`x`, :math:`\lVert D z + d - x\rVert^2 = z^\top G z - 2 z^\top c +
     \lVert x - d\rVert^2`, :math:`G = D^\top D`, :math:`c = D^\top (x - d)`; the encoder is
-    :math:`E x + e`. One product of every observation with :math:`[D, E^\top]` per
+    :math:`E x + e`. One product of every distinct observation with :math:`[D, E^\top]` per
     iteration, ``n_obs`` by twice the latent size, replaces decoding every state into the
     observation space and encoding through the hidden layer (on the cavity's 882 sensors,
     84 hidden units and 6 latent states a refit is several times faster:
     docs/performance.md). The same function of the same parameters, gradients included,
     summed in float64: the form cancels (the squared error is about a hundredth of the
     observations' energy), and in a float32 model's precision it lost three digits of the
-    gradient. The Gauss-Newton state steps work in the latent space too:
+    gradient. Overlapping windows share observations (windows of 20 every 10 steps hold most
+    of them twice), so the product is taken once per distinct observation and gathered. The
+    Gauss-Newton state steps work in the latent space too:
     with :math:`\Phi_h = \partial z_h / \partial \zeta`,
     :math:`J^\top J = \sum_h \Phi_h^\top G \Phi_h` and
     :math:`J^\top r = \sum_h \Phi_h^\top (G z_h - c_h)`.
@@ -242,8 +244,9 @@ class _LinearOutputs(_Outputs):
 
     def __init__(self, model: AESINDyC, target: torch.Tensor) -> None:
         super().__init__(model, target)
-        self.flat = target.reshape(-1, self.n_obs).double()
-        self.total, self.energy = self.flat.sum(0), (self.flat**2).sum()
+        flat = target.reshape(-1, self.n_obs).double()
+        self.total, self.energy = flat.sum(0), (flat**2).sum()
+        self.rows, self.row = torch.unique(flat, dim=0, return_inverse=True)  # x = rows[row]
 
     def _maps(self) -> tuple[torch.Tensor, ...]:
         """The effective encoder ``(k, n_obs)``, its bias, decoder ``(n_obs, k)``, its bias."""
@@ -257,7 +260,7 @@ class _LinearOutputs(_Outputs):
     def terms(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         enc, e, dec, d = self._maps()
         k, z = dec.shape[1], states.reshape(-1, dec.shape[1]).double()
-        both = self.flat @ torch.cat([dec, enc.T], 1)  # (N, 2 k): x D and E x
+        both = (self.rows @ torch.cat([dec, enc.T], 1))[self.row]  # (N, 2 k): x D and E x
         c = both[:, :k] - d @ dec
         rest = self.energy - 2 * d @ self.total + len(z) * d @ d  # sum of |x - d|^2
         squares = ((z @ (dec.T @ dec)) * z).sum() - 2 * (z * c).sum() + rest
@@ -269,7 +272,7 @@ class _LinearOutputs(_Outputs):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         _, _, dec, d = self._maps()
         gram, states = dec.T @ dec, trajectory(z).double()
-        c = (self.flat @ dec - d @ dec).reshape(states.shape)
+        c = ((self.rows @ dec)[self.row] - d @ dec).reshape(states.shape)
         phi = _jacobian(lambda z0: trajectory(z0).flatten(1), z).double()
         phi = phi.reshape(*states.shape, -1)
         normal = torch.einsum("shai,ab,shbj->sij", phi, gram, phi)

@@ -296,7 +296,7 @@ def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(know
                 0.05
                 * torch.randn(p.shape, dtype=p.dtype, generator=torch.Generator().manual_seed(1))
             )
-    runs = _windows(train, None, 5, 5)  # short windows: the perturbed model stays finite
+    runs = _windows(train, None, 5, 2)  # short windows: the perturbed model stays finite
     obs = np.concatenate([train.observations[runs[:, :1]], train.next_observations[runs]], 1)
     sx = model.state_ae
     target = (torch.tensor(obs) - sx.mean) / sx.scale
@@ -305,8 +305,10 @@ def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(know
     def trajectory(z0):
         return torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
 
+    latent = _LinearOutputs(model, target)
+    assert len(latent.rows) < 0.6 * target.shape[0] * target.shape[1]  # overlapping windows
     found = []
-    for outputs in (_Outputs(model, target), _LinearOutputs(model, target)):
+    for outputs in (_Outputs(model, target), latent):
         model.zero_grad()
         zeta = sx.encoder(target[:, 0]).detach().requires_grad_(True)
         output, encoder = outputs.terms(trajectory(zeta))
