@@ -246,7 +246,7 @@ class _LinearOutputs(_Outputs):
         super().__init__(model, target)
         flat = target.reshape(-1, self.n_obs).double()
         self.total, self.energy = flat.sum(0), (flat**2).sum()
-        self.rows, self.row = torch.unique(flat, dim=0, return_inverse=True)  # x = rows[row]
+        self.distinct, self.index = torch.unique(flat, dim=0, return_inverse=True)
 
     def _maps(self) -> tuple[torch.Tensor, ...]:
         """The effective encoder ``(k, n_obs)``, its bias, decoder ``(n_obs, k)``, its bias."""
@@ -260,7 +260,7 @@ class _LinearOutputs(_Outputs):
     def terms(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         enc, e, dec, d = self._maps()
         k, z = dec.shape[1], states.reshape(-1, dec.shape[1]).double()
-        both = (self.rows @ torch.cat([dec, enc.T], 1))[self.row]  # (N, 2 k): x D and E x
+        both = (self.distinct @ torch.cat([dec, enc.T], 1))[self.index]  # (N, 2 k): x D and E x
         c = both[:, :k] - d @ dec
         rest = self.energy - 2 * d @ self.total + len(z) * d @ d  # sum of |x - d|^2
         squares = ((z @ (dec.T @ dec)) * z).sum() - 2 * (z * c).sum() + rest
@@ -272,7 +272,7 @@ class _LinearOutputs(_Outputs):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         _, _, dec, d = self._maps()
         gram, states = dec.T @ dec, trajectory(z).double()
-        c = ((self.rows @ dec)[self.row] - d @ dec).reshape(states.shape)
+        c = ((self.distinct @ dec)[self.index] - d @ dec).reshape(states.shape)
         phi = _jacobian(lambda z0: trajectory(z0).flatten(1), z).double()
         phi = phi.reshape(*states.shape, -1)
         normal = torch.einsum("shai,ab,shbj->sij", phi, gram, phi)

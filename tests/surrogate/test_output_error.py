@@ -306,7 +306,7 @@ def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(know
         return torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
 
     latent = _LinearOutputs(model, target)
-    assert len(latent.rows) < 0.6 * target.shape[0] * target.shape[1]  # overlapping windows
+    assert len(latent.distinct) < 0.6 * target.shape[0] * target.shape[1]  # overlapping windows
     found = []
     for outputs in (_Outputs(model, target), latent):
         model.zero_grad()
