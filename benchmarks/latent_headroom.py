@@ -44,7 +44,14 @@ gives on a periodic domain), :data:`LATENT` states. The filter observes
   or to the same trajectories' noisy sensors (``noisy``): one-step least squares on the
   least-squares lift of the sensors, or output error
   (:func:`quadratic_capacity.fit_output_error`: windows of 20 steps every 10, each with a
-  free initial state, from the one-step fit).
+  free initial state, from the one-step fit). The energy-preserving kind is fitted by output
+  error twice more: with the ``mean conserved`` (the mean coordinate moved by the actions
+  alone, as the physics moves it: :func:`quadratic_capacity.mean_masks`), and, a
+  diagnostic that uses what no fit has, with the ``linearisation held`` (the linear part
+  held at the projected exact linearisation, the quadratic part alone fitted): the fitted
+  maps' linear part is over-damped (the truncated modes' drain of energy, which an
+  energy-preserving quadratic part cannot carry, lands in it), and this row says what that
+  costs.
 
 **Filter.** An extended Kalman filter on ``f`` (on a linear ``f`` the Kalman filter), the
 Jacobian by forward differences of :data:`FINITE_DIFFERENCE` in the latent coordinates, with
@@ -92,13 +99,8 @@ import torch
 from numpy.typing import NDArray
 
 from symctl.controllers import PhysicsLQG
-from symctl.controllers.base import as_batch
-from symctl.controllers.physics import (
-    _restarts,
-    burgers_linearisation,
-    empirical_prior,
-    lqr_gain,
-)
+from symctl.controllers.base import as_batch, restarts
+from symctl.controllers.physics import burgers_linearisation, empirical_prior, lqr_gain
 from symctl.envs._base import BatchedPDE
 from symctl.errors import DivergenceError
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
@@ -117,6 +119,14 @@ ENTROPY = 0x1A7E17
 FINITE_DIFFERENCE = 1e-6
 HEADROOM = Path("results/headroom.json")
 KINDS = ("linear", "quadratic", "energy-preserving")
+# (data, fit, how) of the fitted maps; the last two for the energy-preserving kind alone
+FITS = (
+    ("noise-free", "one-step", "noise-free"),
+    ("noisy", "one-step", "one-step"),
+    ("noisy", "output error", "output error"),
+    ("noisy", "output error, mean conserved", "output error, mean conserved"),
+    ("noisy", "output error, linearisation held", "output error, linearisation held"),
+)
 
 
 def log(message: str) -> None:
@@ -170,7 +180,7 @@ class LatentFilterLQR:
         """SB3's ``predict``: update, act, predict; the state is (prediction, covariance)."""
         obs, single = as_batch(observation, self.n_obs)
         batch, r = len(obs), self.basis.shape[1]
-        starts = _restarts(batch, None if state is None else len(state[0]), episode_start)
+        starts = restarts(batch, None if state is None else len(state[0]), episode_start)
         if state is None:
             prediction = np.tile(self.prior_mean, (batch, 1))
             cov = np.tile(self.prior_cov, (batch, 1, 1))
@@ -250,7 +260,7 @@ class GridModel(qc.FourierModel):
 def fitted_model(
     data: Trajectories, task: Any, basis: Array, kind: str, how: str
 ) -> tuple[LatentMap, bool]:
-    r"""The latent map of ``kind`` fitted ``how`` (noise-free, one-step or output error).
+    r"""The latent map of ``kind`` fitted ``how`` (:data:`FITS`).
 
     ``noise-free`` fits the true states' coordinates :math:`V^\top x` (the model class
     alone); the others the noisy sensors through the lift. Also returns False if the output
@@ -264,11 +274,21 @@ def fitted_model(
     model = GridModel(zero.basis, kind, zero.w, zero.q, lift=np.linalg.pinv(observed).T)
     qc.fit_one_step(model, *qc.transitions(windows, data.actions))
     finite = True
-    if how == "output error":
+    if how.startswith("output error"):
+        if how == "output error, linearisation held":
+            lin = burgers_linearisation(task)
+            a, b = basis.T @ lin.A @ basis, basis.T @ lin.B
+            model.w = torch.as_tensor(np.r_[a.T - np.eye(len(a)), b.T, np.zeros((1, len(a)))])
         starts = range(0, STEPS - qc.HORIZON + 1, qc.STRIDE)
         cut = np.concatenate([windows[:, s : s + qc.HORIZON + 1] for s in starts])
         acts = np.concatenate([data.actions[:, s : s + qc.HORIZON] for s in starts])
-        finite = qc.fit_output_error(model, cut, acts)
+        finite = qc.fit_output_error(
+            model,
+            cut,
+            acts,
+            conserved_mean=how == "output error, mean conserved",
+            hold_linear=how == "output error, linearisation held",
+        )
     return model.step, finite
 
 
@@ -364,11 +384,7 @@ def measure(case: str) -> dict[str, Any]:
         ]
         for std in EXPLORATIONS:
             for kind in KINDS:
-                for data_name, fit, how in (
-                    ("noise-free", "one-step", "noise-free"),
-                    ("noisy", "one-step", "one-step"),
-                    ("noisy", "output error", "output error"),
-                ):
+                for data_name, fit, how in FITS[: 5 if kind == "energy-preserving" else 3]:
                     fitted = fitted_model(data[std], task, basis, kind, how)
                     models.append((kind, std, data_name, fit, *fitted))
         for model, std, data_name, fit, step, finite in models:

@@ -175,17 +175,48 @@ def fit_one_step(model: FourierModel, y: np.ndarray, u: np.ndarray, y_next: np.n
         model.q = torch.as_tensor(q)
 
 
-def fit_output_error(model: FourierModel, windows: np.ndarray, actions: np.ndarray) -> bool:
+def mean_masks(model: FourierModel) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""The free entries of ``w`` and ``q`` when the mean (coordinate 0) moves by actions alone.
+
+    The mean's row of the linear part keeps only its action terms; its quadratic terms are
+    zero (for the energy-preserving kind every :math:`(Q_k - Q_k^\top)_{0j}`, and so by
+    antisymmetry every :math:`(Q_k - Q_k^\top)_{j0}`: the field's fluctuation moves no mean,
+    and the mean moves the modes through :math:`Q_0` alone, as advection by a uniform
+    field does).
+    """
+    r = len(model.basis)
+    w, q = torch.ones_like(model.w), torch.ones_like(model.q)
+    w[:r, 0], w[-1, 0] = 0, 0
+    if model.kind == "energy-preserving":
+        q[:, 0, :], q[:, :, 0] = 0, 0
+    elif model.kind == "quadratic":
+        q[:, 0] = 0
+    return w, q
+
+
+def fit_output_error(
+    model: FourierModel,
+    windows: np.ndarray,
+    actions: np.ndarray,
+    conserved_mean: bool = False,
+    hold_linear: bool = False,
+) -> bool:
     """Output error on ``windows`` (S, H + 1, n_obs) under ``actions`` (S, H, n_u), in place.
 
-    Returns False if the loss left the floating-point range (the fit keeps the iterate
-    before it).
+    ``conserved_mean`` keeps the mean's row as the physics has it (:func:`mean_masks`, applied
+    to the start and to every gradient); ``hold_linear`` fits the quadratic part alone, the
+    linear part held at the model's. Returns False if the loss left the floating-point range
+    (the fit keeps the iterate before it).
     """
     y, u = torch.as_tensor(windows), torch.as_tensor(actions)
     basis = torch.as_tensor(model.basis)
-    w, q = model.w.clone().requires_grad_(True), model.q.clone().requires_grad_(True)
+    w, q = model.w.clone().requires_grad_(not hold_linear), model.q.clone().requires_grad_(True)
+    masks = mean_masks(model) if conserved_mean else None
+    if masks is not None:
+        with torch.no_grad():
+            w.mul_(masks[0]), q.mul_(masks[1])
     zeta = torch.nn.Parameter(torch.as_tensor(model.project(windows[:, 0])))
-    params = [w, zeta] + ([q] if q.numel() else [])
+    params = ([] if hold_linear else [w]) + [zeta] + ([q] if q.numel() else [])
     optimiser = torch.optim.Adam(params, lr=LR)
     trial = FourierModel(model.basis, model.kind, w, q)
 
@@ -206,6 +237,10 @@ def fit_output_error(model: FourierModel, windows: np.ndarray, actions: np.ndarr
         best = (w.detach().clone(), q.detach().clone())
         optimiser.zero_grad()
         loss.backward()
+        if masks is not None:
+            for p, mask in zip((w, q), masks, strict=True):
+                if p.grad is not None:
+                    p.grad.mul_(mask)
         torch.nn.utils.clip_grad_norm_(params, 10.0)
         optimiser.step()
     model.w, model.q = best

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from symctl.errors import ObservationError
 
-__all__ = ["Controller", "StatelessController", "as_batch"]
+__all__ = ["Controller", "StatelessController", "as_batch", "restarts"]
 
 Array = NDArray[np.float64]
 
@@ -105,3 +105,22 @@ class StatelessController:
         obs, single = as_batch(observation, self.n_obs)
         action = self.act(obs)
         return (action[0] if single else action), state
+
+
+def restarts(
+    batch: int, previous: int | None, episode_start: NDArray[np.bool_] | None
+) -> NDArray[np.bool_]:
+    """Which members of a batch start from the prior: all without a previous state.
+
+    Raises ValueError if the previous state (``previous`` members) or ``episode_start``
+    belongs to a batch of another size.
+    """
+    if previous is not None and previous != batch:
+        raise ValueError(f"state is for a batch of {previous}, got {batch}")
+    starts = np.full(batch, previous is None)
+    if episode_start is not None:
+        given = np.asarray(episode_start, dtype=bool)
+        if given.shape != (batch,):
+            raise ValueError(f"episode_start must have {batch} entries, got {given.shape}")
+        starts |= given
+    return starts

@@ -41,7 +41,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from symctl.controllers.base import Array, StatelessController, as_batch
+from symctl.controllers.base import Array, StatelessController, as_batch, restarts
 from symctl.errors import DivergenceError
 
 __all__ = [
@@ -314,25 +314,6 @@ class PhysicsLQR(StatelessController):
         return np.clip(-observation @ self.gain.T, self.action_low, self.action_high)
 
 
-def _restarts(
-    batch: int, previous: int | None, episode_start: NDArray[np.bool_] | None
-) -> NDArray[np.bool_]:
-    """Which members of a batch start from the prior: all without a previous state.
-
-    Raises ValueError if the previous state (``previous`` members) or ``episode_start``
-    belongs to a batch of another size.
-    """
-    if previous is not None and previous != batch:
-        raise ValueError(f"state is for a batch of {previous}, got {batch}")
-    starts = np.full(batch, previous is None)
-    if episode_start is not None:
-        given = np.asarray(episode_start, dtype=bool)
-        if given.shape != (batch,):
-            raise ValueError(f"episode_start must have {batch} entries, got {given.shape}")
-        starts |= given
-    return starts
-
-
 @dataclass(frozen=True, eq=False)
 class KalmanState:
     r"""What :meth:`PhysicsLQG.predict` remembers for every member of a batch.
@@ -509,7 +490,7 @@ class PhysicsLQG:
         """
         obs, single = as_batch(observation, self.n_obs)
         batch = len(obs)
-        starts = _restarts(batch, None if state is None else len(state.steps), episode_start)
+        starts = restarts(batch, None if state is None else len(state.steps), episode_start)
         if state is None:
             prediction = np.tile(self.prior_mean, (batch, 1))
             steps = np.zeros(batch, np.int64)
@@ -618,7 +599,7 @@ class PhysicsEKF(PhysicsLQG):
         """
         obs, single = as_batch(observation, self.n_obs)
         batch, (n, live) = len(obs), self._basis.shape
-        start = _restarts(batch, None if state is None else len(state.estimate), episode_start)
+        start = restarts(batch, None if state is None else len(state.estimate), episode_start)
         estimate, posterior = np.empty((batch, n)), np.empty((batch, live, live))
         first, rest = np.flatnonzero(start), np.flatnonzero(~start)
         mean = self.prior_mean
