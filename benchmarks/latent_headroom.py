@@ -72,7 +72,7 @@ JSON (``symctl-latent-headroom``, version 1; :func:`symctl.results.write_result`
     {"format", "format_version", "provenance",
      "settings": {"latent", "process_noise", "trajectories", "steps", "explorations", ...},
      "cases": {case: {"rows": [{"model", "latent", "exploration", "data", "fit",
-                                "finite_fit", "process_noise", "dev",
+                                "finite_fit", "decay_ratio", "process_noise", "dev",
                                 "windows": {window: {"mean", "ci95", "difference"}},
                                 "wall_time_s"}],
                       "beside": {window: {"ekf-lqr": mean,
@@ -292,6 +292,23 @@ def fitted_model(
     return model.step, finite
 
 
+def decay_ratio(step: LatentMap, exact: Array, n_actions: int) -> float:
+    r"""How much faster than the exact linearisation ``exact`` a map's modes decay at rest.
+
+    The median over the decaying modes of :math:`(1 - |\lambda|) / (1 - |\lambda^*|)`, the
+    eigenvalue moduli of the map's Jacobian at zero state and action (forward differences)
+    and of ``exact``, each sorted: 1 is the physics' damping, above 1 over-damped.
+    """
+    r = len(exact)
+    rows = np.concatenate([np.zeros((1, r)), FINITE_DIFFERENCE * np.eye(r)])
+    stepped = np.asarray(step(rows, np.zeros((r + 1, n_actions))))
+    jacobian = ((stepped[1:] - stepped[0]) / FINITE_DIFFERENCE).T
+    fitted = np.sort(np.abs(np.linalg.eigvals(jacobian)))
+    true = np.sort(np.abs(np.linalg.eigvals(exact)))
+    decaying = 1 - true > 1e-6
+    return float(np.median((1 - fitted[decaying]) / (1 - true[decaying])))
+
+
 def physics_model(task: Any, basis: Array, name: str) -> LatentMap:
     """The projected true solver or the projected exact linearisation."""
     if name == "true solver":
@@ -387,6 +404,8 @@ def measure(case: str) -> dict[str, Any]:
                 for data_name, fit, how in FITS[: 5 if kind == "energy-preserving" else 3]:
                     fitted = fitted_model(data[std], task, basis, kind, how)
                     models.append((kind, std, data_name, fit, *fitted))
+        lin = burgers_linearisation(task)
+        exact = basis.T @ lin.A @ basis
         for model, std, data_name, fit, step, finite in models:
 
             def build(var: float, step: LatentMap = step, basis: Array = basis) -> Any:
@@ -400,6 +419,7 @@ def measure(case: str) -> dict[str, Any]:
                     "data": data_name,
                     "fit": fit,
                     "finite_fit": finite,
+                    "decay_ratio": decay_ratio(step, exact, task.n_actions),
                     **_pick_and_score(case, build, reference),
                 }
             )
@@ -435,8 +455,8 @@ def case_table(entry: dict[str, Any]) -> list[str]:
     windows = list(entry["beside"])
     head = " | ".join(f"{w} | {w} - lqg" for w in windows)
     lines = [
-        f"| model | latent | data, fit | process noise | {head} |",
-        "|---|---|---|---|" + "---:|---|" * len(windows),
+        f"| model | latent | data, fit | decay ratio | process noise | {head} |",
+        "|---|---|---|---:|---|" + "---:|---|" * len(windows),
     ]
     for row in entry["rows"]:
         latent = "full" if row["latent"] is None else str(row["latent"])
@@ -453,16 +473,19 @@ def case_table(entry: dict[str, Any]) -> list[str]:
             win = row["windows"][w]
             diff = win.get("difference")
             cells += [f"{win['mean']:.4g}", "" if diff is None else headroom._ci(diff)]
+        ratio = row.get("decay_ratio")
+        decay = "-" if ratio is None else f"{ratio:.2f}"
         lines.append(
-            f"| {row['model']} | {latent} | {fit} | {_noise(row['process_noise'])} | "
+            f"| {row['model']} | {latent} | {fit} | {decay} | {_noise(row['process_noise'])} | "
             + " | ".join(cells)
             + " |"
         )
     ekf = " | ".join(f"{entry['beside'][w]['ekf-lqr']:.4g} | " for w in windows)
-    lines.append(f"| ekf-lqr (the true solver, `results/headroom.json`) | full | - | - | {ekf}|")
+    ekf_row = "| ekf-lqr (the true solver, `results/headroom.json`) | full | - | - | - |"
+    lines.append(f"{ekf_row} {ekf}|")
     best = [entry["beside"][w]["best learned"] for w in windows]
     cells = " | ".join(f"{b['mean']:.4g} | `{b['name']}`" for b in best)
-    lines.append(f"| best learned controller (leaderboard) | - | - | - | {cells} |")
+    lines.append(f"| best learned controller (leaderboard) | - | - | - | - | {cells} |")
     return lines
 
 
@@ -487,7 +510,9 @@ def markdown(data: dict[str, Any]) -> str:
         "trajectories' noisy sensors. Every `test` initial condition, mean reward per "
         "step (higher is better); `- lqg`: paired difference to the leaderboard's reference "
         "and its 95 % bootstrap interval. Process noise: the factor of the sensor noise "
-        f"variance picked on `dev` from {', '.join(map(str, s['process_noise']))}.",
+        f"variance picked on `dev` from {', '.join(map(str, s['process_noise']))}. Decay "
+        "ratio: how much faster than the exact linearisation's the map's modes decay at rest "
+        "(median over the modes; 1 is the physics' damping).",
         "",
     ]
     for case, entry in data["cases"].items():
