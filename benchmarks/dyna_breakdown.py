@@ -5,9 +5,9 @@ recommended nu = 0.01 FO preset, ``burgers-fo-nu001-k5``; a few minutes on 2 cor
 
 Runs ``symctl run PRESET`` (train, equations, analyze, benchmark, report) into a temporary
 directory with timers around the parts of training and of the benchmark, and prints a
-Markdown table. Each call is charged to the outermost timed part it runs in (a refit
-inside the thresholding counts as thresholding), so the parts add up to at most the stage;
-the rest of the stage is "other".
+Markdown table (each part's calls, their total and their median wall time). Each call is
+charged to the outermost timed part it runs in (a refit inside the thresholding counts as
+thresholding), so the parts add up to at most the stage; the rest of the stage is "other".
 
 Training parts: the real env's collections (``_collect``: warm-up and on-policy steps, with
 the policy's actions), PPO's rollouts on the surrogate (``collect_rollouts``) and its
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import functools
 import importlib
+import statistics
 import tempfile
 import time
 from collections import defaultdict
@@ -38,8 +39,7 @@ from symctl.surrogate import Surrogate
 # (``symctl.rl.train`` the attribute is the function that ``symctl.rl`` exports)
 train_module = importlib.import_module("symctl.rl.train")
 
-TOTALS: dict[str, float] = defaultdict(float)
-CALLS: dict[str, int] = defaultdict(int)
+DURATIONS: dict[str, list[float]] = defaultdict(list)  # every call's wall time, by part
 _active: list[str] = []
 
 
@@ -56,8 +56,7 @@ def timed(key: str | Callable[..., str], function: Callable[..., Any]) -> Callab
         try:
             return function(*args, **kwargs)
         finally:
-            TOTALS[name] += time.perf_counter() - tic
-            CALLS[name] += 1
+            DURATIONS[name].append(time.perf_counter() - tic)
             _active.pop()
 
     return wrapper
@@ -110,15 +109,17 @@ def main() -> None:
         run_pipeline(PRESETS[args.preset], f"{out}/run", seed=args.seed, say=say)
         total = time.perf_counter() - tic
     print(f"`symctl run {args.preset} --seed {args.seed}`: {total:.1f} s\n")
-    print("| part | calls | wall time | share of its stage |")
-    print("|---|---|---|---|")
+    print("| part | calls | wall time | median call | share of its stage |")
+    print("|---|---|---|---|---|")
     for stage, seconds in stages.items():
-        parts = {k: v for k, v in TOTALS.items() if k.startswith(f"{stage}: ")}
+        parts = {k: sum(v) for k, v in DURATIONS.items() if k.startswith(f"{stage}: ")}
         for name, value in sorted(parts.items(), key=lambda kv: -kv[1]):
-            print(f"| {name} | {CALLS[name]} | {value:.1f} s | {_share(value, seconds)} |")
+            calls, median = len(DURATIONS[name]), statistics.median(DURATIONS[name])
+            share = _share(value, seconds)
+            print(f"| {name} | {calls} | {value:.1f} s | {median:.2f} s | {share} |")
         rest = seconds - sum(parts.values())
         label = f"{stage}: other" if parts else f"{stage} (whole stage)"
-        print(f"| {label} | | {rest:.1f} s | {_share(rest, seconds)} |")
+        print(f"| {label} | | {rest:.1f} s | | {_share(rest, seconds)} |")
 
 
 if __name__ == "__main__":
