@@ -1,6 +1,6 @@
 r"""What a latent model of the presets' size could gain on the bell cases, and what stops it.
 
-Run on demand (about twenty-five minutes on two cores)::
+Run on demand (about fifteen minutes on two cores)::
 
     python benchmarks/latent_headroom.py \
         --json results/latent-headroom.json --markdown reports/latent-headroom.md
