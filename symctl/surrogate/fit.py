@@ -109,9 +109,21 @@ def normalised_error(target: torch.Tensor, prediction: torch.Tensor) -> float:
     if not torch.isfinite(prediction).all():
         return float("inf")
     width = target.shape[-1]
-    flat_t, flat_p = target.reshape(-1, width).double(), prediction.reshape(-1, width).double()
-    spread = ((flat_t - flat_t.mean(dim=0)) ** 2).sum()
-    return float(((flat_t - flat_p) ** 2).sum() / spread.clamp_min(1e-30))
+    flat_t, flat_p = target.reshape(-1, width), prediction.reshape(-1, width)
+    # in blocks of rows, so that each block's float64 copy stays in the cache (a held-out
+    # rollout of the cavity is 18,000 rows of 882 sensors)
+    rows = max(1, (1 << 16) // width)
+    blocks = [slice(i, i + rows) for i in range(0, len(flat_t), rows)]
+    total = torch.zeros(width, dtype=torch.float64)
+    for block in blocks:
+        total += flat_t[block].double().sum(0)
+    mean = total / max(len(flat_t), 1)
+    spread = error = torch.zeros((), dtype=torch.float64)
+    for block in blocks:
+        t = flat_t[block].double()
+        spread = spread + ((t - mean) ** 2).sum()
+        error = error + ((t - flat_p[block].double()) ** 2).sum()
+    return float(error / spread.clamp_min(1e-30))
 
 
 def stable_split(

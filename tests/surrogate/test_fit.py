@@ -174,3 +174,21 @@ def test_load_refuses_a_description_that_does_not_match(fitted, tmp_path, change
     (directory / "surrogate.json").write_text(json.dumps(data))
     with pytest.raises(SurrogateFileError, match=message):
         load_model(directory)
+
+
+def test_the_normalised_error_in_blocks_is_the_formula():
+    """Summed block by block (several blocks and a partial one), the error is the formula's."""
+    from symctl.surrogate.fit import normalised_error
+
+    rng = np.random.default_rng(3)
+    target = torch.tensor(5.0 + rng.standard_normal((7, 200, 300)), dtype=torch.float32)
+    prediction = target + 0.1 * torch.tensor(
+        rng.standard_normal((7, 200, 300)), dtype=torch.float32
+    )
+    t, p = target.reshape(-1, 300).double(), prediction.reshape(-1, 300).double()
+    expected = float(((t - p) ** 2).sum() / ((t - t.mean(0)) ** 2).sum())
+    assert len(t) > 4 * ((1 << 16) // 300)  # more than four blocks, the last one partial
+    assert normalised_error(target, prediction) == pytest.approx(expected, rel=1e-12)
+    assert normalised_error(target, target) == 0.0
+    prediction[3, 4, 5] = float("nan")
+    assert normalised_error(target, prediction) == float("inf")
