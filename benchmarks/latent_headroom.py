@@ -297,7 +297,8 @@ def decay_ratio(step: LatentMap, exact: Array, n_actions: int) -> float:
 
     The median over the decaying modes of :math:`(1 - |\lambda|) / (1 - |\lambda^*|)`, the
     eigenvalue moduli of the map's Jacobian at zero state and action (forward differences)
-    and of ``exact``, each sorted: 1 is the physics' damping, above 1 over-damped.
+    and of ``exact``, each sorted: 1 is the physics' damping, above 1 over-damped, below 0
+    a mode that grows.
     """
     r = len(exact)
     rows = np.concatenate([np.zeros((1, r)), FINITE_DIFFERENCE * np.eye(r)])
