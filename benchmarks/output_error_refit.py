@@ -8,12 +8,13 @@ For each default Dyna preset's run: the refit a Dyna loop makes after a collecti
 presets' settings (100 iterations, windows of 20 every 10 steps, two Gauss-Newton state
 steps; the FO presets hold the sensor mean) on the run's whole buffer, from its saved model.
 Once as :func:`~symctl.surrogate.fit_output_error` computes it for a linear state
-autoencoder (``_LinearOutputs``: one product of the observations with the effective decoder
-and encoder per iteration, the terms in the latent space) and once decoding every state into
-the observation space through the two layers (``_Outputs``, the form every autoencoder
-has), alternating, ``--repeats`` times each, on one thread and on two. Prints the median
-wall times, their ratio, and how far the two refits' weights end apart (largest difference
-of a tensor over its largest entry: the rounding of 100 Adam steps).
+autoencoder (``_LinearOutputs``: one product of the distinct observations with the
+effective decoder and encoder per iteration, the terms in the latent space) and once
+decoding every state into the observation space through the two layers (``_Outputs``, the
+form every autoencoder has), alternating, ``--repeats`` times each, on one thread and on
+two. Prints the median wall times, their ratio, and how far the two refits' weights end
+apart (largest difference of a tensor over its largest entry: the rounding of 100 Adam
+steps).
 """
 
 from __future__ import annotations

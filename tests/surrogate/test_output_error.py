@@ -305,10 +305,10 @@ def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(know
     def trajectory(z0):
         return torch.cat([z0[:, None], model.rollout(z0, actions)], 1)
 
-    latent = _LinearOutputs(model, target)
-    assert len(latent.distinct) < 0.6 * target.shape[0] * target.shape[1]  # overlapping windows
+    shared = _LinearOutputs(model, target)
+    assert len(shared.distinct) < 0.6 * target.shape[0] * target.shape[1]  # overlapping windows
     found = []
-    for outputs in (_Outputs(model, target), latent):
+    for outputs in (_Outputs(model, target), shared):
         model.zero_grad()
         zeta = sx.encoder(target[:, 0]).detach().requires_grad_(True)
         output, encoder = outputs.terms(trajectory(zeta))
