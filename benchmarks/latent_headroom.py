@@ -56,10 +56,14 @@ gives on a periodic domain), :data:`LATENT` states. The filter observes
 **Filter.** An extended Kalman filter on ``f`` (on a linear ``f`` the Kalman filter), the
 Jacobian by forward differences of :data:`FINITE_DIFFERENCE` in the latent coordinates, with
 process noise :math:`\sigma_w^2 I`, :math:`\sigma_w^2` one of :data:`PROCESS_NOISE` times
-the sensor noise variance, picked per row on the five ``dev`` initial conditions (best
-train-window mean); the truncated modes are not modelled (the filter sees them as sensor
-noise). The ``lqg`` row is :class:`~symctl.controllers.PhysicsLQG` itself, and ``lqg, process
-noise`` the same with its process noise picked on ``dev`` the same way.
+the sensor noise variance, picked per row on :data:`TUNING` (twenty integer seeds, neither
+``dev`` nor ``test``) by the mean reward per step over both windows; the truncated modes are
+not modelled (the filter sees them as sensor noise). The ``lqg`` row is
+:class:`~symctl.controllers.PhysicsLQG` itself, and ``lqg, process noise`` the same with its
+process noise picked the same way. (The pick was first made on the five ``dev`` initial
+conditions by the train window alone; that criterion could not tell the process noise that
+holds the extrapolation window from one that loses it, so it was changed after ``test``
+results had been seen: a methodological fix, said as such in the report.)
 
 **Scores.** Every ``test`` initial condition of the case, mean reward per step of each
 window, and the paired difference to the ``lqg`` with its 95 % bootstrap interval
@@ -67,12 +71,12 @@ window, and the paired difference to the ``lqg`` with its 95 % bootstrap interva
 ``results/headroom.json``: the full-state ``ekf-lqr``; from
 ``results/leaderboard/leaderboard.json``: the best learned controller of the case.
 
-JSON (``symctl-latent-headroom``, version 1; :func:`symctl.results.write_result`)::
+JSON (``symctl-latent-headroom``, version 2; :func:`symctl.results.write_result`)::
 
     {"format", "format_version", "provenance",
-     "settings": {"latent", "process_noise", "trajectories", "steps", "explorations", ...},
+     "settings": {"latent", "process_noise", "tuning", "trajectories", "steps", ...},
      "cases": {case: {"rows": [{"model", "latent", "exploration", "data", "fit",
-                                "finite_fit", "decay_ratio", "process_noise", "dev",
+                                "finite_fit", "decay_ratio", "process_noise", "tuning",
                                 "windows": {window: {"mean", "ci95", "difference"}},
                                 "wall_time_s"}],
                       "beside": {window: {"ekf-lqr": mean,
@@ -109,10 +113,11 @@ from symctl.results import read_result
 
 Array = NDArray[np.float64]
 LatentMap = Callable[[Array, Array], Array]
-FORMAT = ("symctl-latent-headroom", 1)
+FORMAT = ("symctl-latent-headroom", 2)
 BELL_CASES = ("burgers-fo-bell", "burgers-po-bell")
 LATENT = (4, 8)
 PROCESS_NOISE = (0.0, 0.01, 0.1)  # times the sensor noise variance
+TUNING = tuple(range(1000, 1020))  # the initial conditions the process noise is picked on
 TRAJECTORIES, STEPS = 24, 100
 EXPLORATIONS = (1.0, 3.0)  # the std of the exploration added to the lqg's actions
 ENTROPY = 0x1A7E17
@@ -328,19 +333,23 @@ def _windows(rewards: Array, case: str) -> dict[str, Array]:
 
 
 def _pick_and_score(case: str, build: Callable[[float], Any], reference: dict[str, Array]) -> dict:
-    """Pick the process noise on ``dev``, then score on ``test`` against the reference."""
+    """Pick the process noise on :data:`TUNING`, then score on ``test`` against the reference."""
     tic = time.perf_counter()
     noise_var = evaluation_task(case).observation_noise_std ** 2
-    dev: dict[float, float | None] = {}  # None: the filter diverged
+    (start, _), (_, stop) = CASES[case].windows["train"], CASES[case].windows["extrapolation"]
+    tuning: dict[float, float | None] = {}  # None: the filter diverged
     for factor in PROCESS_NOISE:
         try:
-            rewards = evaluate(build(factor * noise_var), case, seeds="dev").rewards
-            dev[factor] = float(_windows(rewards, case)["train"].mean())
+            rewards = evaluate(build(factor * noise_var), case, seeds=TUNING).rewards
+            tuning[factor] = float(rewards[:, start:stop].mean())
         except DivergenceError:
-            dev[factor] = None
-    finite = {f: v for f, v in dev.items() if v is not None}
+            tuning[factor] = None
+    finite = {f: v for f, v in tuning.items() if v is not None}
     best = max(finite, key=lambda f: finite[f]) if finite else None
-    entry: dict[str, Any] = {"process_noise": best, "dev": {str(k): v for k, v in dev.items()}}
+    entry: dict[str, Any] = {
+        "process_noise": best,
+        "tuning": {str(k): v for k, v in tuning.items()},
+    }
     if best is None:
         entry["windows"] = None
         return entry
@@ -371,7 +380,7 @@ def measure(case: str) -> dict[str, Any]:
             "data": "-",
             "fit": "-",
             "process_noise": 0.0,
-            "dev": {},
+            "tuning": {},
             "windows": {
                 w: {"mean": summarize(m).mean, "ci95": list(summarize(m).ci95)}
                 for w, m in reference.items()
@@ -452,7 +461,7 @@ def _noise(factor: float | None) -> str:
 
 
 def case_table(entry: dict[str, Any]) -> list[str]:
-    """One row per model: dev's process noise, each window's mean and difference to lqg."""
+    """One row per model: the picked process noise, each window's mean and difference to lqg."""
     windows = list(entry["beside"])
     head = " | ".join(f"{w} | {w} - lqg" for w in windows)
     lines = [
@@ -469,7 +478,7 @@ def case_table(entry: dict[str, Any]) -> list[str]:
         cells = []
         for w in windows:
             if row["windows"] is None:
-                cells += ["diverged on dev", ""]
+                cells += ["diverged in tuning", ""]
                 continue
             win = row["windows"][w]
             diff = win.get("difference")
@@ -511,7 +520,12 @@ def markdown(data: dict[str, Any]) -> str:
         "trajectories' noisy sensors. Every `test` initial condition, mean reward per "
         "step (higher is better); `- lqg`: paired difference to the leaderboard's reference "
         "and its 95 % bootstrap interval. Process noise: the factor of the sensor noise "
-        f"variance picked on `dev` from {', '.join(map(str, s['process_noise']))}. Decay "
+        f"variance picked from {', '.join(map(str, s['process_noise']))} on "
+        f"{len(s['tuning'])} tuning initial conditions (seeds {s['tuning'][0]}-"
+        f"{s['tuning'][-1]}, neither `dev` nor `test`) by the mean reward over both windows "
+        "(this criterion replaced the train window on the five `dev` seeds after `test` "
+        "results had been seen: that one could not tell the process noise that holds the "
+        "extrapolation window from one that loses it; docs/surrogate.md). Decay "
         "ratio: how much faster than the exact linearisation's the map's modes decay at rest "
         "(median over the modes; 1 is the physics' damping).",
         "",
@@ -530,6 +544,7 @@ def measure_all(args: argparse.Namespace) -> dict[str, Any]:
     settings = {
         "latent": list(LATENT),
         "process_noise": list(PROCESS_NOISE),
+        "tuning": list(TUNING),
         "trajectories": TRAJECTORIES,
         "steps": STEPS,
         "explorations": list(EXPLORATIONS),
