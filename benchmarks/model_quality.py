@@ -25,7 +25,13 @@ run's ``buffer.npz``):
 - ``paper-dense``: the same fit before thresholding (the paper's thresholding removes every
   term of its fits on these data: reports/burgers-fo-k5-paper/report.md);
 - ``dmdc``: :class:`symctl.surrogate.DMDc` (POD + least squares, with the offset of the
-  centred coordinates) of rank the run's latent size.
+  centred coordinates) of rank the run's latent size;
+- ``output-error``: :func:`symctl.surrogate.fit_output_error` of a linear latent map behind
+  linear autoencoders from the instrumental initialisation, as the presets' fit (the
+  conserved coordinate held where the sensors see the whole field);
+  ``output-error-quadratic``: the same with the quadratic state terms;
+  ``output-error-energy-preserving``: the same with quadratic state terms that keep the
+  latent energy (``Architecture(energy_preserving=True)``: advection's structure).
 
 **Held-out data.** Trajectories of the run's evaluation task (:func:`evaluation_task`, the
 run's env overrides), ``--trajectories`` per action family, from fresh initial conditions:
@@ -143,7 +149,9 @@ MODELS = (
     "dmdc",
     "output-error",
     "output-error-quadratic",
+    "output-error-energy-preserving",
 )
+NONLINEAR_MODELS = ("output-error-quadratic", "output-error-energy-preserving")
 LINEAR_MODELS = ("linear-id", "dmdc", "output-error")  # linear latent maps by construction
 FAMILIES = ("random", "smooth", "closed-loop")
 HORIZONS = (1, 5, 20)
@@ -171,6 +179,8 @@ DESCRIPTIONS = {
     "output-error": "output-error fit (symctl.surrogate.fit_output_error) of a linear latent "
     "map behind linear autoencoders, from the instrumental initialisation",
     "output-error-quadratic": "the same with the quadratic state terms in the library",
+    "output-error-energy-preserving": "the same with quadratic state terms that keep the latent "
+    "energy (Architecture(energy_preserving=True))",
 }
 FAMILY_DESCRIPTIONS = {
     "random": "i.i.d. uniform actions in the warm-up box",
@@ -344,10 +354,11 @@ def fit_paper(case: Case) -> dict[str, Fitted]:
     }
 
 
-def instrumental_start(case: Case, degree: int) -> AESINDyC:
+def instrumental_start(case: Case, degree: int, energy_preserving: bool = False) -> AESINDyC:
     """The instrumental initialisation of the run's buffer that the output-error fits start from.
 
-    Linear autoencoders of the run's latent sizes, a library of the given state degree.
+    Linear autoencoders of the run's latent sizes, a library of the given state degree
+    (energy-preserving quadratic terms with ``energy_preserving``).
     """
     arch = dataclasses.replace(
         case.deployed.architecture,
@@ -357,6 +368,7 @@ def instrumental_start(case: Case, degree: int) -> AESINDyC:
         state_degree=degree,
         control_degree=1,
         cross_terms=False,
+        energy_preserving=energy_preserving,
     )
     surrogate = Surrogate(arch, init="instrumental", epochs=0, warm_start_refits=False)
     return surrogate.fit(case.buffer).model_
@@ -372,10 +384,10 @@ def holds_mean(case: Case) -> bool:
     return bool(case.deployed.architecture.conserved_mean and full)
 
 
-def fit_by_output_error(case: Case, degree: int) -> Fitted:
+def fit_by_output_error(case: Case, degree: int, energy_preserving: bool = False) -> Fitted:
     """The output-error fit of the buffer from :func:`instrumental_start`, as the presets'."""
     tic = time.perf_counter()
-    model = instrumental_start(case, degree)
+    model = instrumental_start(case, degree, energy_preserving)
     settings = OutputErrorFit(hold_mean=holds_mean(case))
     result = fit_output_error(model, case.buffer, settings=settings)
     details = {
@@ -403,6 +415,7 @@ def build_models(case: Case) -> dict[str, Fitted]:
     models["dmdc"] = (dmdc, dmdc.to_dict(), time.perf_counter() - tic)
     models["output-error"] = fit_by_output_error(case, 1)
     models["output-error-quadratic"] = fit_by_output_error(case, 2)
+    models["output-error-energy-preserving"] = fit_by_output_error(case, 2, True)
     return {name: models[name] for name in MODELS if name in models}
 
 
@@ -917,22 +930,23 @@ def _ratio(value: float) -> str:
 
 def _ratio_table(data: dict[str, Any]) -> list[str]:
     lines = [
-        "| case | " + " | ".join(FAMILIES) + " |",
-        "|---|" + "---:|" * len(FAMILIES),
+        "| case | model | " + " | ".join(FAMILIES) + " |",
+        "|---|---|" + "---:|" * len(FAMILIES),
     ]
     for case, entry in data["cases"].items():
         models = entry["models"]
-        if "output-error-quadratic" not in models:
-            continue
-        cells = []
-        for f in FAMILIES:
-            quadratic = _twenty(models, "output-error-quadratic", f)
-            found = _best(models, LINEAR_MODELS, f)
-            if found is None or quadratic is None:
-                cells.append("∞" if quadratic is None else "-")
+        for name in NONLINEAR_MODELS:
+            if name not in models:
                 continue
-            cells.append(f"{_ratio(quadratic / found[1])} (vs {found[0]})")
-        lines.append(f"| `{case}` | " + " | ".join(cells) + " |")
+            cells = []
+            for f in FAMILIES:
+                nonlinear = _twenty(models, name, f)
+                found = _best(models, LINEAR_MODELS, f)
+                if found is None or nonlinear is None:
+                    cells.append("∞" if nonlinear is None else "-")
+                    continue
+                cells.append(f"{_ratio(nonlinear / found[1])} (vs {found[0]})")
+            lines.append(f"| `{case}` | {name} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -1003,7 +1017,8 @@ def markdown(data: dict[str, Any]) -> str:
         "before thresholding; `dmdc`: DMDc on POD coordinates; `output-error`: the "
         "output-error fit (every window's initial latent state estimated with the model) of a "
         "linear latent map behind linear autoencoders; `output-error-quadratic`: the same with "
-        "quadratic state terms. "
+        "quadratic state terms; `output-error-energy-preserving`: the same with quadratic state "
+        "terms that keep the latent energy, as advection does. "
         f"{settings['trajectories']} held-out trajectories per action family "
         f"({', '.join(f'{k}: {v}' for k, v in settings['families'].items())}), "
         f"fresh initial conditions (`SeedSequence({settings['entropy']:#x})`).",
@@ -1035,7 +1050,7 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "## Nonlinear against linear (20 steps, from one noisy observation)",
         "",
-        "Per family, the 20-step error of the quadratic output-error model over the best of "
+        "Per family, the 20-step error of each nonlinear output-error model over the best of "
         f"the linear models ({', '.join(LINEAR_MODELS)}) of the same latent size and data, and "
         "which linear model that is.",
         "",

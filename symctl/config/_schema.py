@@ -163,6 +163,9 @@ class SurrogateConfig:
     state_degree : int
         The largest degree of the library's state terms (0: the architecture's, 3 for
         every preset's).
+    energy_preserving : bool
+        The library's quadratic state terms keep the latent energy (advection's structure:
+        ``Architecture(energy_preserving=True)``); needs ``state_degree = 2``.
     """
 
     architecture: str = "burgers-fo"
@@ -186,6 +189,7 @@ class SurrogateConfig:
     refit_epochs: int = 0
     fresh_last_refit: bool = False
     state_degree: int = 0
+    energy_preserving: bool = False
 
     def __post_init__(self) -> None:
         from symctl.surrogate.autoencoder import ACTIVATIONS
@@ -231,6 +235,11 @@ class SurrogateConfig:
             raise ConfigError(
                 "[surrogate] threshold_every_refit needs warm_start = true (a refit from the "
                 "initialisation would bring back the terms the threshold removed)"
+            )
+        if self.energy_preserving and self.state_degree != 2:
+            raise ConfigError(
+                "[surrogate] energy_preserving = true constrains quadratic state terms: it "
+                f"needs state_degree = 2, got {self.state_degree}"
             )
         if self.fresh_last_refit and not self.warm_start:
             raise ConfigError(

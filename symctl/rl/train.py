@@ -183,6 +183,7 @@ def make_surrogate(config: TrainConfig, seed: int) -> Surrogate:
             "activation": s.activation,
             "conserved_mean": config.conserved_mean,
             "state_degree": s.state_degree or arch.state_degree,
+            "energy_preserving": s.energy_preserving,
         }
     )
     weights = LossWeights(s.reconstruction, s.sparsity, s.consistency, s.multistep, s.horizon)

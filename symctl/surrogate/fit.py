@@ -446,6 +446,7 @@ class Surrogate:
                 )
             elif self.init == "instrumental":
                 init_instrumental(model, buffer, data.train.numpy())
+            model.project_coefficients()
             self.model_, self.history_ = model, []
         if self.method == "output-error":
             return self._fit_output_error(data, buffer, fresh, tic)
@@ -478,6 +479,7 @@ class Surrogate:
                 terms.total.backward()
                 torch.nn.utils.clip_grad_norm_(params, self.grad_clip)
                 optimiser.step()
+                model.project_coefficients()  # an energy-preserving library's constraint
                 for key, value in terms.item().items():
                     sums[key] = sums.get(key, 0.0) + value * len(rows) / len(order)
             if diverged_epoch is not None:

@@ -234,6 +234,44 @@ class PolynomialLibrary:
             z = np.concatenate((z, z[..., parents] * z[..., factors]), axis=-1)
         return z[..., self._output]
 
+    def energy_constraints(self) -> NDArray[np.float64]:
+        r"""The linear conditions on :math:`\Xi` under which its quadratic state part keeps energy.
+
+        Write the map as :math:`z_x' = \Theta(z_x, z_u)\,\Xi = \dots + q(z_x)` with
+        :math:`q` its pure state-quadratic terms. :math:`z_x^\top q(z_x)` is a cubic form, and
+        it vanishes for every :math:`z_x` exactly when each cubic monomial's coefficient does:
+        for a cubic monomial :math:`c` the sum of :math:`\Xi_{m a}` over the quadratic state
+        terms :math:`m` and the columns :math:`a` with :math:`z^m z_a = z^c`. Then :math:`q`
+        moves energy between the coordinates and neither adds nor removes any, as advection
+        does in Burgers' and the Navier-Stokes equations on a domain it does not cross; the
+        linear and actuator terms are left free (diffusion and forcing change the energy).
+
+        Returns
+        -------
+        ndarray of float64, shape (n_cubic, n_terms * n_state)
+            Row ``c`` holds the coefficients of cubic state monomial ``c`` (graded order) in
+            :math:`z_x^\top q(z_x)` over ``Xi.reshape(-1)`` (row-major): ``C @ xi.ravel() =
+            0`` is the condition. No row without quadratic state terms
+            (``state_degree < 2``).
+
+        Examples
+        --------
+        >>> lib = PolynomialLibrary(n_state=2, n_control=0, state_degree=2, control_degree=0)
+        >>> lib.energy_constraints().shape  # z1^3, z1^2 z2, z1 z2^2, z2^3 over 5 x 2 entries
+        (4, 10)
+        """
+        n_x = self.n_state
+        state, control = self.exponents[:, :n_x], self.exponents[:, n_x:]
+        quadratic = np.flatnonzero((state.sum(1) == 2) & (control.sum(1) == 0))
+        cubic = {row: i for i, row in enumerate(_monomials(range(n_x), range(3, 4), n_x))}
+        rows = np.zeros((len(cubic) if len(quadratic) else 0, self.n_terms * n_x))
+        for m in quadratic:
+            for a in range(n_x):
+                product = state[m].copy()
+                product[a] += 1
+                rows[cubic[tuple(product.tolist())], m * n_x + a] = 1.0
+        return rows
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready description: the constructor arguments and the exponent table.
 

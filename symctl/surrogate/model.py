@@ -54,6 +54,16 @@ class Architecture:
         its data (:attr:`AESINDyC.centred`). The paper's gradient steps would move both, so
         with ``method="gradient"`` it is kept as initialised (``epochs = 0``); the
         output-error fit keeps the column's structure and coefficient 1 and moves the rest.
+    energy_preserving : bool
+        Whether the quadratic state terms keep the latent energy :math:`|z_x|^2`: the map's
+        pure state-quadratic part :math:`q` satisfies :math:`z_x^\top q(z_x) = 0` for every
+        :math:`z_x` (:meth:`PolynomialLibrary.energy_constraints
+        <symctl.surrogate.library.PolynomialLibrary.energy_constraints>`), as advection
+        moves energy between modes without creating any. Needs ``state_degree = 2`` (cubic
+        terms would change the energy unchecked). The constraint is held by projecting
+        :math:`\Xi` (:meth:`AESINDyC.project_coefficients`) after every step of a fit and
+        every thresholding; the autoencoders learn coordinates in which it is right (in
+        coordinates orthonormal in the field's energy it is the physics').
     """
 
     n_obs: int
@@ -67,8 +77,14 @@ class Architecture:
     control_degree: int = 1
     cross_terms: bool = False
     conserved_mean: bool = False
+    energy_preserving: bool = False
 
     def __post_init__(self) -> None:
+        if self.energy_preserving and self.state_degree != 2:
+            raise ValueError(
+                "an energy-preserving library holds quadratic state terms: it needs "
+                f"state_degree = 2, got {self.state_degree}"
+            )
         sizes = (
             self.n_obs,
             self.n_actions,
@@ -121,6 +137,8 @@ class AESINDyC(nn.Module):
             a.n_latent_state, a.n_latent_control, a.state_degree, a.control_degree, a.cross_terms
         )
         d = self.library.n_terms
+        self._projection_key: bytes | None = None  # the mask project_coefficients is built for
+        self._projection: tuple[torch.Tensor, torch.Tensor]
         self.xi = nn.Parameter(torch.zeros(d, a.n_latent_state))
         self.register_buffer("mask", torch.ones(d, a.n_latent_state))
         with torch.no_grad():  # start from the identity map on the linear state terms
@@ -131,6 +149,31 @@ class AESINDyC(nn.Module):
                 actuated = (state.sum(1) == 0) & (control.sum(1) == 1)
                 self.mask[:, 0] = torch.as_tensor(self._own_term() | actuated, dtype=torch.float32)
                 self.xi.mul_(self.mask)
+
+    def project_coefficients(self) -> None:
+        r"""Project :math:`\Xi` onto the model's linear constraints, in place (if any).
+
+        With ``energy_preserving``: the free (unmasked) state-quadratic entries are
+        projected orthogonally onto the solutions of the energy conditions with the masked
+        entries zero, so the quadratic part keeps energy to rounding and the mask is kept.
+        The projection is computed in float64 and cached per mask. Without constraints, a
+        no-op.
+        """
+        if not self.architecture.energy_preserving:
+            return
+        free = self.mask.detach().numpy().reshape(-1) > 0
+        key = free.tobytes()
+        if self._projection_key != key:
+            constraints = self.library.energy_constraints()
+            entries = np.flatnonzero(constraints.any(axis=0) & free)
+            _, singular, vt = np.linalg.svd(constraints[:, entries])
+            null = vt[int(np.sum(singular > 1e-10)) :].T  # orthonormal basis of the solutions
+            self._projection = (torch.as_tensor(entries), torch.as_tensor(null @ null.T))
+            self._projection_key = key
+        index, projector = self._projection
+        with torch.no_grad():
+            flat = self.xi.view(-1)
+            flat[index] = (projector @ flat[index].double()).to(flat.dtype)
 
     def _own_term(self) -> np.ndarray:
         """Which library row is latent state 0 alone (its own term in a conserved update)."""

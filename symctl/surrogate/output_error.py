@@ -471,6 +471,7 @@ def fit_output_error(
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, s.grad_clip)
             optimiser.step()
+            model.project_coefficients()  # an energy-preserving library's constraint
             if channel is not None:
                 channel.project()
             if iteration % 100 == 0:

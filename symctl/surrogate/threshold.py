@@ -115,7 +115,9 @@ def apply_threshold(model: Any, value: float) -> np.ndarray:
     """Mask ``model``'s coefficients below ``value`` in place, within its mask; the new mask.
 
     :func:`sparsity_mask` of the model's coefficients, its mask and its fixed columns; the
-    masked entries of Xi are zeroed too, so a refit starts from the masked model.
+    masked entries of Xi are zeroed too, so a refit starts from the masked model, and Xi is
+    projected onto the model's constraints with the new mask
+    (:meth:`~symctl.surrogate.model.AESINDyC.project_coefficients`).
 
     Parameters
     ----------
@@ -133,6 +135,7 @@ def apply_threshold(model: Any, value: float) -> np.ndarray:
     with torch.no_grad():
         model.mask.copy_(torch.from_numpy(mask.astype(np.float32)))
         model.xi.mul_(model.mask)
+    model.project_coefficients()
     return mask
 
 

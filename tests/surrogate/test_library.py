@@ -313,3 +313,32 @@ def test_bad_input_dtypes():
 def test_bad_arguments(kwargs, error, message):
     with pytest.raises(error, match=message):
         PolynomialLibrary(**kwargs)
+
+
+@pytest.mark.parametrize("n_state", [1, 2, 4, 8])
+def test_the_energy_conditions_are_those_of_z_dot_q_vanishing(n_state):
+    """Xi in the conditions' null space: z' q(z) = 0 for every z; one outside it: not."""
+    lib = PolynomialLibrary(n_state, 2, state_degree=2, control_degree=1)
+    conditions = lib.energy_constraints()
+    assert conditions.shape == (comb(n_state + 2, 3), lib.n_terms * n_state)
+    assert np.linalg.matrix_rank(conditions) == len(conditions)  # independent
+    quadratic = (lib.exponents[:, :n_state].sum(1) == 2) & (lib.exponents[:, n_state:].sum(1) == 0)
+    # only the quadratic state entries are conditioned
+    touched = conditions.reshape(len(conditions), lib.n_terms, n_state).any(axis=(0, 2))
+    assert np.array_equal(touched, quadratic)
+    rng = np.random.default_rng(n_state)
+    _, _, vt = np.linalg.svd(conditions)
+    xi = (vt[len(conditions) :].T @ rng.normal(size=len(vt) - len(conditions))).reshape(
+        lib.n_terms, n_state
+    )
+    xi[~quadratic] = rng.normal(size=(int((~quadratic).sum()), n_state))  # free elsewhere
+    z, u = rng.normal(size=(50, n_state)), rng.normal(size=(50, 2))
+    q = lib.evaluate_numpy(z, u)[:, quadratic] @ xi[quadratic]
+    assert np.abs((z * q).sum(1)).max() < 1e-12 * np.abs(q).max() * np.abs(z).max() + 1e-15
+    other = rng.normal(size=xi.shape)
+    q_other = lib.evaluate_numpy(z, u)[:, quadratic] @ other[quadratic]
+    assert np.abs((z * q_other).sum(1)).max() > 1e-3
+
+
+def test_no_energy_conditions_without_quadratic_state_terms():
+    assert PolynomialLibrary(3, 1, state_degree=1).energy_constraints().shape == (0, 12)

@@ -322,3 +322,65 @@ def test_a_linear_autoencoder_s_terms_are_computed_without_decoding_exactly(know
         scale = float(decoded.abs().max())
         assert 0 < scale < np.inf
         assert float((decoded - latent).abs().max()) <= 1e-10 * scale
+
+
+def _energy_residual(model: AESINDyC) -> tuple[float, float]:
+    """max |z' q(z)| / (|z| |q(z)|) of the quadratic state part over random z, and max |q|."""
+    n = model.architecture.n_latent_state
+    exponents = model.library.exponents
+    quadratic = (exponents[:, :n].sum(1) == 2) & (exponents[:, n:].sum(1) == 0)
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(200, n))
+    theta = model.library.evaluate_numpy(z, np.zeros((200, model.architecture.n_latent_control)))
+    q = theta[:, quadratic] @ model.coefficients.detach().double().numpy()[quadratic]
+    norms = np.linalg.norm(z, axis=1) * np.linalg.norm(q, axis=1)
+    return float(np.max(np.abs((z * q).sum(1)) / norms)), float(np.abs(q).max())
+
+
+def test_an_energy_preserving_library_keeps_energy_through_the_fit_and_the_threshold():
+    """Burgers' advection keeps energy: the quadratic part stays orthogonal to z while the
+    output-error fit moves it, and after sequential thresholding with the new mask."""
+    from symctl.envs import make_task
+    from symctl.surrogate import threshold
+    from symctl.surrogate.threshold import apply_threshold
+    from tests.helpers import real_warmup
+
+    task, _ = make_task("burgers-fo", nu=0.01)
+    buffer = real_warmup(task, 200)
+    arch = Architecture(
+        task.n_obs, task.n_actions, 4, 2, 4, 2, "identity", 2, 1,
+        conserved_mean=True, energy_preserving=True,
+    )  # fmt: skip
+    surrogate = Surrogate(arch, init="instrumental", method="output-error", epochs=150, lr=1e-2)
+    model = surrogate.fit(buffer).model_
+    residual, size = _energy_residual(model)
+    assert size > 1e-2  # the fit put something in the quadratic part
+    assert residual < 1e-5  # float32 rounding
+    exponents = model.library.exponents
+    quadratic = (exponents[:, :4].sum(1) == 2) & (exponents[:, 4:].sum(1) == 0)
+    assert not model.coefficients.detach()[torch.as_tensor(quadratic), 0].any()  # the mean's
+    values = np.abs(model.coefficients.detach().numpy()[quadratic, 1:])
+    cut = float(np.median(values[values > 0]))  # half the quadratic terms go
+    masked = _copy(model)  # the cut alone, no refit (what the Pareto sweep evaluates)
+    apply_threshold(masked, cut)
+    assert _energy_residual(masked)[0] < 1e-5
+    result = threshold(surrogate, buffer, value=cut, rounds=2)
+    dropped = ~result.mask[quadratic, 1:] & (values > 0)
+    assert dropped.any() and not dropped[values > 0].all()
+    assert not model.coefficients.detach().numpy()[~result.mask].any()  # the mask kept
+    residual, size = _energy_residual(model)
+    assert size > 1e-2 and residual < 1e-5
+    free = AESINDyC(arch)  # the same fit without the projection does not keep energy
+    free.load_state_dict(model.state_dict())
+    free.architecture = replace(arch, energy_preserving=False)
+    fit_output_error(free, buffer, settings=OutputErrorFit(iterations=50, lr=1e-2))
+    assert _energy_residual(free)[0] > 1e-3
+
+
+def test_an_energy_preserving_library_needs_quadratic_state_terms():
+    with pytest.raises(ValueError, match="state_degree = 2"):
+        Architecture(N_OBS, 2, 2, 2, 8, 4, state_degree=3, energy_preserving=True)
+    base = PRESETS["burgers-fo-nu001-k5"].surrogate
+    with pytest.raises(ConfigError, match="state_degree = 2"):
+        replace(base, energy_preserving=True)  # the preset's library is linear
+    assert replace(base, energy_preserving=True, state_degree=2).energy_preserving
