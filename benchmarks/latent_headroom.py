@@ -32,7 +32,8 @@ gives on a periodic domain), :data:`LATENT` states. The filter observes
   product :math:`z_i z_j`, with a constant) or ``energy-preserving`` (the quadratic part
   :math:`q(z) = \sum_{k} z_k (Q_k - Q_k^\top) z`, orthogonal to :math:`z` as Burgers'
   advection is to the field on the periodic domain: it moves energy between the modes and
-  neither adds nor removes any; 224 quadratic coefficients at 8 states instead of 288),
+  neither adds nor removes any; 224 parameters at 8 states, 168 of them independent, where
+  the full quadratic part has 288),
   on :data:`TRAJECTORIES` trajectories of
   :data:`STEPS` steps (2,400 transitions: the Dyna budget) of the *training* case's physics
   (``burgers-*-nu001``: uniform initial conditions, amplitude 1, never a bell): the ``lqg``
