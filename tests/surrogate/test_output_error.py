@@ -337,11 +337,12 @@ def _energy_residual(model: AESINDyC) -> tuple[float, float]:
     return float(np.max(np.abs((z * q).sum(1)) / norms)), float(np.abs(q).max())
 
 
-def test_an_energy_preserving_library_keeps_energy_through_the_fit_and_the_threshold():
+def test_an_energy_preserving_library_keeps_energy_through_the_fit_and_the_threshold(tmp_path):
     """Burgers' advection keeps energy: the quadratic part stays orthogonal to z while the
     output-error fit moves it, and after sequential thresholding with the new mask."""
     from symctl.envs import make_task
     from symctl.surrogate import threshold
+    from symctl.surrogate.io import load_model, save_model
     from symctl.surrogate.threshold import apply_threshold
     from tests.helpers import real_warmup
 
@@ -370,6 +371,9 @@ def test_an_energy_preserving_library_keeps_energy_through_the_fit_and_the_thres
     assert not model.coefficients.detach().numpy()[~result.mask].any()  # the mask kept
     residual, size = _energy_residual(model)
     assert size > 1e-2 and residual < 1e-5
+    loaded = load_model(save_model(model, tmp_path / "model"))  # the structure is saved
+    assert loaded.architecture.energy_preserving
+    assert torch.equal(loaded.coefficients, model.coefficients)
     free = AESINDyC(arch)  # the same fit without the projection does not keep energy
     free.load_state_dict(model.state_dict())
     free.architecture = replace(arch, energy_preserving=False)
