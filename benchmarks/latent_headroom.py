@@ -52,7 +52,12 @@ gives on a periodic domain), :data:`LATENT` states. The filter observes
   held at the projected exact linearisation, the quadratic part alone fitted): the fitted
   maps' linear part is over-damped (the truncated modes' drain of energy, which an
   energy-preserving quadratic part cannot carry, lands in it), and this row says what that
-  costs.
+  costs;
+- ``AE+SINDy-C, linear`` and ``AE+SINDy-C, energy-preserving`` (FO only): the library's own
+  model class on the same noisy sensors (:func:`library_model`): linear autoencoders learned
+  jointly with a linear or energy-preserving quadratic latent map by the presets'
+  output-error fit, the conserved mean held, 4 latent control states; ``V`` is then its
+  learned decoder (on PO the decoder gives the 48 sensors, not the grid the gain acts on).
 
 **Filter.** An extended Kalman filter on ``f`` (on a linear ``f`` the Kalman filter), the
 Jacobian by forward differences of :data:`FINITE_DIFFERENCE` in the latent coordinates, with
@@ -67,18 +72,20 @@ holds the extrapolation window from one that loses it, so it was changed after `
 results had been seen: a methodological fix, said as such in the report.)
 
 **Scores.** Every ``test`` initial condition of the case, mean reward per step of each
-window, and the paired difference to the ``lqg`` with its 95 % bootstrap interval
+window, and the paired differences to the ``lqg`` and to ``lqg, process noise`` (the
+stronger reference where its process noise helps) with their 95 % bootstrap intervals
 (:func:`~symctl.evaluation.paired_difference`). Beside them, from
 ``results/headroom.json``: the full-state ``ekf-lqr``; from
 ``results/leaderboard/leaderboard.json``: the best learned controller of the case.
 
-JSON (``symctl-latent-headroom``, version 2; :func:`symctl.results.write_result`)::
+JSON (``symctl-latent-headroom``, version 3; :func:`symctl.results.write_result`)::
 
     {"format", "format_version", "provenance",
      "settings": {"latent", "process_noise", "tuning", "trajectories", "steps", ...},
      "cases": {case: {"rows": [{"model", "latent", "exploration", "data", "fit",
                                 "finite_fit", "decay_ratio", "process_noise", "tuning",
-                                "windows": {window: {"mean", "ci95", "difference"}},
+                                "windows": {window: {"mean", "ci95", "difference to lqg",
+                                                     "difference to lqg, process noise"}},
                                 "wall_time_s"}],
                       "beside": {window: {"ekf-lqr": mean,
                                           "best learned": {"name", "mean"}}}}},
@@ -106,18 +113,24 @@ from numpy.typing import NDArray
 from symctl.controllers import PhysicsLQG
 from symctl.controllers.base import as_batch, restarts
 from symctl.controllers.physics import burgers_linearisation, empirical_prior, lqr_gain
+from symctl.data import TransitionBuffer
 from symctl.envs._base import BatchedPDE
 from symctl.errors import DivergenceError
 from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
 from symctl.evaluation.protocol import CASES
 from symctl.results import read_result
+from symctl.surrogate import Architecture, Surrogate
+from symctl.surrogate.losses import LossWeights
 
 Array = NDArray[np.float64]
 LatentMap = Callable[[Array, Array], Array]
-FORMAT = ("symctl-latent-headroom", 2)
+FORMAT = ("symctl-latent-headroom", 3)
 BELL_CASES = ("burgers-fo-bell", "burgers-po-bell")
 LATENT = (4, 8)
 PROCESS_NOISE = (0.0, 0.01, 0.1)  # times the sensor noise variance
+LIBRARY_KINDS = ("linear", "energy-preserving")  # symctl's own model class, FO only
+LIBRARY_FIT = "output error, learned linear autoencoders, mean held (the presets' fit)"
+REFERENCES = ("lqg", "lqg, process noise")  # every row's paired differences are to these
 TUNING = tuple(range(1000, 1020))  # the initial conditions the process noise is picked on
 TRAJECTORIES, STEPS = 24, 100
 EXPLORATIONS = (1.0, 3.0)  # the std of the exploration added to the lqg's actions
@@ -150,7 +163,9 @@ class LatentFilterLQR:
     task : BurgersTask
         The task it runs on (sensors, noise, bounds, cost weights, solver).
     basis : ndarray, shape (n_grid, r)
-        Orthonormal columns ``V``.
+        The columns ``V`` that decode the latent state to the grid (orthonormal for the
+        Fourier rows; a learned model's decoder for the library's); the prior is projected
+        by its pseudo-inverse.
     step : callable
         The latent map ``f(z (B, r), u (B, m)) -> (B, r)``.
     prior_mean, prior_cov : ndarray
@@ -172,7 +187,8 @@ class LatentFilterLQR:
         self.gain = lqr_gain(burgers_linearisation(task)) @ basis  # K V
         self.observed = basis[np.asarray(task.sensors)]  # H = C V
         self.normal = self.observed.T @ self.observed
-        self.prior_mean, self.prior_cov = basis.T @ prior_mean, basis.T @ prior_cov @ basis
+        lift = np.linalg.pinv(basis)  # V' for orthonormal columns
+        self.prior_mean, self.prior_cov = lift @ prior_mean, lift @ prior_cov @ lift.T
         self.noise_var = float(task.observation_noise_std) ** 2
         self.n_obs, self.low, self.high = task.n_obs, task.action_low, task.action_high
 
@@ -298,6 +314,43 @@ def fitted_model(
     return model.step, finite
 
 
+def library_model(data: Trajectories, task: Any, r: int, kind: str) -> tuple[Array, LatentMap]:
+    """The library's own model class fitted to the noisy sensors: its decoder and latent map.
+
+    :class:`~symctl.surrogate.Surrogate` with ``method="output-error"`` as the presets fit
+    it (linear autoencoders learned jointly with the latent map, from the instrumental
+    initialisation, the conserved mean held: ``hold_mean``, right on FO), 4 latent control
+    states, a linear or an energy-preserving quadratic library (``kind``). The decoder is
+    the map from latent state to the sensors (= the grid on FO) in physical units.
+    """
+    buffer = TransitionBuffer(task.n_obs, task.n_actions, capacity=0)
+    for noisy, actions in zip(data.noisy, data.actions, strict=True):
+        buffer.add_episode(noisy, actions, warmup=True)
+    ep = kind == "energy-preserving"
+    arch = Architecture(
+        task.n_obs, task.n_actions, r, 4, r, 4, "identity", 2 if ep else 1, 1,
+        conserved_mean=True, energy_preserving=ep,
+    )  # fmt: skip
+    weights = LossWeights(sparsity=0.0, horizon=qc.HORIZON)
+    surrogate = Surrogate(
+        arch, weights, lr=3e-3, epochs=1500, init="instrumental", method="output-error",
+        hold_mean=True,
+    )  # fmt: skip
+    model = surrogate.fit(buffer).model_.double()
+    with torch.no_grad():  # not centred, zero biases: the decoder is linear without offset
+        origin = model.decode(torch.zeros(1, r, dtype=torch.float64))[0]
+        decoder = (model.decode(torch.eye(r, dtype=torch.float64)) - origin).numpy().T
+    if float(origin.abs().max()) > 1e-9:
+        raise RuntimeError("the conserved-mean model does not decode latent zero to zero")
+
+    def step(z: Array, u: Array) -> Array:
+        with torch.no_grad():
+            zu = model.encode_control(torch.as_tensor(u, dtype=torch.float64))
+            return model.latent_step(torch.as_tensor(z, dtype=torch.float64), zu).numpy()
+
+    return decoder, step
+
+
 def decay_ratio(step: LatentMap, exact: Array, n_actions: int) -> float:
     r"""How much faster than the exact linearisation ``exact`` a map's modes decay at rest.
 
@@ -333,8 +386,13 @@ def _windows(rewards: Array, case: str) -> dict[str, Array]:
     return {w: rewards[:, a:b].mean(axis=1) for w, (a, b) in CASES[case].windows.items()}
 
 
-def _pick_and_score(case: str, build: Callable[[float], Any], reference: dict[str, Array]) -> dict:
-    """Pick the process noise on :data:`TUNING`, then score on ``test`` against the reference."""
+def _pick_and_score(
+    case: str, build: Callable[[float], Any], references: dict[str, dict[str, Array]]
+) -> tuple[dict[str, Any], dict[str, Array] | None]:
+    """Pick the process noise on :data:`TUNING`, then score on ``test`` against each reference.
+
+    Returns the row's entry and its per-initial-condition window means (None: diverged).
+    """
     tic = time.perf_counter()
     noise_var = evaluation_task(case).observation_noise_std ** 2
     (start, _), (_, stop) = CASES[case].windows["train"], CASES[case].windows["extrapolation"]
@@ -353,18 +411,20 @@ def _pick_and_score(case: str, build: Callable[[float], Any], reference: dict[st
     }
     if best is None:
         entry["windows"] = None
-        return entry
+        return entry, None
     means = _windows(evaluate(build(best * noise_var), case, seeds="test").rewards, case)
     entry["windows"] = {}
     for window, m in means.items():
-        diff = paired_difference(m, reference[window])
-        entry["windows"][window] = {
-            "mean": summarize(m).mean,
-            "ci95": list(summarize(m).ci95),
-            "difference": {"mean": diff.mean, "ci95": list(diff.ci95), "p_value": diff.p_value},
-        }
+        entry["windows"][window] = {"mean": summarize(m).mean, "ci95": list(summarize(m).ci95)}
+        for name, reference in references.items():
+            diff = paired_difference(m, reference[window])
+            entry["windows"][window][f"difference to {name}"] = {
+                "mean": diff.mean,
+                "ci95": list(diff.ci95),
+                "p_value": diff.p_value,
+            }
     entry["wall_time_s"] = time.perf_counter() - tic
-    return entry
+    return entry, means
 
 
 def measure(case: str) -> dict[str, Any]:
@@ -392,35 +452,36 @@ def measure(case: str) -> dict[str, Any]:
     def lqg_with(var: float) -> PhysicsLQG:
         return PhysicsLQG(task, *prior, process_noise_std=float(np.sqrt(var)))
 
-    rows.append(
-        {
-            "model": "lqg, process noise",
-            "latent": None,
-            "data": "-",
-            "fit": "-",
-            **_pick_and_score(case, lqg_with, reference),
-        }
-    )
+    tuned, tuned_means = _pick_and_score(case, lqg_with, {"lqg": reference})
+    rows.append({"model": "lqg, process noise", "latent": None, "data": "-", "fit": "-", **tuned})
+    if tuned_means is None:
+        raise DivergenceError(f"{case}: the LQG's filter diverged at every process noise")
+    references = {"lqg": reference, "lqg, process noise": tuned_means}
     log(f"{case}: lqg done")
     data = {std: training_data(case, std) for std in EXPLORATIONS}
     n = task.state_shape[0]
     for r in LATENT:
         basis = qc.fourier_basis(n, r).T
-        models: list[tuple[str, float | None, str, str, LatentMap, bool]] = [
-            (name, None, "-", "-", physics_model(task, basis, name), True)
+        models: list[tuple[str, float | None, str, str, Array, LatentMap, bool]] = [
+            (name, None, "-", "-", basis, physics_model(task, basis, name), True)
             for name in ("true solver", "true linearisation")
         ]
         for std in EXPLORATIONS:
             for kind in KINDS:
                 for data_name, fit, how in FITS[: 5 if kind == "energy-preserving" else 3]:
                     fitted = fitted_model(data[std], task, basis, kind, how)
-                    models.append((kind, std, data_name, fit, *fitted))
+                    models.append((kind, std, data_name, fit, basis, *fitted))
+            if task.full_field:  # PO: the decoder gives the sensors, not the gain's grid
+                for kind in LIBRARY_KINDS:
+                    decoder, step = library_model(data[std], task, r, kind)
+                    name = f"AE+SINDy-C, {kind}"
+                    models.append((name, std, "noisy", LIBRARY_FIT, decoder, step, True))
         lin = burgers_linearisation(task)
         exact = basis.T @ lin.A @ basis
-        for model, std, data_name, fit, step, finite in models:
+        for model, std, data_name, fit, decoder, step, finite in models:
 
-            def build(var: float, step: LatentMap = step, basis: Array = basis) -> Any:
-                return LatentFilterLQR(task, basis, step, *prior, var)
+            def build(var: float, step: LatentMap = step, decoder: Array = decoder) -> Any:
+                return LatentFilterLQR(task, decoder, step, *prior, var)
 
             rows.append(
                 {
@@ -431,7 +492,7 @@ def measure(case: str) -> dict[str, Any]:
                     "fit": fit,
                     "finite_fit": finite,
                     "decay_ratio": decay_ratio(step, exact, task.n_actions),
-                    **_pick_and_score(case, build, reference),
+                    **_pick_and_score(case, build, references)[0],
                 }
             )
             log(f"{case}: r={r} {model} {std} {data_name} {fit} done")
@@ -464,10 +525,10 @@ def _noise(factor: float | None) -> str:
 def case_table(entry: dict[str, Any]) -> list[str]:
     """One row per model: the picked process noise, each window's mean and difference to lqg."""
     windows = list(entry["beside"])
-    head = " | ".join(f"{w} | {w} - lqg" for w in windows)
+    head = " | ".join(f"{w} | {w} - lqg | {w} - tuned lqg" for w in windows)
     lines = [
         f"| model | latent | data, fit | decay ratio | process noise | {head} |",
-        "|---|---|---|---:|---|" + "---:|---|" * len(windows),
+        "|---|---|---|---:|---|" + "---:|---|---|" * len(windows),
     ]
     for row in entry["rows"]:
         latent = "full" if row["latent"] is None else str(row["latent"])
@@ -479,11 +540,13 @@ def case_table(entry: dict[str, Any]) -> list[str]:
         cells = []
         for w in windows:
             if row["windows"] is None:
-                cells += ["diverged in tuning", ""]
+                cells += ["diverged in tuning", "", ""]
                 continue
             win = row["windows"][w]
-            diff = win.get("difference")
-            cells += [f"{win['mean']:.4g}", "" if diff is None else headroom._ci(diff)]
+            cells.append(f"{win['mean']:.4g}")
+            for name in REFERENCES:
+                diff = win.get(f"difference to {name}")
+                cells.append("" if diff is None else headroom._ci(diff))
         ratio = row.get("decay_ratio")
         decay = "-" if ratio is None else f"{ratio:.2f}"
         lines.append(
@@ -491,11 +554,11 @@ def case_table(entry: dict[str, Any]) -> list[str]:
             + " | ".join(cells)
             + " |"
         )
-    ekf = " | ".join(f"{entry['beside'][w]['ekf-lqr']:.4g} | " for w in windows)
+    ekf = " | ".join(f"{entry['beside'][w]['ekf-lqr']:.4g} | | " for w in windows)
     ekf_row = "| ekf-lqr (the true solver, `results/headroom.json`) | full | - | - | - |"
     lines.append(f"{ekf_row} {ekf}|")
     best = [entry["beside"][w]["best learned"] for w in windows]
-    cells = " | ".join(f"{b['mean']:.4g} | `{b['name']}`" for b in best)
+    cells = " | ".join(f"{b['mean']:.4g} | `{b['name']}` | " for b in best)
     lines.append(f"| best learned controller (leaderboard) | - | - | - | - | {cells} |")
     return lines
 
@@ -520,7 +583,9 @@ def markdown(data: dict[str, Any]) -> str:
         "uniform in [-1, 1], std 0.58), once to the true states and once to the same "
         "trajectories' noisy sensors. Every `test` initial condition, mean reward per "
         "step (higher is better); `- lqg`: paired difference to the leaderboard's reference "
-        "and its 95 % bootstrap interval. Process noise: the factor of the sensor noise "
+        "and its 95 % bootstrap interval; `- tuned lqg`: the same to `lqg, process noise` "
+        "(the LQG with its process noise picked as every row's is: the stronger reference "
+        "where it is ahead). Process noise: the factor of the sensor noise "
         f"variance picked from {', '.join(map(str, s['process_noise']))} on "
         f"{len(s['tuning'])} tuning initial conditions (seeds {s['tuning'][0]}-"
         f"{s['tuning'][-1]}, neither `dev` nor `test`) by the mean reward over both windows "
