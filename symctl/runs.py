@@ -20,7 +20,7 @@ is an unfinished run. Each later stage updates it for the files it writes.
     policy.pt               torch    the PPO policy's state_dict      save_run
                                      (tensors; versioned by
                                      policy.json)
-    observer.npz            npz      the LinearObserver's arrays      save_run ([ppo]
+    observer.npz            npz      the policy's filter's arrays     save_run ([ppo]
                                      (versioned by policy.json)       observer)
     buffer.npz              npz      format_version 1 (an int64       TransitionBuffer.save
                                      scalar in the file)
@@ -79,11 +79,18 @@ from symctl.artifacts import (
     atomic_write_json,
     read_json,
 )
-from symctl.config import TrainConfig, config_from_dict, config_to_dict
+from symctl.config import PPOConfig, TrainConfig, config_from_dict, config_to_dict
 from symctl.data import TransitionBuffer
 from symctl.envs import make_task
 from symctl.envs.vec import PDEVecEnv
-from symctl.rl.observer import LinearObserver, ObserverVecEnv, TrainedController, policy_controller
+from symctl.rl.latent_filter import LatentEKF
+from symctl.rl.observer import (
+    Filter,
+    LinearObserver,
+    ObserverVecEnv,
+    TrainedController,
+    policy_controller,
+)
 from symctl.rl.policy import make_ppo
 from symctl.rl.train import TrainResult
 from symctl.rl.wrappers import PhaseVecEnv, RescaleActions, phase_scale
@@ -486,8 +493,8 @@ def load_buffer(directory: str | os.PathLike[str], verify: bool = True) -> Trans
     return TransitionBuffer.load(path)
 
 
-def load_observer(directory: str | os.PathLike[str], verify: bool = True) -> LinearObserver:
-    """The filter the run's policy acts through (``[ppo] observer``).
+def load_observer(directory: str | os.PathLike[str], verify: bool = True) -> Filter:
+    """The filter the run's policy acts through (``[ppo] observer``, ``observer_model``).
 
     Raises
     ------
@@ -496,21 +503,28 @@ def load_observer(directory: str | os.PathLike[str], verify: bool = True) -> Lin
     """
     info = read_run(directory, verify)
     task, _ = make_task(info.config.env, **info.config.env_overrides)
-    return _load_observer(info.directory, task.n_obs, task.n_actions)
+    return _load_observer(info.directory, task.n_obs, task.n_actions, info.config.ppo)
 
 
-def _load_observer(path: Path, n_obs: int, n_actions: int) -> LinearObserver:
+def _load_observer(path: Path, n_obs: int, n_actions: int, ppo: PPOConfig) -> Filter:
     file = path / "observer.npz"
     if not file.is_file():
         raise MissingArtifactError(f"{path} has no observer.npz, which its config needs", file)
     try:
-        observer = LinearObserver.load(file)
+        if ppo.observer_model == "surrogate":
+            latent = LatentEKF.load(file)
+            widths = latent.decoder.shape[0], latent.control_map.shape[1]
+            observer: Filter = latent
+        else:
+            linear = LinearObserver.load(file)
+            widths = linear.directions.shape[1], linear.b.shape[1]
+            observer = linear
     except ValueError as err:
         raise CorruptArtifactError(str(err), file) from None
-    if observer.directions.shape[1] != n_obs or observer.b.shape[1] != n_actions:
+    if widths != (n_obs, n_actions):
         raise CorruptArtifactError(
-            f"{file} filters {observer.directions.shape[1]} observations and "
-            f"{observer.b.shape[1]} actions; the run's env has {n_obs} and {n_actions}",
+            f"{file} filters {widths[0]} observations and {widths[1]} actions; the run's env "
+            f"has {n_obs} and {n_actions}",
             file,
         )
     return observer
@@ -542,7 +556,11 @@ def load_run(directory: str | os.PathLike[str], verify: bool = True) -> LoadedRu
         )
     task, _ = make_task(config.env, **config.env_overrides)
     rescaled = RescaleActions(PDEVecEnv(task, config.ppo.n_envs))
-    observer = _load_observer(path, task.n_obs, task.n_actions) if config.ppo.observer else None
+    observer = (
+        _load_observer(path, task.n_obs, task.n_actions, config.ppo)
+        if config.ppo.observer
+        else None
+    )
     env: VecEnv = rescaled if observer is None else ObserverVecEnv(rescaled, observer)
     if config.ppo.phase:
         env = PhaseVecEnv(env, phase_scale(task))

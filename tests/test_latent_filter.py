@@ -10,7 +10,7 @@ import torch
 from helpers import real_warmup
 
 from symctl.envs import make_task
-from symctl.errors import DivergenceError
+from symctl.errors import DivergenceError, UnknownNameError
 from symctl.rl.latent_filter import LatentEKF, latent_ekf
 from symctl.surrogate import Architecture, Surrogate
 
@@ -146,3 +146,49 @@ def test_bad_models_inputs_and_divergence_are_reported(fitted):
         blown.advance(
             (state[0] + 10.0, state[1]), np.ones((2, task.n_actions)), buffer.observations[:2]
         )
+
+
+def test_a_run_filtered_by_its_own_surrogate_trains_saves_reloads_and_is_analysed(tmp_path):
+    """``[ppo] observer_model = "surrogate"``: one model for PPO's env, the filter and the MPCs."""
+    from dataclasses import replace
+
+    from helpers import reloads_the_same
+
+    from symctl.config import PRESETS
+    from symctl.pipeline.control import analyze_run
+    from symctl.pipeline.equations import export_equations
+    from symctl.rl import train
+    from symctl.rl.observer import ObservedController
+    from symctl.runs import load_surrogate
+
+    base = PRESETS["burgers-po-nu001-k5"]
+    ppo = replace(base.ppo, projection=0, observer_model="surrogate")
+    surrogate = replace(base.surrogate, state_degree=2, energy_preserving=True)
+    config = replace(base, ppo=ppo, surrogate=surrogate)
+    result = train(config, seed=0, fast=True)
+    assert isinstance(result.observer, LatentEKF)
+    deployed = result.surrogate.model_
+    assert np.array_equal(result.observer.coefficients, deployed.coefficients.detach().double().numpy())
+    run = reloads_the_same(result, tmp_path / "run", "burgers-po-nu001")
+    assert isinstance(run.controller, ObservedController)
+    assert isinstance(run.controller.observer, LatentEKF)
+    saved = load_surrogate(tmp_path / "run").coefficients.detach().double().numpy()
+    assert np.array_equal(run.controller.observer.coefficients, saved)
+    export_equations(tmp_path / "run")
+    loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
+    assert loop["with_observer"] and np.shape(loop["jacobian"]) == (8, 8)  # 4 latent, 4 filter
+
+
+def test_the_surrogate_filter_s_config_is_checked():
+    from dataclasses import replace
+
+    from symctl.config import PRESETS, ConfigError
+
+    base = PRESETS["burgers-po-nu001-k5"]
+    with pytest.raises(ConfigError, match="projection = 0"):
+        replace(base.ppo, observer_model="surrogate")  # the preset's projection is 4
+    with pytest.raises(UnknownNameError, match="observer_model 'kalman'; known: linear"):
+        replace(base.ppo, observer_model="kalman")
+    ppo = replace(base.ppo, projection=0, observer_model="surrogate")
+    with pytest.raises(ConfigError, match='activation = "identity"'):
+        replace(base, ppo=ppo, surrogate=replace(base.surrogate, activation="tanh"))

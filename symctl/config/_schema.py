@@ -16,6 +16,7 @@ from symctl.errors import ConfigError, UnknownNameError, suggest
 __all__ = ["BURGERS_LOG_STD", "METHODS", "PPOConfig", "SurrogateConfig", "TrainConfig"]
 
 METHODS = ("dyna", "model-free")
+OBSERVER_MODELS = ("linear", "surrogate")  # [ppo] observer_model
 BURGERS_LOG_STD = math.log(0.1)  # std 1 of the physical actions in [-10, 10]
 
 
@@ -53,6 +54,14 @@ class PPOConfig:
     observer_floor : float
         The least process noise of the filter's model, as a fraction of the measurement
         noise variance (at least 1e-3).
+    observer_model : {"linear", "surrogate"}
+        The filter's model: ``"linear"``, a linear model of the projection identified
+        beside the surrogate (:class:`~symctl.rl.observer.LinearObserver`); or
+        ``"surrogate"``, the surrogate itself, behind an extended Kalman filter on its latent
+        state (:class:`~symctl.rl.latent_filter.LatentEKF`: one model for PPO's env, the
+        filter and the MPCs; nonlinear where the library is). ``"surrogate"`` needs linear
+        (identity) autoencoders and filters the surrogate's latent state, so ``projection``
+        is not used for it (0).
     feedback_gain : float
         ``k > 0`` (Burgers): the policy's action is a residual on the proportional
         controller of gain ``k``, the actuators receive ``clip(-k mean(sensors) + r)``
@@ -83,6 +92,7 @@ class PPOConfig:
     projection: int = 0
     observer: bool = False
     observer_floor: float = 0.03
+    observer_model: str = "linear"
     feedback_gain: float = 0.0
     phase: bool = False
 
@@ -100,7 +110,14 @@ class PPOConfig:
             raise ConfigError(
                 f"[ppo] n_samples ({self.n_samples}) must be a multiple of n_envs ({self.n_envs})"
             )
-        if self.observer and not self.projection:
+        if self.observer_model not in OBSERVER_MODELS:
+            raise UnknownNameError("[ppo] observer_model", self.observer_model, OBSERVER_MODELS)
+        if self.observer_model == "surrogate" and (not self.observer or self.projection):
+            raise ConfigError(
+                '[ppo] observer_model = "surrogate" filters the surrogate\'s latent state: it '
+                "needs observer = true and projection = 0"
+            )
+        if self.observer and self.observer_model == "linear" and not self.projection:
             raise ConfigError(
                 "[ppo] observer = true filters the projection: it needs projection = k >= 1"
             )
@@ -365,6 +382,11 @@ class TrainConfig:
             raise ConfigError(
                 "[ppo] observer = true filters the real sensor noise: it needs [surrogate] "
                 "observation_noise = true, so that PPO trains on observations as noisy"
+            )
+        if self.ppo.observer_model == "surrogate" and self.surrogate.activation != "identity":
+            raise ConfigError(
+                '[ppo] observer_model = "surrogate" decodes the latent state with a linear map: '
+                f'it needs [surrogate] activation = "identity", got {self.surrogate.activation!r}'
             )
         whole_episodes = ["warmup_steps"] if self.method == "dyna" or self.ppo.projection else []
         if self.method == "dyna":

@@ -377,11 +377,12 @@ def closed_loop_jacobian(
         Relative step (default: the cube root of the machine epsilon of the policy's output,
         about 6e-6 for float64 and 5e-3 for a float32 network, which balances truncation
         and rounding errors).
-    observer : LinearObserver, optional
+    observer : Filter, optional
         A filter the policy acts through (:mod:`symctl.rl.observer`): ``policy_fn`` then maps
         the filter's estimate ``y_hat`` to the command, and the closed loop is
         :math:`(z, \hat y) \mapsto (G(z, u), \hat y^- + K (y(G(z, u)) - \hat y^-))` with
-        :math:`u = \pi(\hat y)`, the prior :math:`\hat y^- = A \hat y + B u + c`, the
+        :math:`u = \pi(\hat y)`, the prior :math:`\hat y^-` of the filter's model
+        (``A \hat y + B u + c`` for a linear one), the
         noise-free measurement ``y`` of the decoded state and the filter's steady-state
         gain ``K``, linearised at ``z_eq`` and the measurement of ``z_eq``.
     feedback : callable, optional
@@ -407,7 +408,7 @@ def closed_loop_jacobian(
         nxt = np.asarray(g(z, u.astype(np.float64)), np.float64).ravel()
         if observer is None:
             return nxt, u
-        prior = observer.a @ x[n:] + observer.b @ u + observer.c
+        prior = observer.prior(x[n:][None], u[None])[0]
         seen = observer.measure(plant.decode(nxt)[None])[0]
         return np.r_[nxt, prior + gain @ (seen - prior)], u
 

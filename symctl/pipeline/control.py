@@ -44,7 +44,7 @@ from symctl.control.equilibria import latent_region
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
-from symctl.rl.observer import FilteredController, LinearObserver, ObservedController
+from symctl.rl.observer import Filter, FilteredController, ObservedController
 from symctl.runs import (
     ANALYSIS_FORMAT,
     BENCHMARK_FORMAT,
@@ -101,7 +101,7 @@ class RunPlant:
     surrogate: AESINDyC
     case: str
     env_overrides: dict[str, Any]
-    observer: LinearObserver | None = None  # the filter the policy acts through, if any
+    observer: Filter | None = None  # the filter the policy acts through, if any
 
 
 def _eval_overrides(info: RunInfo) -> dict[str, Any]:

@@ -33,7 +33,7 @@ from symctl.rl.checkpoint import (
     set_global_rng_states,
     write_checkpoint,
 )
-from symctl.rl.observer import LinearObserver, TrainedController, policy_controller
+from symctl.rl.observer import Filter, TrainedController, policy_controller
 from symctl.rl.policy import parameter_counts
 from symctl.rl.wrappers import InteractionCounter
 from symctl.surrogate import AESINDyC, Surrogate
@@ -63,7 +63,7 @@ class TrainResult:
     fits: list[dict[str, Any]] = field(default_factory=list)
     threshold: dict[str, Any] | None = None
     faults: dict[str, Any] = field(default_factory=dict)
-    observer: LinearObserver | None = None  # the filter the policy acts through, if any
+    observer: Filter | None = None  # the filter the policy acts through, if any
 
     def metrics(self) -> dict[str, Any]:
         """The ``metrics.json`` of the run (the window schema of ``symctl evaluate``)."""
@@ -121,7 +121,7 @@ class _Run:
         # per Dyna collection (and the final round of PPO updates with threshold_every_refit)
         self.surrogate_divergences: list[int] = []
         self.faults: dict[str, Any] = {}
-        self.observer: LinearObserver | None = None  # with [ppo] observer, once fitted
+        self.observer: Filter | None = None  # with [ppo] observer, once fitted
         self.logger = None
         if log_dir is not None:
             formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])

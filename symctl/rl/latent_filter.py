@@ -156,6 +156,10 @@ class LatentEKF:
         jacobian = np.einsum("bdj,da->baj", derivative, self.coefficients)
         return theta @ self.coefficients, jacobian
 
+    def prior(self, estimates: Any, actions: Any) -> Array:
+        """The latent map's prediction (B, k) of estimates under actions."""
+        return self.step(estimates, actions)[0]
+
     def reconstruct(self, estimates: Any) -> Array:
         """The noise-free observations (B, n_obs) that estimates (B, k) stand for: the decoder."""
         return np.asarray(estimates, np.float64) @ self.decoder.T + self.decoder_offset

@@ -37,7 +37,7 @@ import os
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.linalg
@@ -64,6 +64,7 @@ from symctl.rl.wrappers import (
 from symctl.surrogate.init import instrumental_fit
 
 __all__ = [
+    "Filter",
     "FilteredController",
     "LinearObserver",
     "ObservedController",
@@ -76,6 +77,31 @@ __all__ = [
 
 Array = NDArray[np.float64]
 FilterState = tuple[Array, Array]  # the estimates (B, k) and their covariances (B, k, k)
+
+
+class Filter(Protocol):
+    """What a policy's filter offers.
+
+    :class:`LinearObserver`, or the extended Kalman filter on the surrogate's own model
+    (:class:`~symctl.rl.latent_filter.LatentEKF`).
+    """
+
+    @property
+    def n_states(self) -> int: ...  # noqa: D102
+
+    def start(self, observations: Any) -> FilterState: ...  # noqa: D102
+
+    def advance(self, state: FilterState, actions: Any, observations: Any) -> FilterState: ...  # noqa: D102
+
+    def prior(self, estimates: Any, actions: Any) -> Array: ...  # noqa: D102
+
+    def reconstruct(self, estimates: Any) -> Array: ...  # noqa: D102
+
+    def measure(self, observations: Any) -> Array: ...  # noqa: D102
+
+    def steady_gain(self) -> Array: ...  # noqa: D102
+
+    def save(self, path: str | os.PathLike[str]) -> None: ...  # noqa: D102
 
 
 @dataclass(frozen=True)
@@ -195,6 +221,11 @@ class LinearObserver:
         p_prior = self.a @ covariance @ self.a.T + self.q
         return self._correct(prior, p_prior, observations)
 
+    def prior(self, estimates: Any, actions: Any) -> Array:
+        """The model's prediction ``a y + b u + c`` (B, k) of estimates under actions."""
+        y, u = np.asarray(estimates, np.float64), np.asarray(actions, np.float64)
+        return np.asarray(y @ self.a.T + u @ self.b.T + self.c, np.float64)
+
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the observer as an ``.npz`` of float64 arrays (read back without pickle)."""
         arrays = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -304,10 +335,10 @@ class ObserverVecEnv(VecEnvWrapper):
     ----------
     venv : RescaleActions
         The env; the observer takes its actions in physical units.
-    observer : LinearObserver
+    observer : Filter
     """
 
-    def __init__(self, venv: RescaleActions, observer: LinearObserver) -> None:
+    def __init__(self, venv: RescaleActions, observer: Filter) -> None:
         if not isinstance(venv, RescaleActions):
             raise TypeError(f"ObserverVecEnv wraps a RescaleActions env, got {type(venv)}")
         space = spaces.Box(-np.inf, np.inf, (observer.n_states,), dtype=np.float32)
@@ -349,7 +380,7 @@ class ObserverVecEnv(VecEnvWrapper):
 
 
 def _filter_step(
-    observer: LinearObserver,
+    observer: Filter,
     obs: Array,
     state: tuple[FilterState, Array, Any] | None,
     episode_start: NDArray[np.bool_] | None,
@@ -373,15 +404,13 @@ class ObservedController:
     policy : controller
         Acts on estimates ``(B, k)`` and answers in physical units
         (:class:`~symctl.rl.policy.PolicyController` of a policy trained on them).
-    observer : LinearObserver
+    observer : Filter
     residual : Residual, optional
         The policy's actions are residuals on this feedback of the observation; the filter
         then advances with their sum, the applied action.
     """
 
-    def __init__(
-        self, policy: Any, observer: LinearObserver, residual: Residual | None = None
-    ) -> None:
+    def __init__(self, policy: Any, observer: Filter, residual: Residual | None = None) -> None:
         self.policy, self.observer, self.residual = policy, observer, residual
 
     def _shown(self, estimate: Array) -> Array:
@@ -421,7 +450,7 @@ class FilteredController(ObservedController):
     ----------
     policy : controller
         Anything with SB3's ``predict`` on observations ``(B, n_obs)``, in physical units.
-    observer : LinearObserver
+    observer : Filter
     """
 
     @property
@@ -439,7 +468,7 @@ TrainedController = PolicyController | PhaseController | ObservedController | Re
 
 
 def policy_controller(
-    model: Any, task: PDETask, ppo: PPOConfig, observer: LinearObserver | None = None
+    model: Any, task: PDETask, ppo: PPOConfig, observer: Filter | None = None
 ) -> TrainedController:
     """What a trained policy acts as on ``task``.
 

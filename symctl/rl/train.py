@@ -40,6 +40,7 @@ from symctl.envs import BurgersTask, PDETask, make_task
 from symctl.errors import ConfigError
 from symctl.rl._run import Progress, TrainResult, _diverged, _Run
 from symctl.rl.checkpoint import Checkpoint
+from symctl.rl.latent_filter import latent_ekf
 from symctl.rl.observer import ObserverVecEnv, TrainedController, fit_observer
 from symctl.rl.policy import make_ppo, persistent_projection, set_projection
 from symctl.rl.wrappers import (
@@ -256,9 +257,15 @@ def train_dyna(
         return _with_phase(shown, task, ppo)
 
     def fit_filter() -> None:
-        """(Re)fit the observer to the buffer (its directions: the warm-up's, never dropped)."""
-        if ppo.observer:
-            sensors = task.observation_noise_std
+        """(Re)fit the policy's filter.
+
+        The linear observer to the buffer (its directions: the warm-up's, never dropped), or
+        the extended Kalman filter of the surrogate as it now is.
+        """
+        sensors = task.observation_noise_std
+        if ppo.observer and ppo.observer_model == "surrogate":
+            run.observer = latent_ekf(surrogate.model_, buffer, sensors)
+        elif ppo.observer:
             run.observer = fit_observer(
                 buffer, ppo.projection, sensors, ppo.observer_floor, config.conserved_mean
             )
@@ -301,10 +308,10 @@ def train_dyna(
         model.learn(config.ppo_updates_per_collection * ppo.n_samples, reset_num_timesteps=False)
         _collect(collector, steps, _acting(run.controller(model)), buffer, warmup=False)
         surrogate.fit(buffer, warm=False if collection == fresh_at else None)
-        fit_filter()
         fits.append(asdict(surrogate.result_))
         if every_refit:
             last = thresholded()
+        fit_filter()  # after the thresholding: a surrogate filter runs the sparse model
         run.surrogate_divergences.append(_diverged(env))  # episodes PPO saw blow up
         if (collection + 1) % config.eval_every == 0:
             run.record(model, surrogate_loss=surrogate.result_.validation.get("total"))
@@ -325,6 +332,8 @@ def train_dyna(
         run.record(model, after_final_updates=True)
     else:
         dense, dense_fits, record = thresholded()
+        if ppo.observer_model == "surrogate":  # the deployed filter runs the deployed model
+            fit_filter()
     return run.finish(
         model,
         surrogate=surrogate,
