@@ -88,6 +88,10 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
             ["benchmarks/latent_headroom.py", "--from", "results/latent-headroom.json"],
             "latent-headroom",
         ),
+        (
+            ["benchmarks/lqg_process_noise.py", "--from", "results/lqg-process-noise.json"],
+            "lqg-process-noise",
+        ),
         (["benchmarks/results_page.py"], "RESULTS"),
     ],
     ids=[
@@ -97,6 +101,7 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
         "fit-variants",
         "headroom",
         "latent-headroom",
+        "lqg-process-noise",
         "RESULTS",
     ],
 )
