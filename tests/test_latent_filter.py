@@ -168,7 +168,9 @@ def test_a_run_filtered_by_its_own_surrogate_trains_saves_reloads_and_is_analyse
     result = train(config, seed=0, fast=True)
     assert isinstance(result.observer, LatentEKF)
     deployed = result.surrogate.model_
-    assert np.array_equal(result.observer.coefficients, deployed.coefficients.detach().double().numpy())
+    assert np.array_equal(
+        result.observer.coefficients, deployed.coefficients.detach().double().numpy()
+    )
     run = reloads_the_same(result, tmp_path / "run", "burgers-po-nu001")
     assert isinstance(run.controller, ObservedController)
     assert isinstance(run.controller.observer, LatentEKF)
