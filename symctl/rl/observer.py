@@ -87,21 +87,37 @@ class Filter(Protocol):
     """
 
     @property
-    def n_states(self) -> int: ...  # noqa: D102
+    def n_states(self) -> int:
+        """The dimension ``k`` of the estimate."""
+        ...
 
-    def start(self, observations: Any) -> FilterState: ...  # noqa: D102
+    def start(self, observations: Any) -> FilterState:
+        """The filter state after the first observations (B, n_obs) of episodes."""
+        ...
 
-    def advance(self, state: FilterState, actions: Any, observations: Any) -> FilterState: ...  # noqa: D102
+    def advance(self, state: FilterState, actions: Any, observations: Any) -> FilterState:
+        """The filter state after physical ``actions`` and the next observations."""
+        ...
 
-    def prior(self, estimates: Any, actions: Any) -> Array: ...  # noqa: D102
+    def prior(self, estimates: Any, actions: Any) -> Array:
+        """The filter model's prediction (B, k) of estimates under actions."""
+        ...
 
-    def reconstruct(self, estimates: Any) -> Array: ...  # noqa: D102
+    def reconstruct(self, estimates: Any) -> Array:
+        """The noise-free observations (B, n_obs) that estimates stand for."""
+        ...
 
-    def measure(self, observations: Any) -> Array: ...  # noqa: D102
+    def measure(self, observations: Any) -> Array:
+        """The estimate's coordinates (B, k) that observations alone give."""
+        ...
 
-    def steady_gain(self) -> Array: ...  # noqa: D102
+    def steady_gain(self) -> Array:
+        """The gain ``(k, k)`` on :meth:`measure`'s reading the filter converges to."""
+        ...
 
-    def save(self, path: str | os.PathLike[str]) -> None: ...  # noqa: D102
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the filter as an ``.npz`` of plain arrays."""
+        ...
 
 
 @dataclass(frozen=True)
