@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -121,7 +122,11 @@ def test_it_is_saved_and_loaded_without_pickle_and_refuses_what_it_is_not(fitted
     assert all(np.array_equal(x, y) for x, y in zip(one, two, strict=True))
     other = tmp_path / "other.npz"
     np.savez(other, kind=np.asarray("something else"), z0=np.zeros(3))
-    with pytest.raises(ValueError, match="not a latent filter"):
+    with pytest.raises(ValueError, match="not a latent filter: it lacks"):
+        LatentEKF.load(other)
+    with np.load(tmp_path / "filter.npz") as data:  # every array, another kind
+        np.savez(other, **{**{k: data[k] for k in data.files}, "kind": np.asarray("linear")})
+    with pytest.raises(ValueError, match="its kind is not 'latent-ekf'"):
         LatentEKF.load(other)
     (tmp_path / "objects.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a latent filter"):
@@ -141,7 +146,8 @@ def test_bad_models_inputs_and_divergence_are_reported(fitted):
         ekf.advance(state, np.zeros((2, 1)), buffer.observations[:2])
     with pytest.raises(ValueError, match="non-finite"):
         ekf.advance(state, np.zeros((2, task.n_actions)), np.full((2, task.n_obs), np.nan))
-    blown = LatentEKF(**{**ekf.__dict__, "coefficients": ekf.coefficients * 1e300})
+    arrays = {f.name: getattr(ekf, f.name) for f in dataclasses.fields(ekf)}
+    blown = LatentEKF(**{**arrays, "coefficients": ekf.coefficients * 1e300})
     with pytest.raises(DivergenceError, match="not finite"):
         blown.advance(
             (state[0] + 10.0, state[1]), np.ones((2, task.n_actions)), buffer.observations[:2]

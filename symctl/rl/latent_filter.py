@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import copy
 import os
-import zipfile
 from dataclasses import dataclass, fields
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -42,10 +42,10 @@ import scipy.linalg
 import torch
 from numpy.typing import NDArray
 
-from symctl.artifacts import atomic_write, check_npz
+from symctl.artifacts import atomic_write
 from symctl.data import TransitionBuffer
 from symctl.errors import DivergenceError
-from symctl.rl.observer import floor_eigenvalues
+from symctl.rl.observer import floor_eigenvalues, read_fields
 
 __all__ = ["PROCESS_NOISE", "LatentEKF", "latent_ekf"]
 
@@ -121,12 +121,12 @@ class LatentEKF:
             if not np.allclose(value, value.T) or np.linalg.eigvalsh(value).min() < -1e-12:
                 raise ValueError(f"{name} must be a symmetric positive semi-definite matrix")
 
-    @property
+    @cached_property
     def _weighted(self) -> Array:
         r""":math:`H^\top R^{-1}`, ``(k, n_obs)``."""
         return (self.decoder / self.noise_var[:, None]).T
 
-    @property
+    @cached_property
     def _normal(self) -> Array:
         r""":math:`H^\top R^{-1} H`, ``(k, k)``."""
         return self._weighted @ self.decoder
@@ -248,18 +248,11 @@ class LatentEKF:
         ValueError
             If the file is not such a filter.
         """
-        try:
-            check_npz(path)
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile) as err:
-            raise ValueError(f"{path} is not a latent filter: {err}") from None
-        if str(arrays.pop("kind", "")) != "latent-ekf":
-            raise ValueError(f"{path} is not a latent filter (no kind 'latent-ekf')")
-        missing = {f.name for f in fields(cls)} - set(arrays)
-        if missing:
-            raise ValueError(f"{path} is not a latent filter: it lacks {sorted(missing)}")
-        return cls(**{f.name: arrays[f.name] for f in fields(cls)})
+        names = [f.name for f in fields(cls)]
+        arrays = read_fields(path, ["kind", *names], "a latent filter")
+        if str(arrays.pop("kind")) != "latent-ekf":
+            raise ValueError(f"{path} is not a latent filter (its kind is not 'latent-ekf')")
+        return cls(**arrays)
 
 
 def _affine(function: Any, n_in: int) -> tuple[Array, Array]:

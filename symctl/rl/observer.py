@@ -257,16 +257,28 @@ class LinearObserver:
             If the file is not such an observer (missing arrays, wrong shapes, non-finite
             values, a compressed or object member).
         """
-        try:
-            check_npz(path)  # uncompressed members, no objects, no array larger than the file
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile) as err:
-            raise ValueError(f"{path} is not an observer: {err}") from None
-        missing = {f.name for f in fields(cls)} - set(arrays)
-        if missing:
-            raise ValueError(f"{path} is not an observer: it lacks {sorted(missing)}")
-        return cls(**{f.name: arrays[f.name] for f in fields(cls)})
+        return cls(**read_fields(path, [f.name for f in fields(cls)], "an observer"))
+
+
+def read_fields(path: str | os.PathLike[str], names: list[str], what: str) -> dict[str, Any]:
+    """The arrays ``names`` of a filter's ``.npz`` (never unpickling anything).
+
+    Raises
+    ------
+    ValueError
+        If the file is not a plain uncompressed ``.npz`` (:func:`~symctl.artifacts.check_npz`)
+        or lacks one of ``names``; ``what`` names the file's kind in the message.
+    """
+    try:
+        check_npz(path)  # uncompressed members, no objects, no array larger than the file
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{path} is not {what}: {err}") from None
+    missing = set(names) - set(arrays)
+    if missing:
+        raise ValueError(f"{path} is not {what}: it lacks {sorted(missing)}")
+    return {name: arrays[name] for name in names}
 
 
 def floor_eigenvalues(matrix: Array, floor: float) -> Array:
