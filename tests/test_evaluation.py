@@ -22,11 +22,14 @@ from symctl.evaluation import (
     CASES,
     SEEDS,
     TEST_SIZES,
+    TUNING_SEEDS,
+    case_lqg,
     evaluate,
     evaluation_task,
     held_out_generators,
     paired_difference,
     tune_constant,
+    tune_lqg,
     tune_proportional,
 )
 
@@ -331,6 +334,30 @@ def test_the_tuned_p_gain_is_the_best_of_its_grid_on_dev_only():
         tune_proportional("ns")
     with pytest.raises(ValueError, match="positive"):
         tune_proportional("burgers-po", gains=(0.0, 1.0))
+
+
+def test_the_lqg_takes_process_noise_where_its_linearisation_is_wrong_and_none_elsewhere():
+    # on the bell the zero-state linearisation misses the front: a filter that trusts it a
+    # little less is better over both windows; at nu = 1 from uniform states it is exact up to
+    # a small nonlinear term and any process noise only costs (reports/lqg-process-noise.md)
+    picks = {}
+    for case in ("burgers-fo-bell", "burgers-po"):
+        tuned = tune_lqg(case, process_noise=(0.0, 0.01))
+        task = evaluation_task(case)
+        again = evaluate(case_lqg(case, task, 0.01), case, TUNING_SEEDS, task=task)
+        assert tuned.scores[0.01] == pytest.approx(again.rewards.mean(), rel=1e-12, abs=0)
+        assert tuned.value == max(tuned.scores, key=tuned.scores.get)
+        warmup = CASES[case].warmup_steps
+        assert tuned.real_steps == 2 * len(TUNING_SEEDS) * (again.rewards.shape[1] + warmup)
+        picks[case] = tuned.value
+    assert picks == {"burgers-fo-bell": 0.01, "burgers-po": 0.0}
+    assert tuned.to_dict()["grid"][0] == {"process_noise": 0.0, "per_step_mean": tuned.scores[0.0]}
+    with pytest.raises(ValueError, match="integer seeds"):
+        tune_lqg("burgers-po", seeds="test")
+    with pytest.raises(ValueError, match=">= 0"):
+        tune_lqg("burgers-po", process_noise=(-0.01,))
+    with pytest.raises(UnknownNameError, match="Burgers evaluation case"):
+        tune_lqg("ns")
 
 
 def test_the_tuned_lid_is_the_best_constant_of_its_grid_on_dev():

@@ -161,7 +161,7 @@ def test_a_run_filtered_by_its_own_surrogate_trains_saves_reloads_and_is_analyse
     from helpers import reloads_the_same
 
     from symctl.config import PRESETS
-    from symctl.pipeline.control import analyze_run
+    from symctl.pipeline.control import analyze_run, run_plant
     from symctl.pipeline.equations import export_equations
     from symctl.rl import train
     from symctl.rl.observer import ObservedController
@@ -185,6 +185,10 @@ def test_a_run_filtered_by_its_own_surrogate_trains_saves_reloads_and_is_analyse
     export_equations(tmp_path / "run")
     loop = analyze_run(tmp_path / "run", n_starts=4)["ppo_closed_loop"]
     assert loop["with_observer"] and np.shape(loop["jacobian"]) == (8, 8)  # 4 latent, 4 filter
+    # the latent controllers act on the filter's estimate itself, not on its re-encoding
+    rp = run_plant(tmp_path / "run")
+    z = rp.observer.z0 + np.random.default_rng(0).normal(0, 0.5, 4)
+    np.testing.assert_allclose(rp.plant.encode(rp.observer.reconstruct(z[None])[0]), z, atol=1e-9)
 
 
 def test_the_surrogate_filter_s_config_is_checked():

@@ -292,6 +292,39 @@ class LatentPlant:
         rows = np.broadcast_to(rows, (len(self.obs_ref), self.n_state)) if rows.ndim == 1 else rows
         return dataclasses.replace(self, latent_ref=np.array(rows))
 
+    def with_decoder_inverse(self) -> LatentPlant:
+        r"""The same plant, its state encoder the left inverse of its affine decoder.
+
+        The encoder becomes :math:`y \mapsto H^+ (y - h)` for the decoder
+        :math:`\psi_x(z) = H z + h`, so that :math:`\varphi_x(\psi_x(z)) = z`; the latent
+        reference becomes the inverse image of the observation reference. A filter on the
+        model's own latent state (:class:`~symctl.rl.latent_filter.LatentEKF`) hands its
+        controllers the observation its estimate stands for, :math:`H \hat z + h`: through
+        this encoder they act on the estimate itself, not on the trained encoder's regression
+        of it, which shrinks the non-mean coordinates by about half on the Burgers presets
+        (reports/ablations/surrogate-filter.md).
+
+        Raises
+        ------
+        ValueError
+            If the decoder is not affine, or :math:`H` has not full column rank.
+        """
+        import casadi
+
+        origin = np.zeros(self.n_state)
+        offset, jacobian = self.decode(origin), self.decoder_jacobian(origin)
+        probe = np.random.default_rng(0).standard_normal((3, self.n_state))
+        affine = np.stack([self.decode(z) for z in probe]) - probe @ jacobian.T - offset
+        scale = np.abs(jacobian).max() * np.abs(probe).max() + np.abs(offset).max()
+        if np.abs(affine).max() > 1e-9 * scale:
+            raise ValueError("the plant's decoder is not affine: it has no linear left inverse")
+        if np.linalg.matrix_rank(jacobian) < self.n_state:
+            raise ValueError(f"the decoder's Jacobian has rank below {self.n_state}")
+        y = casadi.SX.sym("y", self.n_obs)
+        inverse = casadi.DM(np.linalg.pinv(jacobian))
+        encoder = casadi.Function("state_encode", [y], [casadi.mtimes(inverse, y - offset)])
+        return dataclasses.replace(self, encode_state=encoder, latent_ref=None)
+
     def latent_map(self) -> Any:
         """``casadi.Function`` ``F(z_x, z_u)``."""
         return latent_map(self.latent)

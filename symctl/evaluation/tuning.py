@@ -3,10 +3,12 @@
 - :func:`tune_proportional`: the P controller's gain, per Burgers case (FO and PO, each
   viscosity, are separate cases).
 - :func:`tune_constant`: the constant lid velocity of the Navier--Stokes cavity.
+- :func:`tune_lqg`: the process noise of the LQG's Kalman filter, per Burgers case, on
+  :data:`TUNING_SEEDS`.
 
-A tuned baseline is tuned on ``dev`` and reported on ``test``, like every other controller:
-the tuners only ever evaluate on the seeds they are given (``"dev"`` by default) and refuse
-the held-out set, so it plays no part in the choice.
+A tuned baseline is tuned on ``dev`` (or on :data:`TUNING_SEEDS`) and reported on ``test``,
+like every other controller: the tuners only ever evaluate on the seeds they are given and
+refuse the held-out set, so it plays no part in the choice.
 """
 
 from __future__ import annotations
@@ -17,17 +19,45 @@ from typing import Any
 
 import numpy as np
 
-from symctl.controllers import ConstantController, ProportionalController, StatelessController
+from symctl.controllers import (
+    ConstantController,
+    PhysicsLQG,
+    ProportionalController,
+    StatelessController,
+    empirical_prior,
+)
 from symctl.errors import UnknownNameError
 from symctl.evaluation.protocol import CASES, SEEDS, evaluate, evaluation_task
 
-__all__ = ["GAINS", "LIDS", "Tuned", "tune_constant", "tune_proportional"]
+__all__ = [
+    "GAINS",
+    "LIDS",
+    "PROCESS_NOISE",
+    "TUNING_SEEDS",
+    "Tuned",
+    "case_lqg",
+    "tune_constant",
+    "tune_lqg",
+    "tune_proportional",
+]
 
 GAINS = (0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0)
 """The default grid of P gains (5, the protocol's fixed gain, among them)."""
 
 LIDS = tuple(float(v) for v in np.round(np.arange(-1.0, 5.0 + 1e-9, 0.25), 2))
 """The default grid of constant lid velocities: the action range [-1, 5] in steps of 0.25."""
+
+PROCESS_NOISE = (0.0, 0.003, 0.01, 0.03, 0.1)
+"""The default grid of the LQG's process noise variance, in units of the sensor noise's."""
+
+TUNING_SEEDS = tuple(range(1000, 1020))
+"""Twenty integer seeds, neither ``dev``'s nor (integers never draw them) ``test``'s.
+
+The LQG's process noise is picked on them: on the bell cases it trades the train window
+against the extrapolation, which the five ``dev`` seeds resolve poorly (they pick 0.03 where
+these pick 0.01). They are ``benchmarks/latent_headroom.py``'s tuning initial conditions, so
+the leaderboard's LQG is the one that benchmark pairs every latent filter with.
+"""
 
 
 @dataclass(frozen=True)
@@ -169,3 +199,72 @@ def tune_constant(
     return _grid_search(
         "lid", lambda _, v: ConstantController([v]), case, lids, window, seeds, env_overrides
     )
+
+
+def case_lqg(
+    case: str, task: Any, process_noise: float = 0.0, prior: tuple[Any, Any] | None = None
+) -> PhysicsLQG:
+    """The :class:`~symctl.controllers.PhysicsLQG` of a Burgers case on its ``task``.
+
+    Its prior is the initial states' (:func:`~symctl.controllers.physics.initial_prior`), on
+    a case with a warm-up the state's moments after it
+    (:func:`~symctl.controllers.empirical_prior`; pass ``prior`` to reuse them); its process
+    noise variance is ``process_noise`` times the sensors' noise variance.
+    """
+    if prior is None:
+        warmup = CASES[case].warmup_steps
+        prior = empirical_prior(task, warmup) if warmup else (None, None)
+    mean, cov = prior
+    std = float(np.sqrt(process_noise * float(task.observation_noise_std) ** 2))
+    return PhysicsLQG(task, mean, cov, process_noise_std=std)
+
+
+def tune_lqg(
+    case: str,
+    process_noise: Sequence[float] = PROCESS_NOISE,
+    seeds: Sequence[int] = TUNING_SEEDS,
+    prior: tuple[Any, Any] | None = None,
+    **env_overrides: Any,
+) -> Tuned:
+    """The LQG's process noise with the best mean per-step reward over every window.
+
+    The criterion runs over all controlled steps (the train window and the extrapolation):
+    where the linearisation is wrong (the bell cases' fronts) process noise buys the train
+    window at the extrapolation's cost, so a reference picked on one window would be weak in
+    the other (reports/lqg-process-noise.md).
+
+    Parameters
+    ----------
+    case : str
+        A Burgers key of :data:`~symctl.evaluation.CASES`.
+    process_noise : sequence of float
+        The grid, in units of the sensor noise variance (each >= 0); ties go to the first.
+    seeds : sequence of int
+        Where to tune: integer seeds (the held-out ``test`` set has none).
+    prior : tuple, optional
+        The prior of :func:`case_lqg`, if already computed.
+    **env_overrides
+        Task keyword arguments, as for :func:`~symctl.evaluation.evaluate`.
+    """
+    if case not in CASES or case == "ns":
+        raise UnknownNameError("Burgers evaluation case", case, [c for c in CASES if c != "ns"])
+    if isinstance(seeds, str):
+        raise ValueError(f"tune the LQG on integer seeds, not on the named set {seeds!r}")
+    grid = [float(v) for v in process_noise]
+    if not grid or not all(np.isfinite(grid)) or min(grid) < 0:
+        raise ValueError(f"process_noise must be a grid of numbers >= 0, got {process_noise!r}")
+    task = evaluation_task(case, **env_overrides)
+    if prior is None:
+        first = case_lqg(case, task)
+        prior = first.prior_mean, first.prior_cov
+    members = tuple(int(s) for s in seeds)
+    start = min(a for a, _ in CASES[case].windows.values())
+    stop = max(b for _, b in CASES[case].windows.values())
+    scores, steps = {}, 0
+    for value in grid:
+        result = evaluate(case_lqg(case, task, value, prior), case, members, task=task)
+        scores[value] = float(result.rewards[:, start:stop].mean())
+        steps += result.rewards.size + len(members) * CASES[case].warmup_steps
+    best = max(scores, key=lambda v: scores[v])  # the first of equal scores
+    label = ",".join(map(str, members))
+    return Tuned("process_noise", best, scores, case, "all", label, steps)

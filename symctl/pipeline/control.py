@@ -44,6 +44,7 @@ from symctl.control.equilibria import latent_region
 from symctl.controllers import BASELINES, make_baseline
 from symctl.errors import UnknownNameError
 from symctl.evaluation import SEEDS, evaluate, evaluation_task
+from symctl.rl.latent_filter import LatentEKF
 from symctl.rl.observer import Filter, FilteredController, ObservedController
 from symctl.runs import (
     ANALYSIS_FORMAT,
@@ -111,6 +112,9 @@ def _eval_overrides(info: RunInfo) -> dict[str, Any]:
 def run_plant(directory: str | os.PathLike[str]) -> RunPlant:
     """The latent plant of a run's exported latent model, on the run's evaluation case.
 
+    Behind the surrogate's own filter the plant's state encoder is its decoder's inverse
+    (:meth:`~symctl.control.LatentPlant.with_decoder_inverse`).
+
     Raises
     ------
     MissingStageError
@@ -152,6 +156,8 @@ def _run_plant(directory: str | os.PathLike[str], stage: str | None = None) -> R
     task = evaluation_task(info.config.eval_case, **overrides)
     plant = LatentPlant.from_surrogate(surrogate, task, latent)
     observer = load_observer(info.directory, verify=False) if info.config.ppo.observer else None
+    if isinstance(observer, LatentEKF):  # its estimate is the model's state: act on it
+        plant = plant.with_decoder_inverse()
     return RunPlant(info, plant, surrogate, info.config.eval_case, overrides, observer)
 
 
@@ -233,7 +239,10 @@ def build_controller(
 
     Where the run's policy acts through an observer (``[ppo] observer``), the model-based
     controllers act on the observer's reconstruction of the observation too
-    (:class:`~symctl.rl.observer.FilteredController`).
+    (:class:`~symctl.rl.observer.FilteredController`); where that observer is the surrogate's
+    own filter, the run's plant encodes the reconstruction by the decoder's inverse
+    (:meth:`~symctl.control.LatentPlant.with_decoder_inverse`), so they act on the filter's
+    latent estimate itself.
 
     Raises
     ------

@@ -14,12 +14,16 @@ Burgers cases: ``zero``; ``p`` (gain 5, the paper's); ``p-tuned`` (the gain of
 ``lqr-privileged`` (:class:`~symctl.controllers.PhysicsLQR` on the exact linearisation, fed
 the true noise-free state, which no sensor gives: an upper mark, not a competitor); ``lqg``
 (the same gain behind the time-varying Kalman filter on the case's noisy sensors,
-:class:`~symctl.controllers.PhysicsLQG`, from the initial states' prior; on the bell cases
-from :func:`~symctl.controllers.empirical_prior` of the state after the warm-up); on the bell
-cases ``ekf-lqr`` too (the same gain and prior behind an extended Kalman filter on the true
-solver, :class:`~symctl.controllers.PhysicsEKF`: there the strongest physics-known baseline;
-on the uniform cases it scores what ``lqg`` does, reports/headroom.md, at about a hundred
-times its cost, so it is not run there).
+:class:`~symctl.controllers.PhysicsLQG`, from the initial states' prior, on the bell cases
+from :func:`~symctl.controllers.empirical_prior` of the state after the warm-up, its process
+noise that of :data:`~symctl.evaluation.PROCESS_NOISE` best over both windows on
+:data:`~symctl.evaluation.TUNING_SEEDS`, :func:`~symctl.evaluation.tune_lqg`: none on the
+uniform cases, where the linearisation is exact up to the nonlinear term, and a little on the
+bells, where it is not, reports/lqg-process-noise.md); on the bell cases ``ekf-lqr`` too
+(the same gain and prior behind an extended Kalman filter on the true solver,
+:class:`~symctl.controllers.PhysicsEKF`: there the strongest physics-known baseline; on the
+uniform cases it scores what ``lqg`` does, reports/headroom.md, at about a hundred times its
+cost, so it is not run there).
 Navier--Stokes: ``zero``; ``constant`` (lid 2);
 ``constant-tuned`` (the lid of :data:`~symctl.evaluation.LIDS` best on ``dev``);
 ``open-loop`` (3 - 5 t); ``reference-lid`` (the reference's own lid, as an open loop).
@@ -82,10 +86,8 @@ from symctl.artifacts import atomic_write_text
 from symctl.controllers import (
     ConstantController,
     PhysicsEKF,
-    PhysicsLQG,
     PhysicsLQR,
     ProportionalController,
-    empirical_prior,
     make_baseline,
 )
 from symctl.envs.registration import ENV_PRESETS, make_task
@@ -93,6 +95,7 @@ from symctl.errors import UnknownNameError
 from symctl.evaluation import (
     CASES,
     TEST_SIZES,
+    case_lqg,
     evaluate,
     evaluation_task,
     holm_adjust,
@@ -101,6 +104,7 @@ from symctl.evaluation import (
     paired_two_level,
     summarize,
     tune_constant,
+    tune_lqg,
     tune_proportional,
     two_level_summary,
 )
@@ -180,11 +184,11 @@ def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
         on = extra.pop("task", task)
         found.append(_Contender(name, kind, description, [build], on, extra))
 
-    def tuned(tuner: Callable[[str], Any], what: str) -> Any:
+    def tuned(tuner: Callable[[str], Any], what: str, where: str = "dev") -> Any:
         tic = time.perf_counter()
         result = tuner(case)
         took = time.perf_counter() - tic
-        say(f"{case}: tuned the {what} on dev: {result.value:g} ({took:.1f} s)")
+        say(f"{case}: tuned the {what} on {where}: {result.value:g} ({took:.1f} s)")
         return result
 
     if _family(case) == "ns":
@@ -196,13 +200,16 @@ def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
             add(name, "baseline", partial(make_baseline, name, task))
         return found
     warmup = CASES[case].warmup_steps
-    if warmup:  # the filter starts after the warm-up: the prior of the state it starts from
-        prior = empirical_prior(task, warmup)
-        add("lqg", "physics", partial(PhysicsLQG, task, *prior), prior="empirical")
-        if case in EKF_CASES:
-            add("ekf-lqr", "physics", partial(PhysicsEKF, task, *prior), prior="empirical")
-    else:
-        add("lqg", "physics", partial(PhysicsLQG, task), prior="initial")
+    # a filter that starts after the warm-up has the prior of the state it starts from
+    first = case_lqg(case, task)
+    prior = first.prior_mean, first.prior_cov
+    noise = tuned(partial(tune_lqg, prior=prior), "LQG's process noise", "the tuning seeds")
+    description = f"{_DESCRIPTIONS['lqg']}, process noise {noise.value:g} tuned"
+    lqg = partial(case_lqg, case, task, noise.value, prior)
+    origin = "empirical" if warmup else "initial"
+    add("lqg", "physics", lqg, description=description, prior=origin, tuning=noise.to_dict())
+    if case in EKF_CASES:
+        add("ekf-lqr", "physics", partial(PhysicsEKF, task, *prior), prior="empirical")
     privileged = evaluation_task(case, n_sensors=task.state_shape[0], sensor_noise_std=0.0)
     lqr = partial(PhysicsLQR, privileged)
     add("lqr-privileged", "physics", lqr, task=privileged, privileged=True)

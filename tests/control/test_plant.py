@@ -59,6 +59,29 @@ def test_encode_and_decode_are_the_casadi_functions(model):
         plant.encode(1.0)  # not broadcast
 
 
+def test_the_decoder_s_inverse_hands_the_latent_state_through_unchanged(model):
+    # what a filter on the model's own state needs: its reconstruction H z + h encodes back
+    # to z, where the trained encoder returns its regression of it
+    torch.manual_seed(1)
+    linear = AESINDyC(Architecture(48, 8, 3, 2, 16, 4, activation="identity")).double()
+    with torch.no_grad():
+        for ae in (linear.state_ae, linear.control_ae):
+            for weight in ae.parameters():
+                weight.normal_(0, 0.3)
+    plant = LatentPlant.from_surrogate(linear, make_task("burgers-po")[0])
+    inverse = plant.with_decoder_inverse()
+    z = np.random.default_rng(3).normal(0, 1, 3)
+    np.testing.assert_allclose(inverse.encode(plant.decode(z)), z, rtol=0, atol=1e-12)
+    assert np.abs(plant.encode(plant.decode(z)) - z).max() > 0.1  # not already so
+    np.testing.assert_allclose(inverse.decode(z), plant.decode(z), rtol=0, atol=0)
+    # the reference is the inverse image of y_ref = 0, the latent point decoding nearest to it
+    ref = inverse.latent_reference(0)
+    jacobian = plant.decoder_jacobian(ref)
+    np.testing.assert_allclose(jacobian.T @ plant.decode(ref), 0, atol=1e-12)
+    with pytest.raises(ValueError, match="not affine"):
+        LatentPlant.from_surrogate(model, make_task("burgers-po")[0]).with_decoder_inverse()
+
+
 def test_linearisation_goes_through_the_control_encoder(model):
     task, _ = make_task("burgers-po")
     plant = LatentPlant.from_surrogate(model, task, noise_samples=0)

@@ -88,6 +88,11 @@ def test_the_leaderboard_file_follows_its_schema(board, po_pipeline):
     assert names[:7] == baselines
     learned = [f"burgers-po-k5-paper/{c}" for c in ("ppo", "nmpc", "lmpc", "lqr")]
     assert names[7:] == ["burgers-po-baseline/ppo", *learned]  # presets in name order
+    reference = case["controllers"]["lqg"]
+    tuning = reference["tuning"]  # its process noise, picked off the test set
+    assert tuning["parameter"] == "process_noise" and tuning["seeds"] != "test"
+    assert reference["real_steps"] == tuning["real_steps"] > 0
+    assert f"process noise {tuning['value']:g} tuned" in reference["description"]
     comparisons = 0
     lqg = read_values(board / "values.json")["cases"]["burgers-po"]["lqg"]
     for name, entry in case["controllers"].items():
