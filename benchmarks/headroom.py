@@ -37,7 +37,8 @@ leaderboard's: :func:`~symctl.controllers.physics.initial_prior`, on the bell ca
 sensor noise and no process noise:
 
 - ``lqg``: :class:`~symctl.controllers.PhysicsLQG`, the Kalman filter of the linearisation
-  (the leaderboard's reference);
+  (the leaderboard's reference without the process noise it tunes, which is none on the
+  uniform cases);
 - ``ekf-lqr``: :class:`~symctl.controllers.PhysicsEKF`, an extended Kalman filter on the
   true nonlinear solver (the committed results were measured with this benchmark's own copy
   of the filter, before it moved into the library; the two agree to 1e-9 relative).
@@ -298,7 +299,8 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         f"Every `test` initial condition ({settings['members']} per case), mean reward per "
         "step of the window (higher is better). `lqg`: the exact linearisation's LQR gain "
-        "behind its Kalman filter (the leaderboard's reference); `ekf-lqr`: the same gain "
+        "behind its Kalman filter (the leaderboard's reference without its tuned process "
+        "noise, which is none on the uniform cases); `ekf-lqr`: the same gain "
         "behind an extended Kalman filter on the true nonlinear solver (same prior, same "
         "noise, no process noise). `ekf-lqr - lqg`: paired mean difference and 95 % "
         "bootstrap interval. From the leaderboard: `lqr-privileged` (the same gain on the "

@@ -26,7 +26,10 @@ from collections import defaultdict
 from pathlib import Path
 
 EVALUATION = re.compile(r"^(?P<case>[\w-]+): (?P<name>\S+): \S+ per step \((?P<s>[\d.]+) s\)$")
-TUNING = re.compile(r"^(?P<case>[\w-]+): tuned the (?P<what>.+) on dev: .* \((?P<s>[\d.]+) s\)$")
+TUNING = re.compile(
+    r"^(?P<case>[\w-]+): tuned the (?P<what>.+) on (?P<on>dev|the tuning seeds): .* "
+    r"\((?P<s>[\d.]+) s\)$"
+)
 
 
 def breakdown(lines: list[str]) -> tuple[dict[str, float], dict[str, float], dict[str, int]]:
@@ -39,7 +42,7 @@ def breakdown(lines: list[str]) -> tuple[dict[str, float], dict[str, float], dic
         if match := EVALUATION.match(line):
             kind = match["name"].rsplit("/", 1)[-1]
         elif match := TUNING.match(line):
-            kind = f"tuning on dev: {match['what']}"
+            kind = f"tuning on {match['on']}: {match['what']}"
         else:
             continue
         seconds = float(match["s"])

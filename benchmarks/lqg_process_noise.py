@@ -7,13 +7,15 @@ Run on demand (a few minutes on two cores)::
 
 and re-render the Markdown from the JSON alone with ``--from results/lqg-process-noise.json``.
 
-The leaderboard's reference on Burgers, ``lqg``, is :class:`~symctl.controllers.PhysicsLQG`
+The leaderboard's reference on Burgers, ``lqg``, was :class:`~symctl.controllers.PhysicsLQG`
 without process noise: the Kalman filter trusts the exact zero-state linearisation
 completely. Where that model is wrong (the bell cases' steep fronts) a filter that trusts it
-less could be the stronger baseline. For every Burgers case, the same controller with
-process noise :math:`\sigma_w^2 I`, :math:`\sigma_w^2` each of :data:`FACTORS` times the
-sensor noise variance, on the case's own prior (the leaderboard's: the initial states'
-prior, on the bell cases the state's moments after the warm-up):
+less could be the stronger baseline. It is, on the bell cases, so the leaderboard now tunes
+the process noise the same way (:func:`~symctl.evaluation.tune_lqg`, the same grid and
+seeds); this benchmark keeps every factor's ``test`` scores. For every Burgers case, the
+same controller with process noise :math:`\sigma_w^2 I`, :math:`\sigma_w^2` each of
+:data:`FACTORS` times the sensor noise variance, on the case's own prior (the leaderboard's:
+the initial states' prior, on the bell cases the state's moments after the warm-up):
 
 - picked on :data:`TUNING` (twenty integer seeds, neither ``dev`` nor ``test``) by the mean
   reward per step over both windows, the criterion of ``benchmarks/latent_headroom.py``;
@@ -36,31 +38,35 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-import numpy as np
 import result_cli
 
-from symctl.controllers import PhysicsLQG
-from symctl.controllers.physics import empirical_prior
-from symctl.evaluation import evaluate, evaluation_task, paired_difference, summarize
-from symctl.evaluation.protocol import CASES
+from symctl.evaluation import (
+    CASES,
+    PROCESS_NOISE,
+    TUNING_SEEDS,
+    case_lqg,
+    evaluate,
+    evaluation_task,
+    paired_difference,
+    summarize,
+)
 
 FORMAT = ("symctl-lqg-process-noise", 1)
 BURGERS = tuple(c for c in CASES if c != "ns")
-FACTORS = (0.0, 0.003, 0.01, 0.03, 0.1)  # times the sensor noise variance
-TUNING = tuple(range(1000, 1020))  # latent_headroom's tuning initial conditions
+FACTORS = PROCESS_NOISE  # times the sensor noise variance: the leaderboard's grid
+TUNING = TUNING_SEEDS  # latent_headroom's and the leaderboard's tuning initial conditions
 
 
 def measure(case: str) -> dict[str, Any]:
     """Tune and score one case."""
     task = evaluation_task(case)
-    warmup = CASES[case].warmup_steps
-    prior = empirical_prior(task, warmup) if warmup else ()
-    noise_var = float(task.observation_noise_std) ** 2
+    first = case_lqg(case, task)
+    prior = first.prior_mean, first.prior_cov
     windows = CASES[case].windows
     (start, _), (_, stop) = windows["train"], windows["extrapolation"]
     tuning, test = {}, {}
     for factor in FACTORS:
-        lqg = PhysicsLQG(task, *prior, process_noise_std=float(np.sqrt(factor * noise_var)))
+        lqg = case_lqg(case, task, factor, prior)
         tuning[factor] = float(evaluate(lqg, case, seeds=TUNING).rewards[:, start:stop].mean())
         rewards = evaluate(lqg, case, seeds="test").rewards
         test[factor] = {w: rewards[:, a:b].mean(axis=1) for w, (a, b) in windows.items()}
@@ -104,7 +110,7 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "# The LQG's process noise on every Burgers case",
         "",
-        "The leaderboard's `lqg` (no process noise) against the same controller with process "
+        "The LQG without process noise against the same controller with process "
         "noise of the given factor times the sensor noise variance "
         "(`benchmarks/lqg_process_noise.py`; its docstring defines every figure). `tuning`: "
         f"the mean reward per step over both windows on {len(s['tuning'])} tuning initial "

@@ -54,9 +54,10 @@ TUNING_SEEDS = tuple(range(1000, 1020))
 """Twenty integer seeds, neither ``dev``'s nor (integers never draw them) ``test``'s.
 
 The LQG's process noise is picked on them: on the bell cases it trades the train window
-against the extrapolation, which the five ``dev`` seeds resolve poorly (they pick 0.03 where
-these pick 0.01). They are ``benchmarks/latent_headroom.py``'s tuning initial conditions, so
-the leaderboard's LQG is the one that benchmark pairs every latent filter with.
+against the extrapolation, a choice five initial conditions make noisily (the ``dev`` seeds
+pick 0.03 there, these twenty 0.01). They are ``benchmarks/latent_headroom.py``'s tuning
+initial conditions, so the leaderboard's LQG is the one that benchmark pairs every latent
+filter with.
 """
 
 
