@@ -10,8 +10,11 @@ A run's latent LQR and NMPC act on the filter's reconstruction of the observatio
 surrogate's encoder: a regression of the latent state on *one noisy* observation, so it
 shrinks what it is given (printed: the map ``E D`` from a latent state through the decoder
 and back). Here the same controllers with the plant's encoder replaced by the decoder's
-least-squares inverse, exact for a noise-free field (and, behind the surrogate's own filter,
-``[ppo] observer_model = "surrogate"``, the filter's latent estimate itself). Printed: the
+least-squares inverse (:meth:`~symctl.control.LatentPlant.with_decoder_inverse`), exact for
+a noise-free field (and, behind the surrogate's own filter, ``[ppo] observer_model =
+"surrogate"``, the filter's latent estimate itself: there :func:`run_plant` now builds the
+plant with this inverse, and the ``encoder`` rows rebuild it with the trained encoder, which
+the pipeline used before). Printed: the
 per-step reward of each window on the five ``dev`` initial conditions of the run's case and
 of the bell case of its sensors, for both encoders.
 """
@@ -23,10 +26,10 @@ import copy
 import dataclasses
 from typing import Any
 
-import casadi
 import numpy as np
 import torch
 
+from symctl.control import LatentPlant
 from symctl.evaluation import evaluate, evaluation_task
 from symctl.evaluation.protocol import CASES
 from symctl.pipeline.control import RunPlant, build_controller, run_plant
@@ -46,13 +49,13 @@ def decoder_maps(rp: RunPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return h, origin[0].numpy(), round_trip
 
 
-def with_decoder_inverse(rp: RunPlant) -> RunPlant:
-    """The run's plant with the decoder's least-squares inverse as its state encoder."""
-    h, offset, _ = decoder_maps(rp)
-    x = casadi.SX.sym("x", h.shape[0])
-    inverse = casadi.DM(np.linalg.pinv(h)) @ (x - casadi.DM(offset))
-    encode = casadi.Function("state_encode", [x], [inverse])
-    plant = dataclasses.replace(rp.plant, encode_state=encode, latent_ref=None)
+def with_encoder(rp: RunPlant) -> RunPlant:
+    """The run's plant with the surrogate's trained encoder.
+
+    :func:`run_plant` builds it so for a run behind a linear observer.
+    """
+    task = evaluation_task(rp.case, **rp.env_overrides)
+    plant = LatentPlant.from_surrogate(rp.surrogate, task, rp.plant.latent)
     return dataclasses.replace(rp, plant=plant)
 
 
@@ -73,7 +76,8 @@ def main(argv: list[str] | None = None) -> None:
         if rp.observer is None:
             raise SystemExit(f"{directory}: its policy acts through no filter")
         print(f"{directory}: E D = {np.round(decoder_maps(rp)[2], 3).tolist()}", flush=True)
-        plants: dict[str, Any] = {"encoder": rp, "decoder inverse": with_decoder_inverse(rp)}
+        inverse = dataclasses.replace(rp, plant=rp.plant.with_decoder_inverse())
+        plants: dict[str, Any] = {"encoder": with_encoder(rp), "decoder inverse": inverse}
         for case in cases_of(rp):
             task = evaluation_task(case)
             for name in ("lqr", "nmpc"):
