@@ -92,6 +92,7 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
             ["benchmarks/lqg_process_noise.py", "--from", "results/lqg-process-noise.json"],
             "lqg-process-noise",
         ),
+        (["benchmarks/estimate_gap.py", "--from", "results/estimate-gap.json"], "estimate-gap"),
         (["benchmarks/results_page.py"], "RESULTS"),
     ],
     ids=[
@@ -102,6 +103,7 @@ def test_every_ablation_has_a_verdict_and_a_row_in_the_index():
         "headroom",
         "latent-headroom",
         "lqg-process-noise",
+        "estimate-gap",
         "RESULTS",
     ],
 )
