@@ -8,4 +8,6 @@ bash scripts/system-packages.sh
 .venv/bin/ruff check symctl tests benchmarks notebooks
 .venv/bin/ruff format --check symctl tests benchmarks notebooks
 .venv/bin/mypy
+# two pytest processes on two cores: one BLAS and torch thread each, not two apiece
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 .venv/bin/python -m pytest -n 2 --durations=15 "$@"
