@@ -25,13 +25,24 @@ noise tuned by :func:`~symctl.evaluation.tune_lqg`):
   model with the actions restricted to the ``m`` directions that move the modes most
   (``latent_control_cap.reduced_gain``). No process noise: with ``r`` the full grid it is the
   ``lqg`` without process noise (the same rewards to rounding).
+- ``ideal 4-state model, physics gain`` (FO): the same filter with the ``lqg``'s full-state
+  gain on the field it estimates, :math:`V_r z`: the estimate's cost alone, as in the rows
+  below.
 - ``PRESET latent LQR``: the preset's own runs (``runs/leaderboard``, every training seed),
   the latent LQR of its learned model on its filter's estimate, as the leaderboard scores it.
 - ``PRESET physics LQR on its filter`` (FO only, where the sensors see every grid point): the
   ``lqg``'s gain applied to the same runs' filter's reconstruction of the field less its
   reconstruction of the zero field (the reconstruction keeps the directions outside the
   filter's span at the data's mean, which a full-state gain would fight at every step): the
-  learned estimate kept, the learned control law replaced.
+  learned estimate kept, the learned control law replaced. Beside it, with the same gain:
+  ``PRESET ideal model on its coordinates`` (the ideal filter on the span of the run's
+  filter's directions: there :math:`\Pi` does not commute with :math:`A`, so the model is
+  the projection of the linearisation and the left-out part's pull on the coordinates is
+  left out, as any model of those coordinates leaves it) and ``PRESET its filter with the
+  exact model`` (the run's filter with its identified ``a, b, c`` replaced by the
+  linearisation projected on its coordinates, its noise covariances and prior kept). From
+  the ideal Fourier filter to the run's filter, each step changes one thing: the
+  coordinates, the noise model (the run's ``Q``, ``R`` and prior), the identified dynamics.
 
 The ideal rows against ``lqg`` give what the latent size costs given a perfect model; the
 learned law against the physics law on the same filter what the learned control law costs;
@@ -49,6 +60,7 @@ JSON (``symctl-estimate-gap``, version 1; :func:`symctl.results.write_result`)::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -88,13 +100,26 @@ HORIZON = 20  # the pipeline's
 
 
 class IdealLatentLQG:
-    """``u = clip(-G z)`` on the ``r``-mode Kalman estimate (module docstring)."""
+    """``u = clip(-L V z)`` on the Kalman estimate ``z`` in a basis ``V`` (module docstring).
 
-    def __init__(self, task: Any, prior: tuple[Any, Any], steps: int, r: int, m: int) -> None:
+    Parameters
+    ----------
+    task : BurgersTask
+    prior : tuple
+        Mean and covariance of the first state.
+    steps : int
+        Controlled steps of an episode.
+    basis : ndarray, shape (n_grid, r)
+        Orthonormal columns: the latent coordinates.
+    law : ndarray, shape (n_actuators, n_grid)
+        The full-state control law applied to the field ``V z``.
+    """
+
+    def __init__(self, task: Any, prior: tuple[Any, Any], steps: int, basis: Any, law: Any) -> None:
         lin = burgers_linearisation(task)
         n = len(lin.A)
-        self.v = qc.fourier_basis(n, r).T  # (n, r), orthonormal columns
-        self.gain = (lqr_gain(lin) if r == n else reduced_gain(lin, r, m)) @ self.v
+        self.v = np.asarray(basis)
+        self.gain = np.asarray(law) @ self.v
         self.a, self.b = self.v.T @ lin.A @ self.v, self.v.T @ lin.B
         self.c, self.low, self.high = lin.C @ self.v, task.action_low, task.action_high
         mean, cov = prior
@@ -142,6 +167,37 @@ class Centred:
         return np.asarray(self.observer.reconstruct(estimates) - self.offset)
 
 
+def _estimates(
+    observer: Any, task: Any, privileged: Any, prior: tuple[Any, Any], steps: int
+) -> dict[str, Any]:
+    """The physics gain on three estimates in a run's filter's coordinates (FO).
+
+    ``ideal model on its coordinates``: :class:`IdealLatentLQG` on the span of the filter's
+    directions; ``its filter with the exact model``: the run's filter with its identified
+    ``a, b, c`` replaced by the exact linearisation projected on its coordinates
+    (``W A W^+``, ``W B``, ``W (A - I) mean`` for ``y = W (x - mean)``), its noise
+    covariances and prior kept; ``physics LQR on its filter``: the run's filter as it is.
+    """
+    lin = burgers_linearisation(task)
+    law = lqr_gain(lin)
+    w = observer.directions / observer.scale[None, :]  # y = W (x - mean) on FO's full grid
+    galerkin = dataclasses.replace(
+        observer,
+        a=w @ lin.A @ np.linalg.pinv(w),
+        b=w @ lin.B,
+        c=w @ (lin.A - np.eye(len(lin.A))) @ observer.mean,
+    )
+    physics = PhysicsLQR(privileged)
+    ideal = IdealLatentLQG(task, prior, steps, np.linalg.qr(w.T)[0], law)
+    return {
+        "ideal model on its coordinates, physics gain": ideal,
+        "its filter with the exact model, physics gain": FilteredController(
+            physics, Centred(galerkin, task.n_obs)
+        ),
+        "physics LQR on its filter": FilteredController(physics, Centred(observer, task.n_obs)),
+    }
+
+
 def _windows(controller: Any, case: str, task: Any) -> dict[str, np.ndarray]:
     rewards = evaluate(controller, case, seeds="test", task=task).rewards
     return {w: rewards[:, a:b].mean(axis=1) for w, (a, b) in CASES[case].windows.items()}
@@ -166,33 +222,33 @@ def measure(case: str) -> dict[str, Any]:
     prior = first.prior_mean, first.prior_cov
     noise = tune_lqg(case, prior=prior).value
     reference = _windows(case_lqg(case, task, noise, prior), case, task)
-    steps = CASES[case].steps
+    steps, lin = CASES[case].steps, burgers_linearisation(task)
+    n = len(lin.A)
     rows = []
     for r, m in SIZES:
-        ideal = IdealLatentLQG(task, prior, steps, r, m)
-        rows.append(
-            _row(
-                f"ideal {r}-state model, {m} controls",
-                "ideal",
-                [_windows(ideal, case, task)],
-                reference,
-            )
-        )
+        basis = qc.fourier_basis(n, r).T
+        ideal = IdealLatentLQG(task, prior, steps, basis, reduced_gain(lin, r, m))
+        name = f"ideal {r}-state model, {m} controls"
+        rows.append(_row(name, "ideal", [_windows(ideal, case, task)], reference))
     sensors = CASES_OF[case]
+    if sensors == "fo":  # the estimate alone: the physics gain on every estimate below
+        r = SIZES[0][0]
+        ideal = IdealLatentLQG(task, prior, steps, qc.fourier_basis(n, r).T, lqr_gain(lin))
+        name = f"ideal {r}-state model, physics gain"
+        rows.append(_row(name, "ideal", [_windows(ideal, case, task)], reference))
     preset = PRESETS[sensors]
-    latent, physics = [], []
+    found: dict[str, list[dict[str, np.ndarray]]] = {}
     privileged = evaluation_task(case, sensor_noise_std=0.0)
     for seed in SEEDS:
         rp = run_plant(RUNS / preset / f"seed-{seed}")
-        latent.append(_windows(build_controller("lqr", rp, HORIZON, None, task), case, task))
+        controllers = {"latent LQR": build_controller("lqr", rp, HORIZON, None, task)}
         if sensors == "fo":
-            law = FilteredController(PhysicsLQR(privileged), Centred(rp.observer, task.n_obs))
-            physics.append(_windows(law, case, task))
-    rows.append(_row(f"{preset} latent LQR", "learned", latent, reference))
-    if physics:
-        rows.append(
-            _row(f"{preset} physics LQR on its filter", "learned filter", physics, reference)
-        )
+            controllers.update(_estimates(rp.observer, task, privileged, prior, steps))
+        for name, controller in controllers.items():
+            found.setdefault(name, []).append(_windows(controller, case, task))
+    for name, values in found.items():
+        kind = "learned" if name == "latent LQR" else "learned filter"
+        rows.append(_row(f"{preset} {name}", kind, values, reference))
     means = {w: float(v.mean()) for w, v in reference.items()}
     return {"reference": {"process_noise": noise, "windows": means}, "rows": rows}
 
@@ -227,9 +283,12 @@ def markdown(data: dict[str, Any]) -> str:
         "projected on the first r Fourier modes behind its own Kalman filter on the noisy "
         "sensors (the left-out modes as measurement noise of known moments), the LQR of "
         "that model on m action directions: a perfectly identified linear latent model of "
-        "r states. `latent LQR`: the preset's runs as the leaderboard scores them. `physics "
-        "LQR on its filter`: the `lqg`'s gain on the same runs' filter's reconstruction of "
-        "the field (FO only). `benchmarks/estimate_gap.py`'s docstring defines every row.",
+        "r states (`physics gain`: the `lqg`'s gain on the field it estimates instead). "
+        "`latent LQR`: the preset's runs as the leaderboard scores them. FO only, the "
+        "`lqg`'s gain on three estimates in the coordinates of the same runs' filter: the "
+        "ideal filter on them, the runs' filter with the exact linearisation projected on "
+        "them in place of its identified model, and the runs' filter as it is. "
+        "`benchmarks/estimate_gap.py`'s docstring defines every row.",
         "",
     ]
     for case, entry in data["cases"].items():
