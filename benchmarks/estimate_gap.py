@@ -24,7 +24,7 @@ noise tuned by :func:`~symctl.evaluation.tune_lqg`):
   V_r^\top` (which commutes with the circulant :math:`A`); its law the LQR of the projected
   model with the actions restricted to the ``m`` directions that move the modes most
   (``latent_control_cap.reduced_gain``). No process noise: with ``r`` the full grid it is the
-  ``lqg`` without process noise (the same rewards to rounding).
+  ``lqg`` without process noise (the same rewards to 1e-12 relative, checked on ``dev``).
 - ``ideal 4-state model, physics gain`` (FO): the same filter with the ``lqg``'s full-state
   gain on the field it estimates, :math:`V_r z`: the estimate's cost alone, as in the rows
   below.
