@@ -25,11 +25,14 @@ noise tuned by :func:`~symctl.evaluation.tune_lqg`):
   model with the actions restricted to the ``m`` directions that move the modes most
   (``latent_control_cap.reduced_gain``). No process noise: with ``r`` the full grid it is the
   ``lqg`` without process noise (the same rewards to 1e-12 relative, checked on ``dev``).
-- ``ideal 4-state model, physics gain`` (FO): the same filter with the ``lqg``'s full-state
-  gain on the field it estimates, :math:`V_r z`: the estimate's cost alone, as in the rows
-  below.
+- ``ideal r-state model, physics gain`` (FO, r = 4 and 8): the same filter with the
+  ``lqg``'s full-state gain on the field it estimates, :math:`V_r z`: the estimate's cost
+  alone, as in the rows below.
 - ``PRESET latent LQR``: the preset's own runs (``runs/leaderboard``, every training seed),
-  the latent LQR of its learned model on its filter's estimate, as the leaderboard scores it.
+  the latent LQR of its learned model on its filter's estimate, as the leaderboard scores it;
+  on FO also the runs of the 8-state ablation ``fo-nu001-k5-lat8``
+  (``symctl sweep benchmarks/ablations/sweeps/nu001-lat8.toml --out runs/nu001-lat8``), the
+  same preset with 8 latent states and 8 filter directions.
 - ``PRESET physics LQR on its filter`` (FO only, where the sensors see every grid point): the
   ``lqg``'s gain applied to the same runs' filter's reconstruction of the field less its
   reconstruction of the zero field (the reconstruction keeps the directions outside the
@@ -50,7 +53,7 @@ the physics law on the learned filter against ``lqg`` what the learned estimate 
 
 JSON (``symctl-estimate-gap``, version 1; :func:`symctl.results.write_result`)::
 
-    {"format", "format_version", "provenance", "settings": {"sizes", "presets", "runs"},
+    {"format", "format_version", "provenance", "settings": {"sizes", "runs"},
      "cases": {case: {"reference": {"process_noise", "windows": {window: mean}},
                       "rows": [{"name", "kind", "windows": {window: {"mean", "difference":
                                 {"mean", "ci95", "p_value"}}}}]}},
@@ -87,8 +90,13 @@ from symctl.rl.observer import FilteredController
 
 FORMAT = ("symctl-estimate-gap", 1)
 SIZES = ((4, 4), (8, 8), (16, 8))  # (r, m): latent states, latent controls
-PRESETS = {"fo": "burgers-fo-nu001-k5", "po": "burgers-po-nu001-k5"}
-RUNS = Path("runs/leaderboard")
+RUN_SETS = {  # sensors: (name, directory of seed-0 ... seed-2)
+    "fo": (
+        ("burgers-fo-nu001-k5", Path("runs/leaderboard/burgers-fo-nu001-k5")),
+        ("fo-nu001-k5-lat8", Path("runs/nu001-lat8/fo-nu001-k5-lat8")),
+    ),
+    "po": (("burgers-po-nu001-k5", Path("runs/leaderboard/burgers-po-nu001-k5")),),
+}
 SEEDS = (0, 1, 2)
 CASES_OF = {  # case: the sensors of its runs
     "burgers-fo-nu001": "fo",
@@ -232,23 +240,24 @@ def measure(case: str) -> dict[str, Any]:
         rows.append(_row(name, "ideal", [_windows(ideal, case, task)], reference))
     sensors = CASES_OF[case]
     if sensors == "fo":  # the estimate alone: the physics gain on every estimate below
-        r = SIZES[0][0]
-        ideal = IdealLatentLQG(task, prior, steps, qc.fourier_basis(n, r).T, lqr_gain(lin))
-        name = f"ideal {r}-state model, physics gain"
-        rows.append(_row(name, "ideal", [_windows(ideal, case, task)], reference))
-    preset = PRESETS[sensors]
-    found: dict[str, list[dict[str, np.ndarray]]] = {}
+        for r in (4, 8):
+            basis = qc.fourier_basis(n, r).T
+            ideal = IdealLatentLQG(task, prior, steps, basis, lqr_gain(lin))
+            name = f"ideal {r}-state model, physics gain"
+            rows.append(_row(name, "ideal", [_windows(ideal, case, task)], reference))
     privileged = evaluation_task(case, sensor_noise_std=0.0)
-    for seed in SEEDS:
-        rp = run_plant(RUNS / preset / f"seed-{seed}")
-        controllers = {"latent LQR": build_controller("lqr", rp, HORIZON, None, task)}
-        if sensors == "fo":
-            controllers.update(_estimates(rp.observer, task, privileged, prior, steps))
-        for name, controller in controllers.items():
-            found.setdefault(name, []).append(_windows(controller, case, task))
-    for name, values in found.items():
-        kind = "learned" if name == "latent LQR" else "learned filter"
-        rows.append(_row(f"{preset} {name}", kind, values, reference))
+    for label, directory in RUN_SETS[sensors]:
+        found: dict[str, list[dict[str, np.ndarray]]] = {}
+        for seed in SEEDS:
+            rp = run_plant(directory / f"seed-{seed}")
+            controllers = {"latent LQR": build_controller("lqr", rp, HORIZON, None, task)}
+            if sensors == "fo":
+                controllers.update(_estimates(rp.observer, task, privileged, prior, steps))
+            for name, controller in controllers.items():
+                found.setdefault(name, []).append(_windows(controller, case, task))
+        for name, values in found.items():
+            kind = "learned" if name == "latent LQR" else "learned filter"
+            rows.append(_row(f"{label} {name}", kind, values, reference))
     means = {w: float(v.mean()) for w, v in reference.items()}
     return {"reference": {"process_noise": noise, "windows": means}, "rows": rows}
 
@@ -258,7 +267,8 @@ def measure_all(args: argparse.Namespace) -> dict[str, Any]:
     tic = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         cases = dict(zip(CASES_OF, pool.map(measure, CASES_OF), strict=True))
-    settings = {"sizes": [list(s) for s in SIZES], "presets": PRESETS, "runs": str(RUNS)}
+    runs = {sensors: {name: str(d) for name, d in sets} for sensors, sets in RUN_SETS.items()}
+    settings = {"sizes": [list(s) for s in SIZES], "runs": runs}
     return {"settings": settings, "cases": cases, "wall_time_s": time.perf_counter() - tic}
 
 
