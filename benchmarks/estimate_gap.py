@@ -1,6 +1,7 @@
 r"""Where the learned latent controllers lose to the LQG: latent size, control law or estimate.
 
-Run on demand after the leaderboard's sweep (about five minutes on two cores)::
+Run on demand after the leaderboard's sweep and the 8-state ablation's (below; about six
+minutes on two cores)::
 
     python benchmarks/estimate_gap.py \
         --json results/estimate-gap.json --markdown reports/estimate-gap.md
@@ -8,8 +9,8 @@ Run on demand after the leaderboard's sweep (about five minutes on two cores)::
 and re-render the Markdown from the JSON alone with ``--from results/estimate-gap.json``.
 
 On the ν = 0.01 cases and their bell cases the presets' latent controllers lose to the
-leaderboard's ``lqg`` by far, with 4 latent states. Three rows of controllers take the
-candidate causes apart, every one scored on every ``test`` initial condition and paired per
+leaderboard's ``lqg`` by far, with 4 latent states. These rows take the candidate causes
+apart, every one scored on every ``test`` initial condition and paired per
 initial condition against that ``lqg`` (:func:`~symctl.evaluation.case_lqg`, its process
 noise tuned by :func:`~symctl.evaluation.tune_lqg`):
 
