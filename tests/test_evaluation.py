@@ -354,6 +354,8 @@ def test_the_lqg_takes_process_noise_where_its_linearisation_is_wrong_and_none_e
     assert tuned.to_dict()["grid"][0] == {"process_noise": 0.0, "per_step_mean": tuned.scores[0.0]}
     with pytest.raises(ValueError, match="integer seeds"):
         tune_lqg("burgers-po", seeds="test")
+    with pytest.raises(ValueError, match="at least one seed"):
+        tune_lqg("burgers-po", seeds=())
     with pytest.raises(ValueError, match=">= 0"):
         tune_lqg("burgers-po", process_noise=(-0.01,))
     with pytest.raises(UnknownNameError, match="Burgers evaluation case"):

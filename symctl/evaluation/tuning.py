@@ -254,11 +254,13 @@ def tune_lqg(
     grid = [float(v) for v in process_noise]
     if not grid or not all(np.isfinite(grid)) or min(grid) < 0:
         raise ValueError(f"process_noise must be a grid of numbers >= 0, got {process_noise!r}")
+    members = tuple(int(s) for s in seeds)
+    if not members:
+        raise ValueError("tune the LQG on at least one seed")
     task = evaluation_task(case, **env_overrides)
     if prior is None:
         first = case_lqg(case, task)
         prior = first.prior_mean, first.prior_cov
-    members = tuple(int(s) for s in seeds)
     start = min(a for a, _ in CASES[case].windows.values())
     stop = max(b for _, b in CASES[case].windows.values())
     scores, steps = {}, 0
