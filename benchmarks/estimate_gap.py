@@ -80,6 +80,7 @@ from symctl.controllers.physics import burgers_linearisation, lqr_gain
 from symctl.evaluation import (
     CASES,
     case_lqg,
+    case_prior,
     evaluate,
     evaluation_task,
     paired_difference,
@@ -227,8 +228,7 @@ def _row(name: str, kind: str, values: list[dict[str, np.ndarray]], reference: A
 def measure(case: str) -> dict[str, Any]:
     """Every row of one case."""
     task = evaluation_task(case)
-    first = case_lqg(case, task)
-    prior = first.prior_mean, first.prior_cov
+    prior = case_prior(case, task)
     noise = tune_lqg(case, prior=prior).value
     reference = _windows(case_lqg(case, task, noise, prior), case, task)
     steps, lin = CASES[case].steps, burgers_linearisation(task)
@@ -273,11 +273,6 @@ def measure_all(args: argparse.Namespace) -> dict[str, Any]:
     return {"settings": settings, "cases": cases, "wall_time_s": time.perf_counter() - tic}
 
 
-def _ci(diff: dict[str, Any]) -> str:
-    low, high = diff["ci95"]
-    return f"{diff['mean']:+.3g} [{low:+.3g}, {high:+.3g}]"
-
-
 def markdown(data: dict[str, Any]) -> str:
     """The report: per case, every row's windows and its paired difference to ``lqg``."""
     command = data["provenance"].get("command", "python benchmarks/estimate_gap.py")
@@ -318,7 +313,10 @@ def markdown(data: dict[str, Any]) -> str:
         for row in entry["rows"]:
             cells = []
             for w in windows:
-                cells += [f"{row['windows'][w]['mean']:.4g}", _ci(row["windows"][w]["difference"])]
+                cells += [
+                    f"{row['windows'][w]['mean']:.4g}",
+                    result_cli.interval_cell(row["windows"][w]["difference"]),
+                ]
             lines.append(f"| {row['name']} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += [f"Total wall time {data['wall_time_s'] / 60:.1f} min.", ""]

@@ -243,11 +243,6 @@ def twenty_step_table(data: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _ci(entry: dict[str, Any]) -> str:
-    low, high = entry["ci95"]
-    return f"{entry['mean']:+.4g} [{low:+.4g}, {high:+.4g}]"
-
-
 def control_table(data: dict[str, Any]) -> list[str]:
     """LQG against the EKF's LQR per case and window, with the leaderboard's figures."""
     lines = [
@@ -262,7 +257,7 @@ def control_table(data: dict[str, Any]) -> list[str]:
             oracle = board["oracle"]
             lines.append(
                 f"| `{case}` | {window} | {w['lqg']['mean']:.4g} | {w['ekf-lqr']['mean']:.4g} "
-                f"| {_ci(w['difference'])} | {board['lqr-privileged']:.4g} "
+                f"| {result_cli.interval_cell(w['difference'], 4)} | {board['lqr-privileged']:.4g} "
                 f"| {'-' if oracle is None else f'{oracle:.4g}'} "
                 f"| {board[best]:.4g} `{best[len('best learned (') : -1]}` |"
             )

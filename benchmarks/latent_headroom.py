@@ -546,7 +546,7 @@ def case_table(entry: dict[str, Any]) -> list[str]:
             cells.append(f"{win['mean']:.4g}")
             for name in REFERENCES:
                 diff = win.get(f"difference to {name}")
-                cells.append("" if diff is None else headroom._ci(diff))
+                cells.append("" if diff is None else result_cli.interval_cell(diff, 4))
         ratio = row.get("decay_ratio")
         decay = "-" if ratio is None else f"{ratio:.2f}"
         lines.append(

@@ -45,6 +45,7 @@ from symctl.evaluation import (
     PROCESS_NOISE,
     TUNING_SEEDS,
     case_lqg,
+    case_prior,
     evaluate,
     evaluation_task,
     paired_difference,
@@ -60,8 +61,7 @@ TUNING = TUNING_SEEDS  # latent_headroom's and the leaderboard's tuning initial 
 def measure(case: str) -> dict[str, Any]:
     """Tune and score one case."""
     task = evaluation_task(case)
-    first = case_lqg(case, task)
-    prior = first.prior_mean, first.prior_cov
+    prior = case_prior(case, task)
     windows = CASES[case].windows
     (start, _), (_, stop) = windows["train"], windows["extrapolation"]
     tuning, test = {}, {}
@@ -93,11 +93,6 @@ def measure_all(args: argparse.Namespace) -> dict[str, Any]:
         cases = dict(zip(BURGERS, pool.map(measure, BURGERS), strict=True))
     settings = {"factors": list(FACTORS), "tuning": list(TUNING)}
     return {"settings": settings, "cases": cases, "wall_time_s": time.perf_counter() - tic}
-
-
-def _ci(diff: dict[str, Any]) -> str:
-    low, high = diff["ci95"]
-    return f"{diff['mean']:+.3g} [{low:+.3g}, {high:+.3g}]"
 
 
 def markdown(data: dict[str, Any]) -> str:
@@ -138,7 +133,10 @@ def markdown(data: dict[str, Any]) -> str:
             cells = []
             for w in windows:
                 diff = scored[w]["difference"]
-                cells += [f"{scored[w]['mean']:.4g}", "" if float(factor) == 0 else _ci(diff)]
+                cells += [
+                    f"{scored[w]['mean']:.4g}",
+                    "" if float(factor) == 0 else result_cli.interval_cell(diff),
+                ]
             lines.append(f"| {name} | {entry['tuning'][factor]:.4g} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += [f"Total wall time {data['wall_time_s'] / 60:.1f} min.", ""]

@@ -53,3 +53,9 @@ def run(
     write_result(args.json, fmt, data, command, origin=origin)
     atomic_write_text(args.markdown, markdown(read_result(args.json, fmt)))
     print(f"wrote {args.json} and {args.markdown}", file=sys.stderr, flush=True)
+
+
+def interval_cell(entry: dict[str, Any], digits: int = 3) -> str:
+    """``mean [low, high]`` of an entry with ``mean`` and ``ci95``, signed, ``digits`` figures."""
+    low, high = entry["ci95"]
+    return f"{entry['mean']:+.{digits}g} [{low:+.{digits}g}, {high:+.{digits}g}]"

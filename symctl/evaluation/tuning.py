@@ -25,6 +25,7 @@ from symctl.controllers import (
     ProportionalController,
     StatelessController,
     empirical_prior,
+    initial_prior,
 )
 from symctl.errors import UnknownNameError
 from symctl.evaluation.protocol import CASES, SEEDS, evaluate, evaluation_task
@@ -36,6 +37,7 @@ __all__ = [
     "TUNING_SEEDS",
     "Tuned",
     "case_lqg",
+    "case_prior",
     "tune_constant",
     "tune_lqg",
     "tune_proportional",
@@ -202,20 +204,25 @@ def tune_constant(
     )
 
 
+def case_prior(case: str, task: Any) -> tuple[Any, Any]:
+    """Mean and covariance of the state a Burgers case's controller starts from.
+
+    The initial states' (:func:`~symctl.controllers.physics.initial_prior`), on a case with a
+    warm-up the state's moments after it (:func:`~symctl.controllers.empirical_prior`).
+    """
+    warmup = CASES[case].warmup_steps
+    return empirical_prior(task, warmup) if warmup else initial_prior(task)
+
+
 def case_lqg(
     case: str, task: Any, process_noise: float = 0.0, prior: tuple[Any, Any] | None = None
 ) -> PhysicsLQG:
     """The :class:`~symctl.controllers.PhysicsLQG` of a Burgers case on its ``task``.
 
-    Its prior is the initial states' (:func:`~symctl.controllers.physics.initial_prior`), on
-    a case with a warm-up the state's moments after it
-    (:func:`~symctl.controllers.empirical_prior`; pass ``prior`` to reuse them); its process
-    noise variance is ``process_noise`` times the sensors' noise variance.
+    Its prior is :func:`case_prior`'s (pass ``prior`` to reuse it); its process noise variance
+    is ``process_noise`` times the sensors' noise variance.
     """
-    if prior is None:
-        warmup = CASES[case].warmup_steps
-        prior = empirical_prior(task, warmup) if warmup else (None, None)
-    mean, cov = prior
+    mean, cov = case_prior(case, task) if prior is None else prior
     std = float(np.sqrt(process_noise * float(task.observation_noise_std) ** 2))
     return PhysicsLQG(task, mean, cov, process_noise_std=std)
 
@@ -243,7 +250,7 @@ def tune_lqg(
     seeds : sequence of int
         Where to tune: integer seeds (the held-out ``test`` set has none).
     prior : tuple, optional
-        The prior of :func:`case_lqg`, if already computed.
+        :func:`case_prior`'s, if already computed.
     **env_overrides
         Task keyword arguments, as for :func:`~symctl.evaluation.evaluate`.
     """
@@ -258,9 +265,7 @@ def tune_lqg(
     if not members:
         raise ValueError("tune the LQG on at least one seed")
     task = evaluation_task(case, **env_overrides)
-    if prior is None:
-        first = case_lqg(case, task)
-        prior = first.prior_mean, first.prior_cov
+    prior = case_prior(case, task) if prior is None else prior
     start = min(a for a, _ in CASES[case].windows.values())
     stop = max(b for _, b in CASES[case].windows.values())
     scores, steps = {}, 0

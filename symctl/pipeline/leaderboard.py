@@ -96,6 +96,7 @@ from symctl.evaluation import (
     CASES,
     TEST_SIZES,
     case_lqg,
+    case_prior,
     evaluate,
     evaluation_task,
     holm_adjust,
@@ -201,8 +202,7 @@ def _baselines(case: str, say: Callable[[str], None]) -> list[_Contender]:
         return found
     warmup = CASES[case].warmup_steps
     # a filter that starts after the warm-up has the prior of the state it starts from
-    first = case_lqg(case, task)
-    prior = first.prior_mean, first.prior_cov
+    prior = case_prior(case, task)
     noise = tuned(partial(tune_lqg, prior=prior), "LQG's process noise", "the tuning seeds")
     description = f"{_DESCRIPTIONS['lqg']}, process noise {noise.value:g} tuned"
     lqg = partial(case_lqg, case, task, noise.value, prior)
